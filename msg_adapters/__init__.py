@@ -1,0 +1,1 @@
+"""Pure converters between ROS messages and numpy / robopocket_ros core types."""

@@ -1,0 +1,1 @@
+"""rclpy nodes: parameters, QoS, topics and executors wired to the robopocket_ros core."""

@@ -1,0 +1,64 @@
+"""Episode events: the JSON that travels on ``/<device>/episode`` (docs/topics.md).
+
+The bridge emits one per phone ``episode`` message, plus ``abort`` when a phone vanishes
+mid-episode (the writer keeps what it has and marks it ``incomplete``).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+EpisodeAction = Literal['start', 'stop', 'discard', 'abort']
+EpisodeKind = Literal['demo', 'correction']
+ACTIONS: tuple[str, ...] = ('start', 'stop', 'discard', 'abort')
+KINDS: tuple[str, ...] = ('demo', 'correction')
+
+
+class EventError(ValueError):
+    """An episode event that cannot be parsed."""
+
+
+@dataclass(frozen=True)
+class EpisodeEvent:
+    """One episode transition of one device, with the session metadata the writer records."""
+
+    action: EpisodeAction
+    episode: str
+    device: str
+    stamp_ns: int
+    kind: EpisodeKind = 'demo'
+    task: str = ''
+    scene: str = ''
+    user: str = ''
+    rig: str = ''
+    arm: str = 'single'
+    model_version: str | None = None
+    reason: str = ''
+
+    def to_json(self) -> str:
+        """Compact JSON for a std_msgs/String."""
+        return json.dumps(asdict(self), separators=(',', ':'))
+
+    @classmethod
+    def from_json(cls, text: str) -> EpisodeEvent:
+        """Parse and check an event; raises EventError with the offending field."""
+        try:
+            raw = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise EventError(f'episode event is not JSON: {exc}') from exc
+        if not isinstance(raw, dict):
+            raise EventError('episode event must be a JSON object')
+        known = {f.name for f in fields(cls)}
+        data: dict[str, Any] = {k: v for k, v in raw.items() if k in known}
+        for key in ('action', 'episode', 'device', 'stamp_ns'):
+            if key not in data:
+                raise EventError(f'episode event lacks {key!r}')
+        if data['action'] not in ACTIONS:
+            raise EventError(f"episode action {data['action']!r} not in {ACTIONS}")
+        if data.get('kind', 'demo') not in KINDS:
+            raise EventError(f"episode kind {data['kind']!r} not in {KINDS}")
+        if not isinstance(data['stamp_ns'], int):
+            raise EventError('episode stamp_ns must be an integer')
+        return cls(**data)

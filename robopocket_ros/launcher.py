@@ -1,0 +1,105 @@
+"""Start robopocket nodes as child processes and stop them cleanly (``robopocket up``)."""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from robopocket_ros.paths import config_file
+
+LOG = logging.getLogger(__name__)
+
+ALL_NODES: tuple[str, ...] = (
+    'phone_bridge', 'validator', 'inference', 'trainer', 'dataset_writer',
+)
+"""The nodes a lab runs on one machine (bag_replay is run by hand for offline PI)."""
+
+
+@dataclass(frozen=True)
+class NodeSpec:
+    """One node process: its executable name, parameter file and parameter overrides."""
+
+    name: str
+    params_file: Path
+    overrides: Mapping[str, str] = field(default_factory=dict)
+
+    def argv(self) -> list[str]:
+        """The command line: ``python -m nodes.<name> --ros-args ...``."""
+        args = [sys.executable, '-m', f'nodes.{self.name}', '--ros-args',
+                '--params-file', str(self.params_file)]
+        for key, value in self.overrides.items():
+            args += ['-p', f'{key}:={value}']
+        return args
+
+
+def default_spec(name: str, overrides: Mapping[str, str] | None = None) -> NodeSpec:
+    """The spec of a node with its parameter file from config/."""
+    return NodeSpec(name, config_file(f'{name}.yaml'), dict(overrides or {}))
+
+
+class Supervisor:
+    """Owns the node processes; stops all of them when one dies or on request."""
+
+    def __init__(self, specs: Sequence[NodeSpec], env: Mapping[str, str] | None = None,
+                 log_dir: Path | None = None) -> None:
+        self._specs = list(specs)
+        self._env = dict(os.environ if env is None else env)
+        self._log_dir = log_dir
+        self.processes: dict[str, subprocess.Popen[bytes]] = {}
+
+    def start(self) -> None:
+        """Start every node in its own process group (so Ctrl-C reaches us first)."""
+        for spec in self._specs:
+            out = None
+            if self._log_dir is not None:
+                self._log_dir.mkdir(parents=True, exist_ok=True)
+                out = open(self._log_dir / f'{spec.name}.log', 'wb')
+            self.processes[spec.name] = subprocess.Popen(
+                spec.argv(), env=self._env, stdout=out, stderr=subprocess.STDOUT if out else None,
+                start_new_session=True,
+            )
+            LOG.info('started %s (pid %d)', spec.name, self.processes[spec.name].pid)
+
+    def first_exit(self) -> tuple[str, int] | None:
+        """A node that has exited, with its return code, or None while all run."""
+        for name, proc in self.processes.items():
+            code = proc.poll()
+            if code is not None:
+                return name, code
+        return None
+
+    def wait(self, poll_s: float = 0.2) -> tuple[str, int]:
+        """Block until some node exits; return its name and code."""
+        while True:
+            exited = self.first_exit()
+            if exited is not None:
+                return exited
+            time.sleep(poll_s)
+
+    def stop(self, grace_s: float = 10.0) -> dict[str, int]:
+        """SIGINT every node, escalate to SIGTERM then SIGKILL; return the exit codes."""
+        for sig, wait_s in ((signal.SIGINT, grace_s), (signal.SIGTERM, 3.0),
+                            (signal.SIGKILL, 3.0)):
+            alive = [p for p in self.processes.values() if p.poll() is None]
+            if not alive:
+                break
+            for proc in alive:
+                try:
+                    os.killpg(proc.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait_s
+            for proc in alive:
+                try:
+                    proc.wait(timeout=max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    LOG.warning('%s did not stop on %s', proc.args, sig.name)
+        return {name: int(p.returncode) for name, p in self.processes.items()
+                if p.returncode is not None}

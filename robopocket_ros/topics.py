@@ -1,0 +1,60 @@
+"""Topic names: one place for every name that crosses a process boundary (docs/topics.md).
+
+Per-device topics live under ``/<device>/``; a device name matches ``DEVICE_NAME_PATTERN``.
+"""
+
+from __future__ import annotations
+
+import re
+
+DEVICE_NAME_PATTERN = re.compile(r'^[a-z][a-z0-9_]*$')
+EXTRAS_NAME_PATTERN = DEVICE_NAME_PATTERN
+
+# Per device, relative to /<device>/ -------------------------------------------------------
+IMAGE = 'camera/image/compressed'          # sensor_msgs/CompressedImage, phone_bridge
+CAMERA_INFO = 'camera/camera_info'         # sensor_msgs/CameraInfo, latched, phone_bridge
+TCP_POSE = 'tcp_pose'                      # geometry_msgs/PoseStamped (world), phone_bridge
+GRIPPER = 'gripper'                        # sensor_msgs/JointState gripper_width, phone_bridge
+TRACKING = 'tracking'                      # diagnostic_msgs/DiagnosticStatus, phone_bridge
+INTERVENE = 'intervene'                    # std_msgs/Header, phone_bridge
+EPISODE = 'episode'                        # std_msgs/String JSON EpisodeEvent, phone_bridge
+ROBOT_BASE = 'robot_base'                  # geometry_msgs/PoseStamped, latched, phone_bridge
+EXTRAS_PREFIX = 'extras/'                  # std_msgs/Float32MultiArray per name, phone_bridge
+VALIDITY = 'validity'                      # diagnostic_msgs/DiagnosticArray, validator
+JOINT_STATES = 'robot/joint_states'        # sensor_msgs/JointState (IK solution), validator
+FORESIGHT_PATH = 'foresight/path'          # nav_msgs/Path (world), inference
+FORESIGHT_META = 'foresight/meta'          # std_msgs/String JSON ForesightMeta, inference
+FORESIGHT_MARKERS = 'foresight/markers'    # visualization_msgs/MarkerArray, inference
+FORESIGHT_OVERLAY = 'camera/foresight_overlay'  # sensor_msgs/CompressedImage, inference
+EPISODE_ACK = 'episode_ack'                # std_msgs/String JSON, dataset_writer → bridge
+REPLAY = 'replay'                          # std_msgs/String JSON, dataset_writer → bridge
+
+# Global -------------------------------------------------------------------------------------
+DATASET_EPISODES = '/dataset/episodes'     # std_msgs/String JSON, dataset_writer → trainer
+MODEL_VERSION = '/model/version'           # std_msgs/String JSON, latched: model in service
+MODEL_CHECKPOINT = '/model/checkpoint'     # checkpoint bytes, trainer → inference (docs)
+TRAINER_STATUS = '/trainer/status'         # std_msgs/String JSON, trainer
+
+
+def device_topic(device: str, name: str) -> str:
+    """The absolute name of a per-device topic, e.g. ``/pocket_left/tcp_pose``."""
+    if not DEVICE_NAME_PATTERN.match(device):
+        raise ValueError(f'invalid device name {device!r}: must match [a-z][a-z0-9_]*')
+    return f'/{device}/{name}'
+
+
+def extras_topic(device: str, extras_name: str) -> str:
+    """The topic of one named extras stream of a device."""
+    if not EXTRAS_NAME_PATTERN.match(extras_name):
+        raise ValueError(f'invalid extras name {extras_name!r}: must match [a-z][a-z0-9_]*')
+    return device_topic(device, EXTRAS_PREFIX + extras_name)
+
+
+def split_device_topic(topic: str) -> tuple[str, str] | None:
+    """``(device, relative_name)`` of a per-device topic, or None if it is not one."""
+    parts = topic.lstrip('/').split('/', 1)
+    if len(parts) != 2 or not DEVICE_NAME_PATTERN.match(parts[0]):
+        return None
+    if parts[0] in ('dataset', 'model', 'trainer'):
+        return None
+    return parts[0], parts[1]

@@ -1,0 +1,71 @@
+"""Trajectories that travel between rooms: foresight, replay, recorded TCP paths."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from robopocket_ros.geometry import GeometryError, check_matrix
+
+
+@dataclass(frozen=True)
+class Trajectory:
+    """TCP waypoints in ``frame_id`` with gripper widths; waypoint i is at start + i·dt."""
+
+    poses: npt.NDArray[np.float64]      # (N, 4, 4)
+    widths: npt.NDArray[np.float64]     # (N,) metres
+    dt: float                           # seconds between waypoints
+    start_stamp_ns: int = 0             # target time of waypoint 0
+    frame_id: str = 'world'
+
+    def __post_init__(self) -> None:
+        poses = check_matrix(self.poses)
+        widths = np.asarray(self.widths, dtype=np.float64)
+        if poses.ndim != 3:
+            raise GeometryError(f'trajectory poses must be (N, 4, 4), got {poses.shape}')
+        if widths.shape != (poses.shape[0],):
+            raise GeometryError(
+                f'trajectory has {poses.shape[0]} poses but widths of shape {widths.shape}'
+            )
+        if not np.all(np.isfinite(widths)):
+            raise GeometryError('trajectory widths must be finite')
+        if not (self.dt > 0 and np.isfinite(self.dt)):
+            raise GeometryError(f'trajectory dt must be positive, got {self.dt}')
+        object.__setattr__(self, 'poses', poses)
+        object.__setattr__(self, 'widths', widths)
+
+    def __len__(self) -> int:
+        return int(self.poses.shape[0])
+
+    def stamps_ns(self) -> npt.NDArray[np.int64]:
+        """Target time of each waypoint."""
+        return self.start_stamp_ns + np.round(np.arange(len(self)) * self.dt * 1e9).astype(
+            np.int64)
+
+
+@dataclass(frozen=True)
+class ForesightMeta:
+    """What a foresight carries besides its path (JSON on ``foresight/meta``)."""
+
+    query: int
+    frame_seq: int
+    model_version: str | None
+    widths: list[float]
+    dt: float
+    exec_horizon: int
+    server_latency_ms: float
+    stamp_ns: int = 0
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def to_json(self) -> str:
+        """Compact JSON for a std_msgs/String."""
+        return json.dumps(asdict(self), separators=(',', ':'))
+
+    @classmethod
+    def from_json(cls, text: str) -> ForesightMeta:
+        """Parse foresight metadata (raises ValueError / KeyError / TypeError when malformed)."""
+        return cls(**json.loads(text))

@@ -1,0 +1,46 @@
+"""ament_python package: three top-level Python packages of one distribution."""
+
+from glob import glob
+from pathlib import Path
+
+from setuptools import find_packages, setup
+
+PACKAGE = 'robopocket_ros'
+HERE = Path(__file__).resolve().parent
+
+
+def _requirements() -> list[str]:
+    lines = (HERE / 'requirements.txt').read_text().splitlines()
+    return [line.strip() for line in lines if line.strip() and not line.startswith('#')]
+
+
+setup(
+    name=PACKAGE,
+    version='0.1.0',
+    packages=find_packages(include=[f'{PACKAGE}*', 'msg_adapters*', 'nodes*']),
+    package_data={PACKAGE: ['py.typed']},
+    data_files=[
+        ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
+        (f'share/{PACKAGE}', ['package.xml']),
+        (f'share/{PACKAGE}/config', sorted(glob('config/*.yaml') + glob('config/*.urdf'))),
+        (f'share/{PACKAGE}/launch', sorted(glob('launch/*.launch.py'))),
+    ],
+    install_requires=_requirements(),
+    zip_safe=True,
+    maintainer='RoboPocket maintainers',
+    maintainer_email='robopocket-maintainers@users.noreply.github.com',
+    description='RoboPocket for ROS 2: phone-based closed-loop data collection and '
+                'instant policy iteration.',
+    license='Apache-2.0',
+    entry_points={
+        'console_scripts': [
+            'phone_bridge = nodes.phone_bridge:main',
+            'validator = nodes.validator:main',
+            'inference = nodes.inference:main',
+            'trainer = nodes.trainer:main',
+            'dataset_writer = nodes.dataset_writer:main',
+            'bag_replay = nodes.bag_replay:main',
+            'robopocket = robopocket_ros.cli:main',
+        ],
+    },
+)

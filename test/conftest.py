@@ -1,0 +1,94 @@
+"""Test harness: loopback-only DDS, a fresh rclpy Context per test, spin-until helpers."""
+
+from __future__ import annotations
+
+import os
+import random
+import socket
+import tempfile
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+
+os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='robopocket-roslog-'))
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import Executor, SingleThreadedExecutor
+
+_RNG = random.SystemRandom()
+
+
+def _fresh_domain_id() -> int:
+    """A domain id unlikely to be in use by a concurrent test run on this machine."""
+    return _RNG.randrange(1, 230)
+
+
+@pytest.fixture
+def domain_id() -> int:
+    """The DDS domain of this test (also exported to subprocesses via ``ros_env``)."""
+    return _fresh_domain_id()
+
+
+@pytest.fixture
+def ros_context(domain_id: int) -> Iterator[Context]:
+    """A fresh, initialised rclpy Context in its own domain; shut down after the test."""
+    context = Context()
+    rclpy.init(context=context, domain_id=domain_id)
+    try:
+        yield context
+    finally:
+        context.try_shutdown()
+
+
+@pytest.fixture
+def executor(ros_context: Context) -> Iterator[SingleThreadedExecutor]:
+    """A SingleThreadedExecutor on the test's context."""
+    ex = SingleThreadedExecutor(context=ros_context)
+    try:
+        yield ex
+    finally:
+        ex.shutdown()
+
+
+@pytest.fixture
+def ros_env(domain_id: int) -> dict[str, str]:
+    """Environment for subprocesses that must join this test's DDS domain, on loopback."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(domain_id)
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return env
+
+
+def spin_until(
+    executor: Executor,
+    predicate: Callable[[], bool],
+    timeout: float = 10.0,
+    what: str = 'condition',
+) -> None:
+    """Spin ``executor`` until ``predicate()`` holds; fail the test after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f'timed out after {timeout:.1f} s waiting for {what}')
+        executor.spin_once(timeout_sec=0.02)
+
+
+def wait_until(
+    predicate: Callable[[], bool], timeout: float = 10.0, what: str = 'condition'
+) -> None:
+    """Poll ``predicate()`` (no executor) until it holds; fail after ``timeout`` s."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f'timed out after {timeout:.1f} s waiting for {what}')
+        time.sleep(0.01)
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
+        sock.bind(('127.0.0.1', 0))
+        return int(sock.getsockname()[1])
