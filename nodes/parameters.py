@@ -3,6 +3,15 @@
 A config dataclass lists each parameter with :func:`param` (default, description, range).
 :func:`declare_config` declares them all with a ParameterDescriptor and returns the filled
 dataclass; ``config/<node>.yaml`` holds the same defaults (a test keeps them equal).
+
+Convention (test/test_parameters.py relies on it): each node module ``nodes/<name>.py``
+defines ``NODE_NAME = '<name>'`` and its config dataclass ``<Something>Config``;
+``config/<NODE_NAME>.yaml`` is a standard ROS params file
+``<NODE_NAME>: {ros__parameters: {...}}`` holding exactly that dataclass's defaults.
+
+Integers given for a float parameter (``rate_hz: 30`` in YAML, ``-p rate_hz:=30``, or
+``[1, 2]`` for a ``list[float]``) are accepted as floats at start-up; rclpy alone would
+reject them.
 """
 
 from __future__ import annotations
@@ -60,6 +69,24 @@ def descriptor_for(field: dataclasses.Field[Any], annotation: Any) -> ParameterD
     return descriptor
 
 
+def _widen_integer_override(node: Node, name: str, annotation: Any) -> None:
+    """Turn an INTEGER (array) override of a float (list) parameter into DOUBLE before it is
+    declared; other overrides are left for rclpy to check."""
+    overrides: dict[str, Parameter] = node._parameter_overrides  # no public accessor
+    given = overrides.get(name)
+    if given is None:
+        return
+    if annotation is float and given.type_ == Parameter.Type.INTEGER:
+        widened = Parameter(  # type: ignore[no-untyped-call]
+            name, Parameter.Type.DOUBLE, float(given.value))
+    elif annotation == list[float] and given.type_ == Parameter.Type.INTEGER_ARRAY:
+        widened = Parameter(  # type: ignore[no-untyped-call]
+            name, Parameter.Type.DOUBLE_ARRAY, [float(v) for v in given.value])
+    else:
+        return
+    overrides[name] = widened
+
+
 def declare_config(node: Node, config_type: type[T]) -> T:
     """Declare every field of ``config_type`` on ``node`` and return the values in effect."""
     if not dataclasses.is_dataclass(config_type):
@@ -69,8 +96,9 @@ def declare_config(node: Node, config_type: type[T]) -> T:
     for field in dataclasses.fields(config_type):
         annotation = hints[field.name]
         default = (field.default if field.default is not dataclasses.MISSING
-                   else field.default_factory())  # type: ignore[misc]
+                   else field.default_factory())  # type: ignore[misc, operator]
         descriptor = descriptor_for(field, annotation)
+        _widen_integer_override(node, field.name, annotation)
         if annotation in _ARRAY_TYPES and not default:
             # An empty list carries no element type: declare the type and fall back.
             node.declare_parameter(field.name, _ARRAY_TYPES[annotation], descriptor)
@@ -80,8 +108,6 @@ def declare_config(node: Node, config_type: type[T]) -> T:
                 value = default
         else:
             value = node.declare_parameter(field.name, default, descriptor).value
-        if annotation is float and isinstance(value, int):
-            value = float(value)
         values[field.name] = list(value) if isinstance(value, (list, tuple)) else value
     return config_type(**values)
 

@@ -21,6 +21,9 @@ ALL_NODES: tuple[str, ...] = (
 )
 """The nodes a lab runs on one machine (bag_replay is run by hand for offline PI)."""
 
+DATA_ROOT_NODES: tuple[str, ...] = ('dataset_writer', 'trainer')
+"""The nodes with a ``data_root`` parameter (``robopocket up --data-root``, launch arg)."""
+
 
 @dataclass(frozen=True)
 class NodeSpec:

@@ -31,6 +31,37 @@ class Verdict:
     joints: tuple[float, ...] | None = None
 
 
+@dataclass(frozen=True)
+class CheckResult:
+    """One group of checks on one frame (tracking, kinematics): a part of a Verdict.
+
+    A frame is invalid when any part is at ERROR level; WARN parts keep it valid.
+    """
+
+    level: Level = Level.OK
+    reasons: tuple[str, ...] = ()
+    metrics: Mapping[str, float] = field(default_factory=dict)
+
+    @property
+    def valid(self) -> bool:
+        """True unless the level is ERROR or worse."""
+        return self.level < Level.ERROR
+
+
+def combine_checks(device: str, seq: int, stamp_ns: int, parts: Iterable[CheckResult],
+                   joints: tuple[float, ...] | None = None) -> Verdict:
+    """The verdict of a frame from its check parts: worst level, all reasons and metrics."""
+    level = Level.OK
+    reasons: list[str] = []
+    metrics: dict[str, float] = {}
+    for part in parts:
+        level = max(level, part.level)
+        reasons.extend(r for r in part.reasons if r not in reasons)
+        metrics.update(part.metrics)
+    return Verdict(device=device, seq=seq, stamp_ns=stamp_ns, valid=level < Level.ERROR,
+                   level=level, reasons=tuple(reasons), metrics=metrics, joints=joints)
+
+
 @dataclass
 class EpisodeSummary:
     """Valid and invalid frame counts, per reason, over an episode."""

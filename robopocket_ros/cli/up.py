@@ -20,13 +20,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Start the nodes and supervise them until Ctrl-C or one of them exits."""
-    from robopocket_ros.launcher import Supervisor, default_spec
+    from robopocket_ros.launcher import DATA_ROOT_NODES, Supervisor, default_spec
 
     logging.basicConfig(level=logging.INFO, format='[robopocket up] %(message)s')
     specs = []
     for name in args.nodes:
         overrides = {}
-        if args.data_root and name in ('dataset_writer', 'trainer'):
+        if args.data_root and name in DATA_ROOT_NODES:
             overrides['data_root'] = args.data_root
         specs.append(default_spec(name, overrides))
     supervisor = Supervisor(specs)

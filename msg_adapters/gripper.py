@@ -1,0 +1,65 @@
+"""Gripper width and joint vectors ↔ sensor_msgs/JointState."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Header
+
+from msg_adapters import AdapterError
+from msg_adapters.time import from_time_msg, to_time_msg
+
+GRIPPER_JOINT = 'gripper_width'
+"""The JointState name of the gripper opening, in metres."""
+
+
+def gripper_to_msg(width: float, stamp_ns: int, frame_id: str = '') -> JointState:
+    """A JointState with the single joint ``gripper_width`` at ``width`` metres."""
+    value = float(width)
+    if not math.isfinite(value):
+        raise AdapterError(f'gripper width must be a finite number of metres, got {width!r}')
+    return JointState(header=Header(stamp=to_time_msg(stamp_ns), frame_id=frame_id),
+                      name=[GRIPPER_JOINT], position=[value])
+
+
+def gripper_from_msg(msg: JointState) -> tuple[float, int]:
+    """``(width in metres, stamp_ns)`` of a JointState that has a ``gripper_width`` joint."""
+    names, positions, stamp_ns = joints_from_msg(msg)
+    if GRIPPER_JOINT not in names:
+        raise AdapterError(f'JointState has no {GRIPPER_JOINT!r} joint (names: {names})')
+    return float(positions[names.index(GRIPPER_JOINT)]), stamp_ns
+
+
+def joints_to_msg(
+    names: Sequence[str], positions: npt.ArrayLike, stamp_ns: int
+) -> JointState:
+    """A JointState of named joint positions (radians or metres), one per name."""
+    names = [str(n) for n in names]
+    values = np.asarray(positions, dtype=np.float64)
+    if values.shape != (len(names),):
+        raise AdapterError(
+            f'{len(names)} joint names but positions of shape {values.shape}'
+        )
+    if len(set(names)) != len(names):
+        raise AdapterError(f'joint names must be unique, got {names}')
+    if not np.all(np.isfinite(values)):
+        raise AdapterError(f'joint positions must be finite, got {values.tolist()}')
+    return JointState(header=Header(stamp=to_time_msg(stamp_ns)), name=names,
+                      position=values.tolist())
+
+
+def joints_from_msg(msg: JointState) -> tuple[list[str], npt.NDArray[np.float64], int]:
+    """``(names, positions, stamp_ns)`` of a JointState; names and positions must pair up."""
+    names = [str(n) for n in msg.name]
+    positions = np.array(msg.position, dtype=np.float64)
+    if positions.shape != (len(names),):
+        raise AdapterError(
+            f'JointState has {len(names)} names but {positions.size} positions'
+        )
+    if not np.all(np.isfinite(positions)):
+        raise AdapterError(f'JointState positions must be finite, got {positions.tolist()}')
+    return names, positions, from_time_msg(msg.header.stamp)

@@ -1,0 +1,116 @@
+"""Trajectories ↔ nav_msgs/Path (+ ForesightMeta JSON) and the RViz/Foxglove "coins".
+
+A Path holds one PoseStamped per waypoint, stamped at its target time; the gripper widths
+and the rest of a foresight travel beside it as :class:`ForesightMeta` in a std_msgs/String.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Point
+from nav_msgs.msg import Path
+from std_msgs.msg import ColorRGBA, Header, String
+from visualization_msgs.msg import Marker, MarkerArray
+
+from msg_adapters import AdapterError
+from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from msg_adapters.time import to_time_msg
+from robopocket_ros.trajectory import ForesightMeta, Trajectory
+
+GRIPPER_MAX_WIDTH = 0.085
+"""Width (m) drawn fully open: the Robotiq 2F-85 stroke."""
+COIN_DIAMETER = 0.02
+LINE_WIDTH = 0.004
+_CLOSED = (0.9, 0.2, 0.2)
+_OPEN = (0.2, 0.8, 0.3)
+_LINE = ColorRGBA(r=0.2, g=0.6, b=1.0, a=0.8)
+
+
+def trajectory_to_path(traj: Trajectory) -> Path:
+    """A Path in ``traj.frame_id``: waypoint i stamped at ``start_stamp_ns + i·dt``."""
+    stamps = traj.stamps_ns()
+    path = Path(header=Header(stamp=to_time_msg(traj.start_stamp_ns), frame_id=traj.frame_id))
+    path.poses = [pose_stamped_to_msg(pose, int(stamp), traj.frame_id)
+                  for pose, stamp in zip(traj.poses, stamps, strict=True)]
+    return path
+
+
+def trajectory_from_path(
+    path: Path, widths: list[float] | np.ndarray, dt: float | None = None
+) -> Trajectory:
+    """The Trajectory of a Path and its gripper widths (one per pose).
+
+    ``dt`` comes from the stamps, which must be evenly spaced; a path of one pose cannot
+    say its dt, so pass ``dt`` for it (when given for longer paths, the stamps must agree).
+    """
+    frame_id = str(path.header.frame_id)
+    poses, stamps = [], []
+    for i, stamped in enumerate(path.poses):
+        pose, stamp, pose_frame = pose_stamped_from_msg(stamped)
+        if pose_frame not in ('', frame_id):
+            raise AdapterError(f'path is in {frame_id!r} but pose {i} is in {pose_frame!r}')
+        poses.append(pose)
+        stamps.append(stamp)
+    if not poses:
+        raise AdapterError('path has no poses')
+    t = np.asarray(stamps, dtype=np.int64)
+    if len(t) >= 2:
+        steps = np.diff(t)
+        if np.any(steps <= 0):
+            raise AdapterError(f'path stamps must increase, got steps {steps.tolist()} ns')
+        step_ns = (t[-1] - t[0]) / (len(t) - 1)
+        expected = t[0] + np.round(np.arange(len(t)) * step_ns).astype(np.int64)
+        if np.abs(t - expected).max() > 1:
+            raise AdapterError(f'path stamps are not evenly spaced (steps {steps.tolist()} ns)')
+        if dt is not None and abs(dt * 1e9 - step_ns) > 1:
+            raise AdapterError(f'dt {dt} s disagrees with the path stamps ({step_ns} ns apart)')
+        dt = float(step_ns) / 1e9
+    elif dt is None:
+        raise AdapterError('a path of one pose does not say its dt: pass dt')
+    return Trajectory(poses=np.stack(poses), widths=np.asarray(widths, dtype=np.float64),
+                      dt=dt, start_stamp_ns=int(t[0]), frame_id=frame_id)
+
+
+def foresight_meta_to_msg(meta: ForesightMeta) -> String:
+    """A String holding the foresight metadata as compact JSON."""
+    return String(data=meta.to_json())
+
+
+def foresight_meta_from_msg(msg: String) -> ForesightMeta:
+    """The ForesightMeta of a String; raises AdapterError when the JSON does not fit."""
+    try:
+        return ForesightMeta.from_json(msg.data)
+    except (ValueError, KeyError, TypeError) as exc:
+        raise AdapterError(f'foresight meta is malformed: {exc}') from exc
+
+
+def _width_colour(width: float, max_width: float) -> ColorRGBA:
+    f = min(max(width / max_width, 0.0), 1.0)
+    r, g, b = (c + f * (o - c) for c, o in zip(_CLOSED, _OPEN, strict=True))
+    return ColorRGBA(r=r, g=g, b=b, a=0.9)
+
+
+def trajectory_to_markers(
+    traj: Trajectory, ns: str, stamp_ns: int, *, max_width: float = GRIPPER_MAX_WIDTH
+) -> MarkerArray:
+    """DELETEALL, then a sphere per waypoint coloured red (closed) to green (``max_width``
+    open), then a line strip through the waypoints (when there are two or more)."""
+    if not max_width > 0:
+        raise AdapterError(f'max_width must be positive, got {max_width}')
+    header = Header(stamp=to_time_msg(stamp_ns), frame_id=traj.frame_id)
+    markers = [Marker(header=header, ns=ns, id=0, action=Marker.DELETEALL)]
+    points = [Point(x=float(x), y=float(y), z=float(z)) for x, y, z in traj.poses[:, :3, 3]]
+    for i, (point, width) in enumerate(zip(points, traj.widths, strict=True)):
+        coin = Marker(header=header, ns=ns, id=i, type=Marker.SPHERE, action=Marker.ADD,
+                      color=_width_colour(float(width), max_width))
+        coin.pose.position = point
+        coin.pose.orientation.w = 1.0
+        coin.scale.x = coin.scale.y = coin.scale.z = COIN_DIAMETER
+        markers.append(coin)
+    if len(points) >= 2:
+        line = Marker(header=header, ns=ns, id=len(points), type=Marker.LINE_STRIP,
+                      action=Marker.ADD, points=points, color=_LINE)
+        line.pose.orientation.w = 1.0
+        line.scale.x = LINE_WIDTH
+        markers.append(line)
+    return MarkerArray(markers=markers)

@@ -1,0 +1,273 @@
+"""phone_bridge: protocol v1 WebSocket server for the phones, publishing their topics.
+
+Wiring only: :class:`robopocket_ros.bridge.PhoneBridgeServer` runs the sessions in its own
+asyncio thread and hands checked frames to this node, which publishes them (rclpy publish
+is thread-safe); what other nodes publish for a device goes back to its phone.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
+from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
+from std_msgs.msg import Float32MultiArray, Header, String
+
+from msg_adapters.camera import camera_info_to_msg
+from msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
+from msg_adapters.events import event_to_msg
+from msg_adapters.extras import extras_to_msg
+from msg_adapters.gripper import gripper_to_msg
+from msg_adapters.image import compressed_to_msg
+from msg_adapters.pose import pose_stamped_to_msg
+from msg_adapters.time import to_time_msg
+from msg_adapters.trajectory import foresight_meta_from_msg, trajectory_from_path
+from nodes.parameters import declare_config, param
+from nodes.qos import EVENTS, LATCHED, STREAM_PUB
+from nodes.runner import run_node
+from robopocket_ros import topics
+from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer, SessionInfo, WorldFrame
+from robopocket_ros.bridge.relay import (
+    FeedbackThrottle,
+    ForesightPairer,
+    episode_ack_message,
+    feedback_message,
+    foresight_message,
+    replay_message,
+)
+from robopocket_ros.bridge.server import generate_token
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry.poses import FloatArray
+from robopocket_ros.protocol import Model
+
+WORLD = 'world'
+
+
+@dataclass
+class PhoneBridgeConfig:
+    """Parameters of the phone bridge (defaults also in config/phone_bridge.yaml)."""
+
+    host: str = param('0.0.0.0', 'interface to listen on (0.0.0.0: every interface, for '
+                      'phones on the lab Wi-Fi; 127.0.0.1: this machine only)', read_only=True)
+    port: int = param(8765, 'TCP port of ws://HOST:PORT/v1 (0: any free port)',
+                      range=(0, 65535), read_only=True)
+    token: str = param('', "pairing token phones must send in hello; '' generates a random "
+                       'one and logs it (there is no unauthenticated mode)', read_only=True)
+    max_message_bytes: int = param(8 * 1024 * 1024, 'largest message accepted (bigger: close '
+                                   '1009)', range=(1024, 256 * 1024 * 1024), read_only=True)
+    tls_cert: str = param('', 'PEM certificate file: serve wss:// (with tls_key)',
+                          read_only=True)
+    tls_key: str = param('', 'PEM private key file of tls_cert', read_only=True)
+    feedback_rate_hz: float = param(10.0, 'most validator feedbacks per second per phone '
+                                    '(a change of valid goes at once)', range=(0.1, 1000.0))
+    ping_interval_s: float = param(0.1, 'seconds between clock pings (every 0.02 s for the '
+                                   'first 2 s of a session)', range=(0.01, 10.0),
+                                   read_only=True)
+    ping_timeout_s: float = param(3.0, 'close a session (4010) whose phone answered no ping '
+                                  'for this long', range=(0.1, 600.0), read_only=True)
+    max_frames_per_s: float = param(120.0, 'frames per second a session may send (more: '
+                                    'rate_limited)', range=(1.0, 100000.0), read_only=True)
+    max_messages_per_s: float = param(400.0, 'messages of any type per second a session may '
+                                      'send (more: rate_limited)', range=(1.0, 1000000.0),
+                                      read_only=True)
+    pred_horizon: int = param(16, 'foresight waypoints per query (sent in welcome)',
+                              range=(1, 1024), read_only=True)
+    exec_horizon: int = param(8, 'waypoints executed per query (sent in welcome)',
+                              range=(1, 1024), read_only=True)
+    action_dt: float = param(0.1, 'seconds between foresight waypoints (sent in welcome)',
+                             range=(0.001, 10.0), read_only=True)
+
+
+class _Device:
+    """The publishers and relay subscriptions of one device name (kept across sessions)."""
+
+    def __init__(self, node: PhoneBridgeNode, device: str, feedback_rate_hz: float) -> None:
+        def pub(msg_type: Any, name: str, qos: Any) -> Publisher:
+            return node.create_publisher(msg_type, topics.device_topic(device, name), qos)
+
+        self.device = device
+        self.image = pub(CompressedImage, topics.IMAGE, STREAM_PUB)
+        self.camera_info = pub(CameraInfo, topics.CAMERA_INFO, LATCHED)
+        self.tcp_pose = pub(PoseStamped, topics.TCP_POSE, STREAM_PUB)
+        self.gripper = pub(JointState, topics.GRIPPER, STREAM_PUB)
+        self.tracking = pub(DiagnosticStatus, topics.TRACKING, STREAM_PUB)
+        self.intervene = pub(Header, topics.INTERVENE, EVENTS)
+        self.episode = pub(String, topics.EPISODE, EVENTS)
+        self.robot_base = pub(PoseStamped, topics.ROBOT_BASE, LATCHED)
+        self.extras: dict[str, Publisher] = {}
+        self._node = node
+        self.optical_frame = f'{device}/camera_optical'
+        self.throttle = FeedbackThrottle(feedback_rate_hz)
+        self.pairer = ForesightPairer()
+        self.relays: list[Subscription] = [
+            node.create_subscription(Path, topics.device_topic(device, topics.FORESIGHT_PATH),
+                                     self._on_path, EVENTS),
+            node.create_subscription(String, topics.device_topic(device, topics.FORESIGHT_META),
+                                     self._on_meta, EVENTS),
+            node.create_subscription(DiagnosticArray,
+                                     topics.device_topic(device, topics.VALIDITY),
+                                     self._on_validity, EVENTS),
+            node.create_subscription(String, topics.device_topic(device, topics.EPISODE_ACK),
+                                     self._on_ack, EVENTS),
+            node.create_subscription(String, topics.device_topic(device, topics.REPLAY),
+                                     self._on_replay, EVENTS),
+        ]
+
+    def extras_publisher(self, name: str) -> Publisher:
+        pub = self.extras.get(name)
+        if pub is None:
+            pub = self._node.create_publisher(
+                Float32MultiArray, topics.extras_topic(self.device, name), STREAM_PUB)
+            self.extras[name] = pub
+        return pub
+
+    # ---- relays (executor thread) ------------------------------------------------------
+
+    def _relay(self, what: str, build: Any) -> None:
+        try:
+            message = build()
+        except ValueError as exc:       # AdapterError, RelayError, GeometryError
+            self._node.get_logger().warning(f'{self.device}: {what} not relayed: {exc}')
+            return
+        if message is not None:
+            self._node.server.send(self.device, message)
+
+    def _on_path(self, msg: Path) -> None:
+        def build() -> Any:
+            dt = self._node.action_dt if len(msg.poses) == 1 else None
+            pair = self.pairer.add_path(trajectory_from_path(msg, [0.0] * len(msg.poses), dt))
+            return None if pair is None else foresight_message(*pair)
+        self._relay('foresight path', build)
+
+    def _on_meta(self, msg: String) -> None:
+        def build() -> Any:
+            pair = self.pairer.add_meta(foresight_meta_from_msg(msg))
+            return None if pair is None else foresight_message(*pair)
+        self._relay('foresight meta', build)
+
+    def _on_validity(self, msg: DiagnosticArray) -> None:
+        try:
+            verdicts = verdicts_from_array(msg)
+        except ValueError as exc:
+            self._node.get_logger().warning(f'{self.device}: validity not relayed: {exc}')
+            return
+        now = time.time_ns()
+        for verdict in verdicts:
+            if verdict.device == self.device and self.throttle.admit(verdict.valid, now):
+                self._node.server.send(self.device, feedback_message(verdict))
+
+    def _on_ack(self, msg: String) -> None:
+        self._relay('episode_ack', lambda: episode_ack_message(json.loads(msg.data)))
+
+    def _on_replay(self, msg: String) -> None:
+        self._relay('replay', lambda: replay_message(json.loads(msg.data)))
+
+
+class PhoneBridgeNode(Node):
+    """Serves phones over WebSocket and publishes their topics under /<device>/."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__('phone_bridge', **node_kwargs)
+        self.config = declare_config(self, PhoneBridgeConfig)
+        cfg = self.config
+        token = cfg.token
+        if not token:
+            token = generate_token()
+            self.get_logger().warning(f'no token configured: pairing token for this run is '
+                                      f'{token}')
+        self.action_dt = cfg.action_dt
+        self._devices: dict[str, _Device] = {}
+        self._devices_lock = threading.Lock()
+        self.server = PhoneBridgeServer(BridgeSettings(
+            token=token, host=cfg.host, port=cfg.port, max_message_bytes=cfg.max_message_bytes,
+            tls_cert=cfg.tls_cert, tls_key=cfg.tls_key, ping_interval_s=cfg.ping_interval_s,
+            ping_timeout_s=cfg.ping_timeout_s, max_frames_per_s=cfg.max_frames_per_s,
+            max_messages_per_s=cfg.max_messages_per_s, feedback_rate_hz=cfg.feedback_rate_hz,
+            pred_horizon=cfg.pred_horizon, exec_horizon=cfg.exec_horizon,
+            action_dt=cfg.action_dt), self)
+        self.create_subscription(String, topics.MODEL_VERSION, self._on_model_version, LATCHED)
+        self.server.start()
+        self.get_logger().info(f'serving phones at {self.server.url}')
+
+    def destroy_node(self) -> None:
+        """Close every phone session, then the node."""
+        self.server.stop()
+        super().destroy_node()
+
+    def _device(self, device: str) -> _Device:
+        with self._devices_lock:
+            dev = self._devices.get(device)
+            if dev is None:
+                dev = _Device(self, device, self.config.feedback_rate_hz)
+                self._devices[device] = dev
+            return dev
+
+    def _on_model_version(self, msg: String) -> None:
+        try:
+            version = json.loads(msg.data).get('version')
+        except (ValueError, AttributeError) as exc:
+            self.get_logger().warning(f'/model/version is not JSON {{"version": ...}}: {exc}')
+            return
+        if version is not None and not isinstance(version, str):
+            self.get_logger().warning(f'/model/version version must be a string or null, '
+                                      f'got {version!r}')
+            return
+        if version != self.server.model_version:
+            self.server.model_version = version
+            self.server.broadcast(Model(version=version))
+
+    # ---- BridgeSink (server thread) ----------------------------------------------------
+
+    def session_started(self, info: SessionInfo) -> None:
+        """Publishers for the device; latch its CameraInfo."""
+        dev = self._device(info.device)
+        dev.camera_info.publish(camera_info_to_msg(info.camera, info.connected_ns,
+                                                   dev.optical_frame))
+
+    def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
+        """Publish one frame: image, TCP pose, gripper, tracking, extras."""
+        dev = self._devices[info.device]
+        stamp = frame.stamp_ns
+        if frame.image is not None:
+            dev.image.publish(compressed_to_msg(frame.image, stamp, dev.optical_frame))
+        dev.tcp_pose.publish(pose_stamped_to_msg(frame.tcp_pose, stamp, WORLD))
+        dev.gripper.publish(gripper_to_msg(frame.gripper_width, stamp))
+        dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features))
+        for name, values in frame.extras.items():
+            dev.extras_publisher(name).publish(extras_to_msg(values))
+
+    def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
+        """Publish an episode event."""
+        self._devices[info.device].episode.publish(event_to_msg(event))
+
+    def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
+        """Publish the button press."""
+        self._devices[info.device].intervene.publish(
+            Header(stamp=to_time_msg(stamp_ns), frame_id=info.device))
+
+    def robot_base(self, info: SessionInfo, pose_world: FloatArray, stamp_ns: int) -> None:
+        """Latch the robot base pose."""
+        self._devices[info.device].robot_base.publish(
+            pose_stamped_to_msg(pose_world, stamp_ns, WORLD))
+
+    def session_ended(self, info: SessionInfo, reason: str) -> None:
+        """Log it (publishers stay: latched CameraInfo and robot_base outlive a session)."""
+        self.get_logger().info(f'{info.device}: session {info.session} ended ({reason})')
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the phone bridge until Ctrl-C."""
+    run_node(PhoneBridgeNode, args)
+
+
+if __name__ == '__main__':
+    main()

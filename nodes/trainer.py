@@ -1,0 +1,147 @@
+"""Trainer node: online finetuning on arriving corrections, new weights to inference.
+
+Listens to ``/dataset/episodes`` (and rescans the dataset index as a fallback), trains in a
+worker thread so the executor is never starved, publishes every ``sync_every`` steps the
+model on ``/model/checkpoint`` (checkpoint bytes, reliable + transient local: no shared
+filesystem needed) and its state on ``/trainer/status`` (JSON, once a second).
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+from pathlib import Path
+
+from rclpy.node import Node
+from std_msgs.msg import String, UInt8MultiArray
+
+from msg_adapters.events import json_from_msg, json_to_msg
+from nodes.parameters import declare_config, param
+from nodes.qos import EVENTS, LATCHED
+from nodes.runner import run_node
+from robopocket_ros import topics
+from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.training.online import (
+    LATEST_CHECKPOINT,
+    OnlineConfig,
+    OnlineFinetuner,
+    OnlineStatus,
+)
+
+NODE_NAME = 'trainer'
+
+
+@dataclass
+class TrainerConfig:
+    """Parameters of the trainer node (defaults also in config/trainer.yaml)."""
+
+    data_root: str = param('~/robopocket_data', 'dataset directory the dataset_writer fills')
+    base_checkpoint: str = param('', 'checkpoint to finetune from (robopocket train output)')
+    state_dir: str = param('', 'where the trainer keeps its resume state; empty: '
+                           '<data_root>/trainer')
+    sync_every: int = param(100, 'publish new weights every this many steps',
+                            range=(1, 1000000))
+    batch_size: int = param(32, 'samples per finetuning batch', range=(2, 4096))
+    online_fraction: float = param(
+        0.5, 'share of each batch drawn from online corrections (the rest: demos)',
+        range=(0.01, 1.0))
+    lr: float = param(1e-4, 'constant learning rate of the U-Net', range=(0.0, 1.0))
+    encoder_lr: float = param(1e-5, 'constant learning rate of the image encoder',
+                              range=(0.0, 1.0))
+    task: str = param('', 'train only on episodes of this task; empty: all tasks')
+    rescan_s: float = param(10.0, 'how often to rescan the dataset index (s)',
+                            range=(0.1, 3600.0))
+    device: str = param('cpu', 'torch device: cpu, cuda or auto')
+    torch_threads: int = param(1, 'torch CPU threads for training (0: torch default)',
+                               range=(0, 256))
+    seed: int = param(0, 'seed of the batch sampler', range=(0, 2**31 - 1))
+
+
+class TrainerNode(Node):
+    """Wires OnlineFinetuner to ROS: announcements in, checkpoints and status out."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        self.config = declare_config(self, TrainerConfig)
+        cfg = self.config
+        import torch
+
+        if cfg.torch_threads:
+            torch.set_num_threads(cfg.torch_threads)
+        data_root = Path(cfg.data_root).expanduser()
+        self._checkpoint_pub = self.create_publisher(
+            UInt8MultiArray, topics.MODEL_CHECKPOINT, LATCHED)
+        self._status_pub = self.create_publisher(String, topics.TRAINER_STATUS, EVENTS)
+        self._base = Path(cfg.base_checkpoint).expanduser() if cfg.base_checkpoint else None
+        self._state_dir = (Path(cfg.state_dir).expanduser() if cfg.state_dir
+                           else data_root / 'trainer')
+        self._online = OnlineConfig(
+            batch_size=cfg.batch_size, online_fraction=cfg.online_fraction, lr=cfg.lr,
+            encoder_lr=cfg.encoder_lr, sync_every=cfg.sync_every, seed=cfg.seed,
+            rescan_s=cfg.rescan_s, task=cfg.task, device=cfg.device)
+        self._data_root = data_root
+        self.finetuner: OnlineFinetuner | None = None
+        self._waiting = OnlineStatus(state='waiting_for_base_checkpoint')
+        self.create_subscription(String, topics.DATASET_EPISODES, self._on_episode, EVENTS)
+        self.create_timer(1.0, self._publish_status)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._train, name='trainer', daemon=True)
+        self._thread.start()
+
+    def _resumable(self) -> bool:
+        return (self._state_dir / LATEST_CHECKPOINT).is_file()
+
+    def _train(self) -> None:
+        if self._base is None and not self._resumable():
+            self.get_logger().warning('no base_checkpoint set: nothing to finetune; set it to '
+                                      'the output of `robopocket train`')
+        while not (self._resumable() or (self._base is not None and self._base.is_file())):
+            if self._stop.wait(self._online.rescan_s):
+                return
+        try:
+            self.finetuner = OnlineFinetuner(
+                self._data_root, self._base or self._state_dir / LATEST_CHECKPOINT,
+                self._state_dir, self._online, self._publish_checkpoint)
+            self.finetuner.run(self._stop)
+        except Exception as exc:  # report it on the status topic and the log
+            self.get_logger().fatal(f'training stopped: {exc!r}')
+            self._waiting = OnlineStatus(state=f'failed: {exc}')
+            self.finetuner = None
+
+    def _on_episode(self, msg: String) -> None:
+        try:
+            announcement = json_from_msg(msg)
+            episode_id = str(announcement['episode'])
+        except (ValueError, KeyError, TypeError) as exc:
+            self.get_logger().warning(f'ignoring a malformed /dataset/episodes message: {exc}')
+            return
+        if self.finetuner is not None:
+            self.finetuner.notify(episode_id)
+
+    def _publish_checkpoint(self, checkpoint: Checkpoint) -> None:
+        msg = UInt8MultiArray()
+        msg.data = checkpoint.to_bytes(include_training=False)
+        self._checkpoint_pub.publish(msg)
+        self.get_logger().info(f'published model {checkpoint.version} '
+                               f'({len(msg.data) / 1e6:.1f} MB)')
+
+    def _publish_status(self) -> None:
+        status = self.finetuner.status if self.finetuner is not None else self._waiting
+        self._status_pub.publish(json_to_msg(status.to_dict()))
+
+    def destroy_node(self) -> None:
+        """Stop the training thread before the node goes."""
+        self._stop.set()
+        if self.finetuner is not None:
+            self.finetuner.wake()
+        self._thread.join(timeout=10.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the trainer node."""
+    run_node(TrainerNode, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,85 @@
+"""Decoding recorded CDR bytes without ROS: the rosbags type store, header stamps, verdicts.
+
+Verdicts are read from ``validity`` DiagnosticArrays in the convention that
+``msg_adapters/diagnostics.py`` writes (a status ``<device>/frame`` with key/values ``seq``,
+``stamp_ns``, ``valid``, ``reasons``); a test keeps the two in agreement.
+"""
+
+from __future__ import annotations
+
+import struct
+from typing import Any
+
+from rosbags.typesys import Stores, get_typestore
+
+from robopocket_ros.verdict import Level, Verdict
+
+TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
+"""Standard Jazzy message definitions: what every recorded topic uses (no custom .msg)."""
+
+DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
+_HEADER_STAMP = struct.Struct('<iI')
+_HEADER_STAMP_BE = struct.Struct('>iI')
+
+
+class CdrError(ValueError):
+    """Recorded bytes that are not the message they claim to be."""
+
+
+def deserialize(data: bytes | memoryview, msgtype: str) -> Any:
+    """The rosbags message object of CDR bytes (attribute names as in rclpy messages).
+
+    Trailing bytes after the message are ignored: rclpy's ``serialize_message`` (Fast DDS)
+    leaves up to 8 bytes of slack that rosbags' own size check would reject.
+    """
+    raw = bytes(data)
+    if len(raw) < 4 or raw[:2] not in (b'\x00\x00', b'\x00\x01'):
+        raise CdrError(f'{len(raw)} bytes are not CDR (bad encapsulation header)')
+    try:
+        msgdef = TYPESTORE.get_msgdef(msgtype)
+        func = msgdef.deserialize_cdr_le if raw[1] else msgdef.deserialize_cdr_be
+        message, _ = func(raw[4:], 0, msgdef.cls, TYPESTORE)
+    except Exception as exc:  # rosbags raises several exception types on bad bytes
+        raise CdrError(f'cannot deserialise {len(raw)} bytes as {msgtype}: {exc}') from exc
+    return message
+
+
+def header_stamp_ns(data: bytes | memoryview) -> int:
+    """The ``header.stamp`` of a message that starts with a std_msgs/Header, in ns.
+
+    Reads the first 8 bytes after the CDR encapsulation header, so it works for any
+    stamped type (PoseStamped, CompressedImage, JointState, DiagnosticArray, Header).
+    """
+    if len(data) < 12:
+        raise CdrError(f'{len(data)} bytes are too short for a stamped message')
+    little = bytes(data[1:2]) in (b'\x01', b'\x03')
+    sec, nanosec = (_HEADER_STAMP if little else _HEADER_STAMP_BE).unpack_from(data, 4)
+    return int(sec) * 1_000_000_000 + int(nanosec)
+
+
+def verdicts_of(array: Any) -> list[Verdict]:
+    """The frame verdicts of a deserialised DiagnosticArray (statuses that are not frame
+    verdicts, and malformed ones, are skipped: a bad status never loses the episode)."""
+    out: list[Verdict] = []
+    for status in array.status:
+        device = str(status.hardware_id)
+        if status.name != f'{device}/frame':
+            continue
+        values = {str(kv.key): str(kv.value) for kv in status.values}
+        try:
+            level_raw = status.level
+            level = Level(level_raw[0] if isinstance(level_raw, bytes) else int(level_raw))
+            verdict = Verdict(
+                device=device, seq=int(values['seq']), stamp_ns=int(values['stamp_ns']),
+                valid=values['valid'] == 'true', level=level,
+                reasons=tuple(r for r in values.get('reasons', '').split(',') if r),
+            )
+        except (KeyError, ValueError):
+            continue
+        out.append(verdict)
+    return out
+
+
+def verdicts_of_cdr(data: bytes | memoryview) -> list[Verdict]:
+    """The frame verdicts of a recorded ``validity`` message."""
+    return verdicts_of(deserialize(data, DIAGNOSTIC_ARRAY))

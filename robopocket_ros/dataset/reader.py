@@ -1,0 +1,225 @@
+"""Reading episodes back: raw messages, time-aligned frames, the AR replay trajectory."""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+from rosbags.rosbag2 import Reader
+from rosbags.rosbag2.errors import ReaderError
+
+from robopocket_ros.dataset.cdr import deserialize, verdicts_of
+from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+from robopocket_ros.dataset.store import EpisodeRecord, read_bag_meta
+from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
+from robopocket_ros.observation import TimedFrame
+from robopocket_ros.topics import (
+    EXTRAS_PREFIX,
+    GRIPPER,
+    IMAGE,
+    ROBOT_BASE,
+    TCP_POSE,
+    VALIDITY,
+    device_topic,
+)
+from robopocket_ros.verdict import Verdict
+
+GRIPPER_JOINT = 'gripper_width'
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One recorded message: topic, type, log time (ns) and CDR bytes."""
+
+    topic: str
+    msgtype: str
+    log_ns: int
+    data: bytes
+
+
+def _pose_matrix(pose: Any) -> npt.NDArray[np.float64]:
+    p, q = pose.position, pose.orientation
+    return matrix_from_pose7([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+
+
+def _stamp(header: Any) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+HOLD_SLACK_NS = 5_000_000
+"""Resampling counts a frame up to 5 ms after a tick as "at" the tick: phone stamps jitter
+by a few ms, and 30 Hz stamps fall a hair before the 10 Hz ticks they belong to."""
+
+
+def hold_indices(stamps: Sequence[int], ticks: Sequence[int], slack_ns: int = 0) -> list[int]:
+    """For each tick, the index of the latest stamp at or before ``tick + slack_ns`` (-1 if
+    none): the zero-order hold that resamples a stream (``stamps`` sorted ascending)."""
+    return [bisect.bisect_right(stamps, t + slack_ns) - 1 for t in ticks]
+
+
+def tick_stamps(first_ns: int, last_ns: int, period_ns: int,
+                slack_ns: int = HOLD_SLACK_NS) -> list[int]:
+    """Ticks every ``period_ns`` from ``first_ns`` while a frame can still be held for them."""
+    if period_ns <= 0:
+        raise DatasetError(f'resampling period must be positive, got {period_ns} ns')
+    return list(range(first_ns, last_ns + slack_ns + 1, period_ns))
+
+
+class EpisodeReader:
+    """A finished episode bag opened for reading (a context manager)."""
+
+    def __init__(self, bag: Path | str | EpisodeRecord) -> None:
+        self.path = bag.path if isinstance(bag, EpisodeRecord) else Path(bag)
+        self.meta: EpisodeMeta = read_bag_meta(self.path)
+        self._reader = Reader(self.path)
+        try:
+            self._reader.open()
+        except ReaderError as exc:
+            raise DatasetError(f'cannot open episode bag {self.path}: {exc}') from exc
+
+    def close(self) -> None:
+        """Close the bag."""
+        self._reader.close()
+
+    def __enter__(self) -> EpisodeReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def topics(self) -> dict[str, tuple[str, int]]:
+        """``topic -> (message type, message count)``."""
+        return {c.topic: (c.msgtype, c.msgcount) for c in self._reader.connections}
+
+    def messages(self, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
+        """Recorded messages in log-time order, optionally only those of ``topics``."""
+        conns = [c for c in self._reader.connections if topics is None or c.topic in topics]
+        if not conns:
+            return
+        for conn, log_ns, data in self._reader.messages(connections=conns):
+            yield RawMessage(conn.topic, conn.msgtype, log_ns, bytes(data))
+
+    def _device(self, device: str | None) -> str:
+        if device is None:
+            if len(self.meta.devices) != 1:
+                raise DatasetError(f'episode {self.meta.episode_id} records devices '
+                                   f'{list(self.meta.devices)}: name one')
+            return self.meta.devices[0]
+        if device not in self.meta.devices:
+            raise DatasetError(f'episode {self.meta.episode_id} has no device {device!r}')
+        return device
+
+    def robot_base(self, device: str | None = None) -> npt.NDArray[np.float64] | None:
+        """The last robot base pose (4×4, world) recorded for the device, or None."""
+        topic = device_topic(self._device(device), ROBOT_BASE)
+        last = None
+        for msg in self.messages([topic]):
+            last = deserialize(msg.data, msg.msgtype)
+        return None if last is None else _pose_matrix(last.pose)
+
+    def frames(self, device: str | None = None, images: bool = True) -> list[TimedFrame]:
+        """The device's frames in stamp order, one per recorded ``tcp_pose``.
+
+        Gripper and image are the latest at or before the pose stamp (the bridge stamps a
+        phone frame's messages alike, so they normally match exactly); unstamped extras are
+        attached to the pose nearest in log time and then held. ``valid`` is the validator's
+        verdict for the stamp, True where none was recorded. Frames before the first
+        gripper message are left out.
+        """
+        dev = self._device(device)
+        pose_topic, grip_topic = device_topic(dev, TCP_POSE), device_topic(dev, GRIPPER)
+        image_topic, validity_topic = device_topic(dev, IMAGE), device_topic(dev, VALIDITY)
+        extras_root = device_topic(dev, EXTRAS_PREFIX)
+        wanted = [t for t in self.topics() if t in (pose_topic, grip_topic, validity_topic)
+                  or (images and t == image_topic) or t.startswith(extras_root)]
+        poses: list[tuple[int, int, npt.NDArray[np.float64]]] = []
+        grips: list[tuple[int, float]] = []
+        jpegs: list[tuple[int, bytes]] = []
+        extras_raw: dict[str, list[tuple[int, npt.NDArray[np.float32]]]] = {}
+        verdicts: dict[int, Verdict] = {}
+        for raw in self.messages(wanted):
+            msg = deserialize(raw.data, raw.msgtype)
+            if raw.topic == pose_topic:
+                poses.append((_stamp(msg.header), raw.log_ns, _pose_matrix(msg.pose)))
+            elif raw.topic == grip_topic:
+                names = list(msg.name)
+                if GRIPPER_JOINT in names:
+                    grips.append((_stamp(msg.header),
+                                  float(msg.position[names.index(GRIPPER_JOINT)])))
+            elif raw.topic == image_topic:
+                jpegs.append((_stamp(msg.header), bytes(msg.data)))
+            elif raw.topic == validity_topic:
+                for v in verdicts_of(msg):
+                    if v.device == dev:
+                        verdicts[v.stamp_ns] = v
+            else:
+                name = raw.topic[len(extras_root):]
+                values = np.asarray(msg.data, dtype=np.float32)[int(msg.layout.data_offset):]
+                extras_raw.setdefault(name, []).append((raw.log_ns, values))
+        poses.sort(key=lambda p: p[0])
+        grips.sort(key=lambda g: g[0])
+        jpegs.sort(key=lambda j: j[0])
+        pose_stamps = [p[0] for p in poses]
+        ticks = pose_stamps
+        grip_at = hold_indices([g[0] for g in grips], ticks)
+        jpeg_at = hold_indices([j[0] for j in jpegs], ticks)
+        extras_at = {name: _extras_hold(poses, samples) for name, samples in extras_raw.items()}
+        frames = []
+        for i, (stamp, _, pose) in enumerate(poses):
+            if grip_at[i] < 0:
+                continue
+            extras = {name: samples[at[i]] for name, (at, samples) in extras_at.items()
+                      if at[i] >= 0}
+            verdict = verdicts.get(stamp)
+            frames.append(TimedFrame(
+                stamp_ns=stamp, tcp_pose=pose, gripper_width=grips[grip_at[i]][1],
+                jpeg=jpegs[jpeg_at[i]][1] if jpeg_at[i] >= 0 else None,
+                extras=extras, seq=verdict.seq if verdict is not None else i,
+                valid=verdict.valid if verdict is not None else True,
+            ))
+        return frames
+
+
+def _extras_hold(
+    poses: Sequence[tuple[int, int, npt.NDArray[np.float64]]],
+    samples: Sequence[tuple[int, npt.NDArray[np.float32]]],
+) -> tuple[list[int], list[npt.NDArray[np.float32]]]:
+    """Per pose, the index of the extras sample attached at or before it (by log time)."""
+    logs = sorted((p[1], i) for i, p in enumerate(poses))
+    log_times = [t for t, _ in logs]
+    owner = []
+    for log_ns, _ in samples:
+        k = bisect.bisect_left(log_times, log_ns)
+        near = [j for j in (k - 1, k) if 0 <= j < len(logs)]
+        best = min(near, key=lambda j: abs(log_times[j] - log_ns))
+        owner.append(poses[logs[best][1]][0])
+    order = sorted(range(len(samples)), key=lambda s: owner[s])
+    stamps = [owner[s] for s in order]
+    at = hold_indices(stamps, [p[0] for p in poses])
+    values = [samples[s][1] for s in order]
+    return at, values
+
+
+def replay_trajectory(episode_id: str, frames: Sequence[TimedFrame],
+                      dt: float = 0.1) -> dict[str, Any]:
+    """The ``replay`` JSON for AR Trajectory Replay: poses (world, ``[x,y,z,qx,qy,qz,qw]``),
+    gripper widths and validity every ``dt`` seconds (zero-order hold on the frames)."""
+    if dt <= 0:
+        raise DatasetError(f'replay dt must be positive, got {dt}')
+    if not frames:
+        return {'episode': episode_id, 'poses': [], 'gripper': [], 'valid': [], 'dt': dt}
+    stamps = [f.stamp_ns for f in frames]
+    ticks = tick_stamps(stamps[0], stamps[-1], round(dt * 1e9))
+    picks = [frames[i] for i in hold_indices(stamps, ticks, HOLD_SLACK_NS)]
+    return {
+        'episode': episode_id,
+        'poses': [[round(float(v), 6) for v in matrix_to_pose7(f.tcp_pose)] for f in picks],
+        'gripper': [round(float(f.gripper_width), 6) for f in picks],
+        'valid': [bool(f.valid) for f in picks],
+        'dt': dt,
+    }

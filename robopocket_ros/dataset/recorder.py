@@ -1,0 +1,259 @@
+"""Which messages belong to which episode: the dataset writer's logic, without ROS.
+
+The dataset writer node feeds every message of every device, with its publish stamp
+(the DDS source timestamp), and the device's episode events into a :class:`Recorder` on
+one thread. An episode holds a device's messages published from its ``start`` event to its
+``stop`` (or ``abort``) event, judged by publish stamp rather than arrival order, because
+DDS does not order messages across topics:
+
+- messages taken just before the ``start`` event (up to ``preroll_ns`` old) but published
+  after it are kept back and recorded when the start arrives;
+- after ``stop``, the episode stays open ``grace_ns`` (monotonic time) for messages
+  published before the stop and for the validator's verdicts on its last frames;
+- the latest latched messages (camera_info, robot_base) are written at the start of each
+  episode, stamped with the start's publish time.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections import deque
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from rosbags.interfaces import Qos
+
+from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
+from robopocket_ros.dataset.reader import EpisodeReader, replay_trajectory
+from robopocket_ros.dataset.store import DataRoot, EpisodeRecord, EpisodeWriter
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.topics import CAMERA_INFO, JOINT_STATES, ROBOT_BASE, VALIDITY
+
+LOG = logging.getLogger(__name__)
+
+LATCHED_NAMES = frozenset({CAMERA_INFO, ROBOT_BASE})
+"""Per-device topics whose last message is written at the start of every episode."""
+LATE_NAMES = frozenset({VALIDITY, JOINT_STATES})
+"""Per-device topics still recorded during the stop grace whatever their publish stamp:
+the validator answers after the frame."""
+
+
+@dataclass(frozen=True)
+class Incoming:
+    """One message of a device as taken from DDS: raw CDR bytes and its publish stamp."""
+
+    device: str
+    name: str                 # topic relative to /<device>/
+    topic: str
+    msgtype: str
+    data: bytes
+    pub_ns: int
+    qos: tuple[Qos, ...] = ()
+
+
+@dataclass(frozen=True)
+class Ack:
+    """An ``episode_ack`` for a device's phone (JSON fields of protocol v1)."""
+
+    device: str
+    payload: dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Saved:
+    """A finished episode: its record, the ``replay`` JSON for the phone."""
+
+    device: str
+    record: EpisodeRecord
+    replay: dict[str, Any]
+
+
+Outcome = Ack | Saved
+
+
+@dataclass
+class _Recording:
+    writer: EpisodeWriter
+    start: EpisodeEvent
+    start_pub: int
+    last_flush_ns: int
+    stop: EpisodeEvent | None = None
+    stop_pub: int = 0
+    deadline_ns: int = 0
+
+
+@dataclass
+class _DeviceState:
+    latched: dict[str, Incoming] = field(default_factory=dict)
+    preroll: deque[Incoming] = field(default_factory=deque)
+    rec: _Recording | None = None
+
+
+def _ack(event: EpisodeEvent, status: str, frames: int = 0, invalid: int = 0,
+         reason: str = '') -> Ack:
+    return Ack(event.device, {'episode': event.episode, 'action': event.action,
+                              'status': status, 'frames': frames, 'invalid_frames': invalid,
+                              'reason': reason})
+
+
+class Recorder:
+    """Routes messages and episode events into episode bags (one thread only)."""
+
+    def __init__(self, root: DataRoot, *, preroll_ns: int = 1_000_000_000,
+                 grace_ns: int = 300_000_000, flush_ns: int = 1_000_000_000,
+                 replay_dt: float = 0.1) -> None:
+        self.root = root
+        self.preroll_ns = preroll_ns
+        self.grace_ns = grace_ns
+        self.flush_ns = flush_ns
+        self.replay_dt = replay_dt
+        self._devices: dict[str, _DeviceState] = {}
+
+    def recording(self, device: str) -> bool:
+        """Whether an episode of ``device`` is open (including its stop grace)."""
+        state = self._devices.get(device)
+        return state is not None and state.rec is not None
+
+    # -- input ------------------------------------------------------------------------------
+
+    def message(self, msg: Incoming) -> list[Outcome]:
+        """Take one message: record it, or keep it back for an episode about to start."""
+        state = self._devices.setdefault(msg.device, _DeviceState())
+        if msg.name in LATCHED_NAMES:
+            state.latched[msg.name] = msg
+        rec = state.rec
+        if rec is not None and msg.pub_ns >= rec.start_pub and (
+                rec.stop is None or msg.pub_ns <= rec.stop_pub or msg.name in LATE_NAMES):
+            return self._write(state, msg)
+        state.preroll.append(msg)
+        while state.preroll and state.preroll[0].pub_ns < msg.pub_ns - self.preroll_ns:
+            state.preroll.popleft()
+        return []
+
+    def event(self, event: EpisodeEvent, msg: Incoming, now_ns: int) -> list[Outcome]:
+        """Take an episode event (``msg`` is its own message, recorded with the episode)."""
+        state = self._devices.setdefault(event.device, _DeviceState())
+        if event.action == 'start':
+            return self._start(state, event, msg, now_ns)
+        rec = state.rec
+        if rec is None or rec.start.episode != event.episode:
+            current = 'none' if rec is None else rec.start.episode
+            return [_ack(event, 'rejected',
+                         reason=f'episode {event.episode} is not recording (recording: '
+                                f'{current})')]
+        if event.action == 'discard':
+            frames = rec.writer.frames
+            rec.writer.abort()
+            state.rec = None
+            LOG.info('%s: discarded episode %s (%d frames)', event.device, event.episode,
+                     frames)
+            return [_ack(event, 'discarded', frames=frames)]
+        if rec.stop is not None:
+            return [_ack(event, 'rejected', reason=f'episode {event.episode} is already '
+                                                   f'stopping ({rec.stop.action})')]
+        out = self._write(state, msg)
+        rec.stop, rec.stop_pub, rec.deadline_ns = event, msg.pub_ns, now_ns + self.grace_ns
+        return out
+
+    def poll(self, now_ns: int) -> list[Outcome]:
+        """Finish episodes whose stop grace is over; put recent data on disk."""
+        out: list[Outcome] = []
+        for state in self._devices.values():
+            rec = state.rec
+            if rec is None:
+                continue
+            if rec.stop is not None and now_ns >= rec.deadline_ns:
+                out += self._finish(state)
+            elif now_ns - rec.last_flush_ns >= self.flush_ns:
+                rec.writer.flush()
+                rec.last_flush_ns = now_ns
+        return out
+
+    def close(self, reason: str) -> list[Outcome]:
+        """Finish every open episode now (stopping ones complete, others incomplete)."""
+        out: list[Outcome] = []
+        for state in self._devices.values():
+            if state.rec is not None:
+                out += self._finish(state, '' if state.rec.stop is not None else reason)
+        return out
+
+    # -- internals --------------------------------------------------------------------------
+
+    def _start(self, state: _DeviceState, event: EpisodeEvent, msg: Incoming,
+               now_ns: int) -> list[Outcome]:
+        out: list[Outcome] = []
+        if state.rec is not None:
+            out += self._finish(state, f'episode {event.episode} started before this one '
+                                       'stopped')
+        try:
+            meta = EpisodeMeta(
+                episode_id=self._new_id(event), device=event.device, start_ns=event.stamp_ns,
+                client_episode=event.episode, rig=event.rig, arm=event.arm, user=event.user,
+                task=event.task, scene=event.scene, kind=event.kind,
+                model_version=event.model_version,
+            )
+            writer = self.root.begin(meta)
+        except (DatasetError, OSError) as exc:
+            LOG.error('%s: cannot start episode %s: %s', event.device, event.episode, exc)
+            return [*out, _ack(event, 'rejected', reason=f'cannot record: {exc}')]
+        state.rec = _Recording(writer, event, msg.pub_ns, now_ns)
+        kept = [m for m in state.preroll if m.pub_ns >= msg.pub_ns]
+        state.preroll.clear()
+        for latched in state.latched.values():
+            out += self._write(state, replace(latched, pub_ns=msg.pub_ns))
+        out += self._write(state, msg)
+        for early in kept:
+            if early.name not in LATCHED_NAMES:
+                out += self._write(state, early)
+        LOG.info('%s: recording episode %s as %s', event.device, event.episode,
+                 meta.episode_id)
+        return [*out, _ack(event, 'recording')]
+
+    def _new_id(self, event: EpisodeEvent) -> str:
+        base = make_episode_id(event.device, event.stamp_ns, event.episode)
+        candidate, n = base, 2
+        while ((self.root.episodes_dir / candidate).exists()
+               or (self.root.incoming / candidate).exists()):
+            candidate, n = f'{base}-{n}', n + 1
+        return candidate
+
+    def _write(self, state: _DeviceState, msg: Incoming) -> list[Outcome]:
+        rec = state.rec
+        assert rec is not None
+        try:
+            rec.writer.write(msg.topic, msg.msgtype, msg.data, msg.pub_ns, msg.qos)
+        except DatasetError as exc:
+            LOG.warning('%s: not recorded: %s', msg.topic, exc)
+        except OSError as exc:
+            LOG.error('%s: writing episode %s failed: %s', msg.device, rec.start.episode, exc)
+            return self._finish(state, f'writing failed: {exc}')
+        return []
+
+    def _finish(self, state: _DeviceState, reason: str = '') -> list[Outcome]:
+        rec = state.rec
+        assert rec is not None
+        state.rec = None
+        stop = rec.stop or rec.start
+        status = 'complete' if rec.stop is not None and rec.stop.action == 'stop' and \
+            not reason else 'incomplete'
+        why = reason or (rec.stop.reason if rec.stop is not None else '')
+        if rec.stop is not None and rec.stop.action == 'abort' and not why:
+            why = 'the phone disconnected mid-episode'
+        stop_ns = rec.stop.stamp_ns if rec.stop is not None else rec.writer.last_ns
+        try:
+            record = rec.writer.finish(status, stop_ns, why)
+        except (DatasetError, OSError) as exc:
+            LOG.error('%s: episode %s could not be finished (%s); it stays in %s for '
+                      'recovery at the next start', stop.device, rec.start.episode, exc,
+                      rec.writer.path)
+            return [_ack(stop, 'rejected', frames=rec.writer.frames,
+                         reason=f'could not be saved: {exc}')]
+        meta = record.meta
+        LOG.info('%s: saved episode %s (%s, %d frames, %d invalid) at %s', stop.device,
+                 rec.start.episode, meta.status, meta.frames, meta.invalid_frames, record.path)
+        with EpisodeReader(record) as reader:
+            frames = reader.frames(stop.device, images=False)
+        replay = replay_trajectory(rec.start.episode, frames, self.replay_dt)
+        ack = _ack(stop, 'saved', meta.frames, meta.invalid_frames, why)
+        return [ack, Saved(stop.device, record, replay)]
+

@@ -1,0 +1,29 @@
+"""The inference server's core (no ROS): per-device sessions, query rules, the model worker."""
+
+from robopocket_ros.inference.server import (
+    InferenceServer,
+    ModelEvent,
+    QueryRequest,
+    QueryResult,
+    foresight_trajectory,
+)
+from robopocket_ros.inference.session import (
+    QUERY_POLICIES,
+    DeviceSession,
+    FrameAssembler,
+    Plan,
+    QueryRules,
+)
+
+__all__ = [
+    'QUERY_POLICIES',
+    'DeviceSession',
+    'FrameAssembler',
+    'InferenceServer',
+    'ModelEvent',
+    'Plan',
+    'QueryRequest',
+    'QueryResult',
+    'QueryRules',
+    'foresight_trajectory',
+]

@@ -1,0 +1,239 @@
+"""The model side of the inference node: one worker thread, batched queries, model swaps.
+
+Callers (the node's callbacks) only :meth:`InferenceServer.submit` queries and hand over
+checkpoint bytes; the model runs in the worker thread. Queries waiting when the worker gets
+to them (one per device: a newer query from a device replaces its older waiting one) go
+through the network in one batched pass. New checkpoints are validated and built on a
+loader thread and swapped in by the worker between batches, so a swap never drops a
+query; a checkpoint that fails validation is reported and the old model keeps serving.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from robopocket_ros.actions import decode_actions
+from robopocket_ros.observation import Observation, ObservationError, TimedFrame, build_observation
+from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
+from robopocket_ros.policy.config import PolicyConfig
+from robopocket_ros.policy.policy import DiffusionPolicy, PolicyError
+from robopocket_ros.trajectory import Trajectory
+
+LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class QueryRequest:
+    """One query: a device's frame (and robot base) to predict from."""
+
+    device: str
+    query: int
+    trigger: str
+    frame: TimedFrame
+    robot_base: npt.NDArray[np.float64] | None = None
+    received_s: float = field(default_factory=time.monotonic)
+
+
+@dataclass(frozen=True)
+class QueryResult:
+    """The answer to a query; ``trajectory`` is None and ``error`` says why if it failed."""
+
+    request: QueryRequest
+    model_version: str | None
+    trajectory: Trajectory | None
+    actions: npt.NDArray[np.float32] | None
+    exec_horizon: int
+    model_ms: float
+    batch_size: int
+    latency_ms: float
+    error: str = ''
+
+
+@dataclass(frozen=True)
+class ModelEvent:
+    """A swap (``version`` now serving, ``previous``) or a rejection (``rejected`` reason)."""
+
+    version: str | None
+    previous: str | None
+    rejected: str | None = None
+    source: str = ''
+
+
+def foresight_trajectory(frame: TimedFrame, actions: npt.ArrayLike, config: PolicyConfig
+                         ) -> Trajectory:
+    """World waypoints of a prediction: actions decoded from the query frame's TCP pose;
+    waypoint i is stamped at the frame's stamp + (i + 1)·action_dt (the actions are the
+    steps that follow the frame)."""
+    poses, widths = decode_actions(frame.tcp_pose, actions)
+    start = frame.stamp_ns + round(config.action_dt * 1e9)
+    return Trajectory(poses=poses, widths=widths, dt=config.action_dt, start_stamp_ns=start)
+
+
+class InferenceServer:
+    """Owns the policy; answers queries on one worker thread (see module docstring)."""
+
+    def __init__(self, on_result: Callable[[QueryResult], None],
+                 on_model: Callable[[ModelEvent], None], device: str = 'auto',
+                 max_batch: int = 8) -> None:
+        self._on_result = on_result
+        self._on_model = on_model
+        self._device = device
+        self.max_batch = max(1, max_batch)
+        self._lock = threading.Condition()
+        self._pending: dict[str, QueryRequest] = {}
+        self._policy: DiffusionPolicy | None = None
+        self._next_policy: DiffusionPolicy | None = None
+        self._loads: queue.Queue[tuple[bytes, str] | None] = queue.Queue()
+        self._stop = False
+        self.batches = 0
+        self._worker = threading.Thread(target=self._work, name='inference-worker', daemon=True)
+        self._loader = threading.Thread(target=self._load_loop, name='inference-loader',
+                                        daemon=True)
+
+    # -- lifecycle ---------------------------------------------------------------------------
+    def start(self) -> None:
+        """Start the worker and loader threads."""
+        self._worker.start()
+        self._loader.start()
+
+    def stop(self, timeout: float = 5.0) -> None:
+        """Stop both threads (a running forward pass finishes first)."""
+        with self._lock:
+            self._stop = True
+            self._lock.notify_all()
+        self._loads.put(None)
+        for thread in (self._worker, self._loader):
+            if thread.is_alive():
+                thread.join(timeout)
+
+    # -- state -------------------------------------------------------------------------------
+    @property
+    def policy(self) -> DiffusionPolicy | None:
+        """The policy now serving (None until a checkpoint loaded)."""
+        return self._policy
+
+    @property
+    def version(self) -> str | None:
+        """The version now serving."""
+        return None if self._policy is None else self._policy.version
+
+    @property
+    def ready(self) -> bool:
+        """Whether a model is loaded or about to be swapped in."""
+        return self._policy is not None or self._next_policy is not None
+
+    @property
+    def config(self) -> PolicyConfig | None:
+        """The config of the model serving next (None before the first)."""
+        nxt = self._next_policy or self._policy
+        return None if nxt is None else nxt.config
+
+    # -- input -------------------------------------------------------------------------------
+    def submit(self, request: QueryRequest) -> None:
+        """Queue a query; it replaces a waiting (not yet running) query of the same device."""
+        with self._lock:
+            self._pending[request.device] = request
+            self._lock.notify_all()
+
+    def load(self, data: bytes, source: str) -> None:
+        """Validate and build a checkpoint in the background; swap it in when ready."""
+        self._loads.put((data, source))
+
+    # -- threads -----------------------------------------------------------------------------
+    def _load_loop(self) -> None:
+        while True:
+            item = self._loads.get()
+            if item is None:
+                return
+            data, source = item
+            try:
+                ckpt = Checkpoint.from_bytes(data)
+                policy = DiffusionPolicy.from_checkpoint(ckpt, self._device)
+            except (CheckpointError, PolicyError) as exc:
+                LOG.error('rejected checkpoint from %s: %s; %s keeps serving', source, exc,
+                          self.version)
+                self._on_model(ModelEvent(self.version, None, str(exc), source))
+                continue
+            except Exception as exc:  # a model that cannot be built must not stop loading
+                LOG.exception('rejected checkpoint from %s', source)
+                self._on_model(ModelEvent(self.version, None, f'cannot load: {exc}', source))
+                continue
+            with self._lock:
+                self._next_policy = policy
+                self._lock.notify_all()
+
+    def _take(self) -> tuple[list[QueryRequest], DiffusionPolicy, ModelEvent | None] | None:
+        with self._lock:
+            while not self._stop and not (
+                    (self._pending and (self._policy or self._next_policy))
+                    or self._next_policy):
+                self._lock.wait()
+            if self._stop:
+                return None
+            event = None
+            if self._next_policy is not None:
+                previous = self.version
+                self._policy, self._next_policy = self._next_policy, None
+                event = ModelEvent(self._policy.version, previous)
+            assert self._policy is not None
+            taken = sorted(self._pending.values(), key=lambda r: r.received_s)[:self.max_batch]
+            for request in taken:
+                del self._pending[request.device]
+            return taken, self._policy, event
+
+    def _work(self) -> None:
+        while True:
+            item = self._take()
+            if item is None:
+                return
+            requests, policy, event = item
+            if event is not None:
+                LOG.info('serving model %s (was %s)', event.version, event.previous)
+                self._on_model(event)
+            if requests:
+                self._serve(requests, policy)
+
+    def _serve(self, requests: list[QueryRequest], policy: DiffusionPolicy) -> None:
+        cfg = policy.config
+        good: list[tuple[QueryRequest, Observation]] = []
+        for request in requests:
+            try:
+                good.append((request, build_observation(cfg.observation, request.frame,
+                                                        request.robot_base)))
+            except (ObservationError, ValueError) as exc:
+                self._fail(request, policy, f'bad observation: {exc}')
+        if not good:
+            return
+        start = time.perf_counter()
+        try:
+            actions = policy.predict([obs for _, obs in good])
+        except (PolicyError, RuntimeError, torch.cuda.OutOfMemoryError) as exc:
+            for request, _ in good:
+                self._fail(request, policy, f'inference failed: {exc}')
+            return
+        model_ms = (time.perf_counter() - start) * 1e3
+        self.batches += 1
+        for (request, _), act in zip(good, actions, strict=True):
+            try:
+                traj = foresight_trajectory(request.frame, act, cfg)
+            except ValueError as exc:
+                self._fail(request, policy, f'prediction cannot be decoded: {exc}')
+                continue
+            self._on_result(QueryResult(
+                request, policy.version, traj, act, cfg.exec_horizon, model_ms, len(good),
+                (time.monotonic() - request.received_s) * 1e3))
+
+    def _fail(self, request: QueryRequest, policy: DiffusionPolicy, error: str) -> None:
+        LOG.warning('query %d of %s failed: %s', request.query, request.device, error)
+        self._on_result(QueryResult(request, policy.version, None, None,
+                                    policy.config.exec_horizon, 0.0, 0,
+                                    (time.monotonic() - request.received_s) * 1e3, error))

@@ -1,0 +1,219 @@
+"""Per-device state of the inference server: frame assembly and the query rules.
+
+A phone frame reaches ROS as several messages with one stamp (tcp_pose, gripper, image);
+:class:`FrameAssembler` joins them back into a :class:`TimedFrame`. :class:`DeviceSession`
+holds a device's latest frame, robot base, episode state and current plan, and decides when
+a frame fires a query (docs/policy.md, "Query rules"):
+
+- ``start``: the first complete frame after an episode starts (and, with
+  ``query_outside_episodes``, the first frame a device ever sends);
+- ``horizon``: the operator reached the end of the execution horizon: ``time`` — the frame
+  is at least exec_horizon·action_dt after the frame the current plan was predicted from;
+  ``pose`` — the TCP is within ``reach_distance_m`` of the plan's exec_horizon-th waypoint;
+  ``either`` (default) — whichever comes first;
+- ``intervene``: the phone's button: a query from the latest frame at once, which
+  pre-empts (replaces) a query that is scheduled but not yet running.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.observation import TimedFrame
+from robopocket_ros.trajectory import Trajectory
+
+QueryPolicy = Literal['time', 'pose', 'either']
+QUERY_POLICIES: tuple[str, ...] = ('time', 'pose', 'either')
+Trigger = Literal['start', 'horizon', 'intervene']
+
+
+@dataclass
+class _Parts:
+    pose: npt.NDArray[np.float64] | None = None
+    width: float | None = None
+    jpeg: bytes | None = None
+
+
+class FrameAssembler:
+    """Joins tcp_pose, gripper and image messages of one stamp into a frame.
+
+    A frame is complete when its pose and gripper (and image, if ``need_image``) with the
+    same stamp have arrived; extras carry no stamp and are taken as the latest received.
+    Stamps older than the last completed frame are dropped; at most ``max_pending`` stamps
+    wait for their missing parts (best-effort subscriptions can lose a part).
+    """
+
+    def __init__(self, need_image: bool = True, max_pending: int = 8) -> None:
+        self.need_image = need_image
+        self.max_pending = max_pending
+        self._pending: OrderedDict[int, _Parts] = OrderedDict()
+        self._extras: dict[str, npt.NDArray[np.float32]] = {}
+        self.last_stamp_ns = -1
+        self.frames = 0
+
+    def _parts(self, stamp_ns: int) -> _Parts | None:
+        if stamp_ns <= self.last_stamp_ns:
+            return None
+        parts = self._pending.get(stamp_ns)
+        if parts is None:
+            parts = self._pending[stamp_ns] = _Parts()
+            while len(self._pending) > self.max_pending:
+                self._pending.popitem(last=False)
+        return parts
+
+    def add_pose(self, stamp_ns: int, pose: npt.NDArray[np.float64]) -> TimedFrame | None:
+        """A tcp_pose arrived; returns the frame it completes, if any."""
+        parts = self._parts(stamp_ns)
+        if parts is not None:
+            parts.pose = pose
+        return self._complete(stamp_ns)
+
+    def add_gripper(self, stamp_ns: int, width: float) -> TimedFrame | None:
+        """A gripper width arrived."""
+        parts = self._parts(stamp_ns)
+        if parts is not None:
+            parts.width = width
+        return self._complete(stamp_ns)
+
+    def add_image(self, stamp_ns: int, jpeg: bytes) -> TimedFrame | None:
+        """A JPEG image arrived."""
+        parts = self._parts(stamp_ns)
+        if parts is not None:
+            parts.jpeg = jpeg
+        return self._complete(stamp_ns)
+
+    def add_extras(self, name: str, values: npt.NDArray[np.float32]) -> None:
+        """The latest values of one extras stream."""
+        self._extras[name] = values
+
+    @property
+    def extras(self) -> Mapping[str, npt.NDArray[np.float32]]:
+        """The latest value of every extras stream."""
+        return self._extras
+
+    def _complete(self, stamp_ns: int) -> TimedFrame | None:
+        parts = self._pending.get(stamp_ns)
+        if parts is None or parts.pose is None or parts.width is None:
+            return None
+        if self.need_image and parts.jpeg is None:
+            return None
+        for old in [s for s in self._pending if s <= stamp_ns]:
+            del self._pending[old]
+        self.last_stamp_ns = stamp_ns
+        frame = TimedFrame(stamp_ns=stamp_ns, tcp_pose=parts.pose, gripper_width=parts.width,
+                           jpeg=parts.jpeg, extras=dict(self._extras), seq=self.frames)
+        self.frames += 1
+        return frame
+
+
+@dataclass(frozen=True)
+class QueryRules:
+    """When a frame fires a query (module docstring)."""
+
+    policy: QueryPolicy = 'either'
+    reach_distance_m: float = 0.02
+    query_outside_episodes: bool = True
+
+    def __post_init__(self) -> None:
+        if self.policy not in QUERY_POLICIES:
+            raise ValueError(f'query policy {self.policy!r} not in {QUERY_POLICIES}')
+        if self.reach_distance_m < 0:
+            raise ValueError('reach_distance_m must be ≥ 0')
+
+
+@dataclass
+class Plan:
+    """The foresight in effect: from which frame, and its world waypoints."""
+
+    query: int
+    frame_stamp_ns: int
+    trajectory: Trajectory
+
+
+@dataclass
+class DeviceSession:
+    """One device's persistent state on the inference server."""
+
+    device: str
+    rules: QueryRules = field(default_factory=QueryRules)
+    assembler: FrameAssembler = field(default_factory=FrameAssembler)
+    robot_base: npt.NDArray[np.float64] | None = None
+    episode: EpisodeEvent | None = None
+    latest: TimedFrame | None = None
+    plan: Plan | None = None
+    in_flight: int | None = None
+    armed: Trigger | None = None
+    next_query: int = 0
+
+    def __post_init__(self) -> None:
+        if self.rules.query_outside_episodes:
+            self.armed = 'start'
+
+    @property
+    def in_episode(self) -> bool:
+        """Whether an episode is being recorded."""
+        return self.episode is not None and self.episode.action == 'start'
+
+    def on_episode(self, event: EpisodeEvent) -> None:
+        """An episode event: a start arms a query on the next frame."""
+        self.episode = event
+        if event.action == 'start':
+            self.armed = 'start'
+            self.plan = None
+
+    def on_frame(self, frame: TimedFrame, exec_horizon: int, action_dt: float
+                 ) -> Trigger | None:
+        """Record a complete frame; return why it fires a query, or None."""
+        self.latest = frame
+        if not (self.in_episode or self.rules.query_outside_episodes) and self.armed != 'start':
+            return None
+        if self.in_flight is not None:
+            return None
+        if self.armed is not None:
+            return self.armed
+        if self.plan is None:
+            return None
+        due_time = frame.stamp_ns - self.plan.frame_stamp_ns >= round(
+            exec_horizon * action_dt * 1e9)
+        index = min(exec_horizon, len(self.plan.trajectory)) - 1
+        target = self.plan.trajectory.poses[index, :3, 3]
+        due_pose = float(np.linalg.norm(frame.tcp_pose[:3, 3] - target)) <= (
+            self.rules.reach_distance_m)
+        policy = self.rules.policy
+        if (policy in ('time', 'either') and due_time) or (
+                policy in ('pose', 'either') and due_pose):
+            return 'horizon'
+        return None
+
+    def on_intervene(self) -> Trigger | None:
+        """The button: query from the latest frame now, even while a query is out (the newer
+        one pre-empts it); with no frame yet, the next frame fires."""
+        if self.latest is None:
+            self.armed = 'intervene'
+            return None
+        return 'intervene'
+
+    def start_query(self) -> int:
+        """Mark a query as submitted; returns its id (it supersedes any query still out)."""
+        query = self.next_query
+        self.next_query += 1
+        self.in_flight = query
+        self.armed = None
+        return query
+
+    def finish_query(self, query: int, plan: Plan | None) -> bool:
+        """A query's answer (``plan``, or None if it failed) came back; False if a newer
+        query superseded it (its answer is not shown)."""
+        if query != self.in_flight:
+            return False
+        self.in_flight = None
+        if plan is not None:
+            self.plan = plan
+        return True

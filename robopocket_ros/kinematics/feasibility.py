@@ -1,0 +1,180 @@
+"""Per-frame kinematic feasibility of a TCP pose stream for one robot (one device).
+
+In order, per frame: the workspace sphere (cheap, skips IK when the pose is outside), the
+IK residual (warm-started from the previous frame's solution, retried from the seed when
+that fails), joint limits with a margin, the Jacobian condition number (singularity) and
+the joint velocities implied by consecutive solutions at the data rate.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+from robopocket_ros.kinematics.ik import IkConfig, IkResult, solve_ik
+from robopocket_ros.kinematics.model import FloatArray, KinematicsError, RobotModel
+from robopocket_ros.verdict import CheckResult, Level
+
+OUT_OF_WORKSPACE = 'out_of_workspace'
+UNREACHABLE = 'unreachable'
+JOINT_LIMIT = 'joint_limit'
+SINGULARITY = 'singularity'
+NEAR_SINGULARITY = 'near_singularity'
+JOINT_VELOCITY = 'joint_velocity'
+
+WARN_REASONS = frozenset({NEAR_SINGULARITY})
+"""Reasons that warn but keep the frame valid; every other kinematic reason invalidates it."""
+
+
+@dataclass(frozen=True)
+class FeasibilityConfig:
+    """Thresholds of the kinematic checks (docs/validator.md explains each one)."""
+
+    workspace_center: tuple[float, float, float] = (0.0, 0.0, 0.365)
+    workspace_radius: float = 0.89
+    workspace_frame: str = 'flange'
+    position_tolerance: float = 0.005
+    rotation_tolerance: float = 0.035
+    joint_limit_margin: float = 0.1
+    singularity_warn: float = 17.0
+    singularity_error: float = 30.0
+    velocity_scale: float = 1.0
+    max_velocity_dt_s: float = 0.2
+    cold_iterations: int = 100
+    seed: tuple[float, ...] = ()
+    ik: IkConfig = field(default_factory=IkConfig)
+
+    def __post_init__(self) -> None:
+        if len(self.workspace_center) != 3:
+            raise KinematicsError(
+                f'workspace_center must be [x, y, z], got {list(self.workspace_center)}')
+        for name in ('position_tolerance', 'rotation_tolerance', 'velocity_scale',
+                     'max_velocity_dt_s'):
+            if not getattr(self, name) > 0:
+                raise KinematicsError(f'{name} must be > 0, got {getattr(self, name)}')
+        if self.joint_limit_margin < 0:
+            raise KinematicsError(
+                f'joint_limit_margin must be >= 0, got {self.joint_limit_margin}')
+        if not 1 <= self.singularity_warn <= self.singularity_error:
+            raise KinematicsError(
+                'need 1 <= singularity_warn <= singularity_error, got '
+                f'{self.singularity_warn} and {self.singularity_error}')
+        if self.cold_iterations < 1:
+            raise KinematicsError(f'cold_iterations must be >= 1, got {self.cold_iterations}')
+
+
+@dataclass(frozen=True)
+class KinematicCheck:
+    """The kinematic part of a frame's verdict and the joint solution (None if not solved)."""
+
+    result: CheckResult
+    joints: tuple[float, ...] | None
+
+
+def condition_number(jacobian: FloatArray, characteristic_length: float) -> float:
+    """σmax/σmin of the Jacobian with its angular rows scaled by ``characteristic_length``."""
+    scaled = jacobian.copy()
+    scaled[3:] *= characteristic_length
+    sigma = np.linalg.svd(scaled, compute_uv=False)
+    return float('inf') if sigma[-1] <= 0 else float(sigma[0] / sigma[-1])
+
+
+class FeasibilityChecker:
+    """Stateful kinematic checks for one device: keeps the previous solution as warm start."""
+
+    def __init__(self, model: RobotModel, config: FeasibilityConfig | None = None) -> None:
+        self.model = model
+        self.config = c = config or FeasibilityConfig()
+        if c.seed and len(c.seed) != model.nq:
+            raise KinematicsError(
+                f'seed has {len(c.seed)} joints, the chain {model.joint_names} has {model.nq}')
+        self._seed = model.clip(np.asarray(c.seed, dtype=np.float64) if c.seed
+                                else np.zeros(model.nq))
+        self._center = np.asarray(c.workspace_center, dtype=np.float64)
+        self._ws_offset_inv = (np.linalg.inv(model.fixed_offset(c.workspace_frame))
+                               if c.workspace_radius > 0 else np.eye(4))
+        self._velocity_limit = model.velocity_limit * c.velocity_scale
+        self._lower = model.lower + c.joint_limit_margin
+        self._upper = model.upper - c.joint_limit_margin
+        self.reset()
+
+    def reset(self) -> None:
+        """Forget the warm start (a new episode, a moved robot base)."""
+        self._last_q: FloatArray | None = None
+        self._last_stamp_ns: int | None = None
+
+    @property
+    def seed(self) -> FloatArray:
+        """The joints a cold solve starts from."""
+        return self._seed.copy()
+
+    def check(self, target: npt.ArrayLike, stamp_ns: int) -> KinematicCheck:
+        """Check one frame: the TCP pose (4×4) in the robot base frame, and its stamp."""
+        c = self.config
+        goal = np.asarray(target, dtype=np.float64)
+        metrics: dict[str, float] = {}
+        if c.workspace_radius > 0:
+            point = (goal @ self._ws_offset_inv)[:3, 3]
+            distance = float(np.linalg.norm(point - self._center))
+            metrics['workspace_distance'] = distance
+            if distance > c.workspace_radius:
+                return KinematicCheck(CheckResult(Level.ERROR, (OUT_OF_WORKSPACE,), metrics),
+                                      None)
+
+        ik = self._solve(goal)
+        reasons: list[str] = []
+        metrics['ik_position_error'] = ik.position_error
+        metrics['ik_rotation_error'] = ik.rotation_error
+        metrics['ik_iterations'] = float(ik.iterations)
+        reachable = (ik.position_error <= c.position_tolerance
+                     and ik.rotation_error <= c.rotation_tolerance)
+        if not reachable:
+            reasons.append(UNREACHABLE)
+
+        q = ik.q
+        limit_distance = float(min(np.min(q - self.model.lower), np.min(self.model.upper - q)))
+        metrics['joint_limit_distance'] = limit_distance
+        if np.any(q < self._lower) or np.any(q > self._upper):
+            reasons.append(JOINT_LIMIT)
+
+        kappa = condition_number(ik.jacobian, c.ik.characteristic_length)
+        metrics['condition_number'] = kappa
+        if kappa >= c.singularity_error:
+            reasons.append(SINGULARITY)
+        elif kappa >= c.singularity_warn:
+            reasons.append(NEAR_SINGULARITY)
+
+        if reachable:
+            if self._last_q is not None and self._last_stamp_ns is not None:
+                dt = (stamp_ns - self._last_stamp_ns) * 1e-9
+                if 0 < dt <= c.max_velocity_dt_s:
+                    ratio = float(np.max(np.abs(q - self._last_q) / (dt * self._velocity_limit)))
+                    metrics['joint_velocity_ratio'] = ratio
+                    if ratio > 1.0:
+                        reasons.append(JOINT_VELOCITY)
+            self._last_q = q
+            self._last_stamp_ns = stamp_ns
+
+        level = Level.OK
+        for reason in reasons:
+            level = max(level, Level.WARN if reason in WARN_REASONS else Level.ERROR)
+        return KinematicCheck(CheckResult(level, tuple(reasons), metrics),
+                              tuple(float(v) for v in q))
+
+    def _solve(self, goal: FloatArray) -> IkResult:
+        c = self.config
+        if self._last_q is None:
+            return solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
+        warm = solve_ik(self.model, goal, self._last_q, c.ik)
+        if warm.position_error <= c.position_tolerance and \
+                warm.rotation_error <= c.rotation_tolerance:
+            return warm
+        cold = solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
+        return cold if _score(cold) < _score(warm) else warm
+
+
+def _score(ik: IkResult) -> float:
+    return ik.position_error + 0.1 * ik.rotation_error
+

@@ -1,0 +1,101 @@
+"""Damped-least-squares inverse kinematics (Nakamura 1986), warm-started, joint-limit clamped."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from robopocket_ros.kinematics.model import FloatArray, KinematicsError, RobotModel
+
+
+@dataclass(frozen=True)
+class IkConfig:
+    """Solver settings.
+
+    Each iteration takes ``dq = Jᵀ (J Jᵀ + λ² I)⁻¹ e`` on the error ``e`` (position; rotation
+    times ``characteristic_length``, so both rows are metres), freezes joints that the step
+    would push past a limit (solving again with the others), limits the largest joint step
+    to ``max_step`` rad and clamps into the joint limits. It stops when the error is within
+    ``position_tolerance`` m and ``rotation_tolerance`` rad.
+    """
+
+    max_iterations: int = 10
+    position_tolerance: float = 1e-4
+    rotation_tolerance: float = 1e-3
+    damping: float = 1e-3
+    characteristic_length: float = 0.4
+    max_step: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.max_iterations < 1:
+            raise KinematicsError(f'max_iterations must be >= 1, got {self.max_iterations}')
+        for name in ('position_tolerance', 'rotation_tolerance', 'characteristic_length',
+                     'max_step'):
+            if not getattr(self, name) > 0:
+                raise KinematicsError(f'{name} must be > 0, got {getattr(self, name)}')
+        if self.damping < 0:
+            raise KinematicsError(f'damping must be >= 0, got {self.damping}')
+
+
+@dataclass(frozen=True)
+class IkResult:
+    """A solution attempt: joints, remaining error, and the pose and Jacobian at ``q``."""
+
+    q: FloatArray
+    position_error: float
+    rotation_error: float
+    iterations: int
+    converged: bool
+    pose: FloatArray
+    jacobian: FloatArray
+
+
+def pose_error(target: FloatArray, pose: FloatArray) -> FloatArray:
+    """``[dp; dω]`` taking ``pose`` to ``target`` (both 4×4 in one frame), frame axes."""
+    err = np.empty(6)
+    err[:3] = target[:3, 3] - pose[:3, 3]
+    err[3:] = pin.log3(target[:3, :3] @ pose[:3, :3].T)
+    return err
+
+
+def solve_ik(model: RobotModel, target: npt.ArrayLike, seed: npt.ArrayLike,
+             config: IkConfig | None = None, max_iterations: int | None = None) -> IkResult:
+    """Solve for joints putting the tip at ``target`` (4×4, base frame), starting at ``seed``."""
+    c = config or IkConfig()
+    goal = np.asarray(target, dtype=np.float64)
+    q = model.clip(seed)
+    length = c.characteristic_length
+    damping2 = c.damping * c.damping * np.eye(6)
+    iterations = max_iterations if max_iterations is not None else c.max_iterations
+    pose, jac = model.fk_jacobian(q)
+    err = pose_error(goal, pose)
+    done = 0
+    for done in range(1, iterations + 1):
+        pos_err = float(np.linalg.norm(err[:3]))
+        rot_err = float(np.linalg.norm(err[3:]))
+        if pos_err <= c.position_tolerance and rot_err <= c.rotation_tolerance:
+            return IkResult(q, pos_err, rot_err, done - 1, True, pose, jac)
+        jw = jac.copy()
+        jw[3:] *= length
+        ew = err.copy()
+        ew[3:] *= length
+        dq = jw.T @ np.linalg.solve(jw @ jw.T + damping2, ew)
+        blocked = (q + dq < model.lower) | (q + dq > model.upper)
+        if blocked.any():
+            # Joints that would pass a limit stay put; the others (a 7-DoF arm has one
+            # to spare) take over their share of the motion.
+            jw[:, blocked] = 0.0
+            dq = jw.T @ np.linalg.solve(jw @ jw.T + damping2, ew)
+        biggest = float(np.max(np.abs(dq)))
+        if biggest > c.max_step:
+            dq *= c.max_step / biggest
+        q = model.clip(q + dq)
+        pose, jac = model.fk_jacobian(q)
+        err = pose_error(goal, pose)
+    pos_err = float(np.linalg.norm(err[:3]))
+    rot_err = float(np.linalg.norm(err[3:]))
+    converged = pos_err <= c.position_tolerance and rot_err <= c.rotation_tolerance
+    return IkResult(q, pos_err, rot_err, done, converged, pose, jac)

@@ -1,0 +1,83 @@
+"""The network of a diffusion policy: image encoder + low-dim observation → conditional U-Net."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from robopocket_ros.policy.config import PolicyConfig
+from robopocket_ros.policy.encoder import build_encoder
+from robopocket_ros.policy.schedulers import DDIMSampler, DDPMNoise
+from robopocket_ros.policy.unet import ConditionalUnet1D
+
+
+class DiffusionModel(nn.Module):
+    """Encoder and denoiser, with the DDPM training loss and DDIM sampling.
+
+    Inputs are already normalised (see :class:`~robopocket_ros.policy.normalizer.Normalizer`)
+    except images, which stay uint8 (B, 3, H, W): the encoder normalises them itself.
+    """
+
+    def __init__(self, config: PolicyConfig, load_pretrained: bool = True) -> None:
+        super().__init__()
+        self.config = config
+        self.encoder: nn.Module | None = None
+        image_dim = 0
+        if config.observation.image_size is not None:
+            self.encoder = build_encoder(config.encoder, load_weights=load_pretrained)
+            image_dim = int(self.encoder.out_dim)  # type: ignore[arg-type]
+        self.unet = ConditionalUnet1D(
+            config.action_dim, image_dim + config.low_dim_size, config.down_dims,
+            config.kernel_size, config.step_embed_dim, config.n_groups)
+        self.noise = DDPMNoise(config.train_steps, config.beta_schedule)
+        self.sampler = DDIMSampler(config.train_steps, config.inference_steps,
+                                   config.beta_schedule, config.prediction_type,
+                                   config.clip_sample)
+
+    def encoder_parameters(self) -> list[nn.Parameter]:
+        """Parameters of the image encoder (their own learning rate)."""
+        return [] if self.encoder is None else list(self.encoder.parameters())
+
+    def denoiser_parameters(self) -> list[nn.Parameter]:
+        """Parameters of the U-Net."""
+        return list(self.unet.parameters())
+
+    def condition(self, image: torch.Tensor | None, low_dim: torch.Tensor) -> torch.Tensor:
+        """Global condition (B, C): image features then the normalised low-dim vector."""
+        parts = []
+        if self.encoder is not None:
+            if image is None:
+                raise ValueError('this policy takes an image but none was given')
+            parts.append(self.encoder(image))
+        parts.append(low_dim)
+        return torch.cat(parts, dim=-1)
+
+    def loss(self, image: torch.Tensor | None, low_dim: torch.Tensor, action: torch.Tensor,
+             mask: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Masked DDPM loss: MSE of the prediction over the action steps where ``mask``.
+
+        Masked steps (past the episode end) are zeroed before noising, so whatever a window
+        holds there influences neither the loss nor the network's input.
+        """
+        cond = self.condition(image, low_dim)
+        weight = mask.to(action.dtype).unsqueeze(-1)
+        action = action * weight
+        noise = torch.randn(action.shape, device=action.device, dtype=action.dtype,
+                            generator=generator)
+        t = self.noise.sample_timesteps(action.shape[0], action.device, generator)
+        noisy = self.noise.add_noise(action, noise, t)
+        pred: torch.Tensor = self.unet(noisy, t, cond)
+        target = noise if self.config.prediction_type == 'epsilon' else action
+        denom = (weight.sum() * pred.shape[-1]).clamp(min=1.0)
+        return ((pred - target) ** 2 * weight).sum() / denom
+
+    @torch.no_grad()
+    def sample(self, cond: torch.Tensor, generator: torch.Generator | None = None
+               ) -> torch.Tensor:
+        """Normalised action sequences (B, pred_horizon, A) by DDIM from Gaussian noise."""
+        shape = (cond.shape[0], self.config.pred_horizon, self.config.action_dim)
+        x = torch.randn(shape, device=cond.device, dtype=cond.dtype, generator=generator)
+        for t in self.sampler.timesteps:
+            steps = torch.full((shape[0],), t, device=cond.device, dtype=torch.long)
+            x = self.sampler.step(self.unet(x, steps, cond), t, x)
+        return x

@@ -1,0 +1,94 @@
+"""A loaded policy: network + normaliser + version on a device, answering batched queries."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from robopocket_ros.observation import Observation
+from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
+from robopocket_ros.policy.config import PolicyConfig
+from robopocket_ros.policy.model import DiffusionModel
+from robopocket_ros.policy.normalizer import Normalizer
+
+DEVICES: tuple[str, ...] = ('auto', 'cpu', 'cuda')
+
+
+class PolicyError(ValueError):
+    """A query the policy cannot answer (wrong observation shape, missing image...)."""
+
+
+def resolve_device(device: str) -> torch.device:
+    """``auto`` picks CUDA when available; ``cuda`` without a GPU is an error."""
+    if device not in DEVICES:
+        raise PolicyError(f'device {device!r} not in {DEVICES}')
+    if device == 'auto':
+        return torch.device('cuda' if torch.cuda.is_available() else 'cpu')
+    if device == 'cuda' and not torch.cuda.is_available():
+        raise PolicyError("device 'cuda' asked for but torch sees no CUDA GPU; use 'auto'")
+    return torch.device(device)
+
+
+class DiffusionPolicy:
+    """``predict(observations) -> (B, pred_horizon, action_dim)`` raw (unnormalised) actions."""
+
+    def __init__(self, model: DiffusionModel, normalizer: Normalizer, version: str | None,
+                 device: str | torch.device = 'auto') -> None:
+        self.device = device if isinstance(device, torch.device) else resolve_device(device)
+        self.model = model.to(self.device).eval()
+        self.normalizer = normalizer
+        self.version = version
+
+    @property
+    def config(self) -> PolicyConfig:
+        """The model config."""
+        return self.model.config
+
+    @classmethod
+    def from_checkpoint(cls, checkpoint: Checkpoint, device: str | torch.device = 'auto'
+                        ) -> DiffusionPolicy:
+        """Build the network of a (validated) checkpoint and load its weights."""
+        model = DiffusionModel(checkpoint.config, load_pretrained=False)
+        try:
+            model.load_state_dict(checkpoint.state_dict, strict=True)
+        except RuntimeError as exc:
+            raise CheckpointError(f'checkpoint weights do not load: {exc}') from exc
+        return cls(model, checkpoint.normalizer, checkpoint.version, device)
+
+    def _batch(self, observations: Sequence[Observation]
+               ) -> tuple[torch.Tensor | None, torch.Tensor]:
+        cfg = self.config
+        if not observations:
+            raise PolicyError('predict needs at least one observation')
+        size = cfg.low_dim_size
+        for i, obs in enumerate(observations):
+            if obs.low_dim.shape != (size,):
+                raise PolicyError(f'observation {i} has low_dim {obs.low_dim.shape}, the '
+                                  f'policy takes ({size},) (spec {cfg.observation})')
+        low = torch.from_numpy(np.stack([o.low_dim for o in observations]).astype(np.float32))
+        image = None
+        if cfg.observation.image_size is not None:
+            s = cfg.observation.image_size
+            for i, obs in enumerate(observations):
+                if obs.image is None or obs.image.shape != (s, s, 3):
+                    shape = None if obs.image is None else obs.image.shape
+                    raise PolicyError(f'observation {i} has image {shape}, the policy takes '
+                                      f'({s}, {s}, 3)')
+            stacked = np.stack([o.image for o in observations])  # type: ignore[misc]
+            image = torch.from_numpy(stacked).permute(0, 3, 1, 2).to(self.device)
+        return image, self.normalizer.normalize_low_dim(low.to(self.device))
+
+    @torch.inference_mode()
+    def predict(self, observations: Sequence[Observation], seed: int | None = None
+                ) -> npt.NDArray[np.float32]:
+        """Sample one action sequence per observation, all in one batched pass."""
+        image, low = self._batch(observations)
+        generator = None
+        if seed is not None:
+            generator = torch.Generator(device=self.device).manual_seed(seed)
+        cond = self.model.condition(image, low)
+        actions = self.normalizer.unnormalize_action(self.model.sample(cond, generator))
+        return actions.float().cpu().numpy()

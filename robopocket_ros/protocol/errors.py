@@ -1,0 +1,40 @@
+"""Protocol v1 error codes (recoverable, sent in ``error``) and WebSocket close codes."""
+
+from __future__ import annotations
+
+# Recoverable errors: the bridge answers with an ``error`` message and the session lives on.
+BAD_IMAGE = 'bad_image'          # frame image is not JPEG (or empty)
+BAD_POSE = 'bad_pose'            # non-finite pose, quaternion not unit, position out of range
+STALE_FRAME = 'stale_frame'      # frame seq not above the last one, or stamp went back
+UNKNOWN_TYPE = 'unknown_type'    # a message type the server does not know
+MALFORMED = 'malformed'          # not msgpack, not a map, missing/wrong field, text frame
+RATE_LIMITED = 'rate_limited'    # over max_frames_per_s / max_messages_per_s: dropped
+NOT_SYNCED = 'not_synced'        # a frame before the phone answered its first ping: dropped
+INTERNAL = 'internal'            # a bug in the bridge (logged); the message was dropped
+
+ERROR_CODES: tuple[str, ...] = (
+    BAD_IMAGE, BAD_POSE, STALE_FRAME, UNKNOWN_TYPE, MALFORMED, RATE_LIMITED, NOT_SYNCED,
+    INTERNAL,
+)
+
+# Close codes: the bridge ends the session.
+CLOSE_NORMAL = 1000
+CLOSE_TOO_BIG = 1009             # a message above max_message_bytes (set by websockets)
+CLOSE_BAD_TOKEN = 4001
+CLOSE_BAD_HELLO = 4002           # first message not a valid hello
+CLOSE_UNSUPPORTED_PROTOCOL = 4003
+CLOSE_BAD_PATH = 4004            # URL path other than /v1
+CLOSE_HELLO_TIMEOUT = 4008       # no hello within 5 s
+CLOSE_DUPLICATE_DEVICE = 4009    # that device name has a live session
+CLOSE_PING_TIMEOUT = 4010        # no pong within ping_timeout_s
+CLOSE_SHUTDOWN = 1001            # the bridge is stopping
+
+
+class ProtocolError(ValueError):
+    """A message that breaks protocol v1; ``code`` is the documented error or close code."""
+
+    def __init__(self, code: str, message: str, seq: int | None = None) -> None:
+        super().__init__(f'{code}: {message}')
+        self.code = code
+        self.message = message
+        self.seq = seq

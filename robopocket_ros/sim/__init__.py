@@ -1,0 +1,133 @@
+"""A ROS-free simulated world, camera, expert, scoring and evaluation (docs/simulation.md).
+
+The tabletop block-sorting task of the RoboPocket paper: put the red, green and blue blocks
+into their boxes, in that order. Everything here is plain numpy/OpenCV and deterministic
+for a given seed.
+"""
+
+from robopocket_ros.sim.corrections import (
+    CorrectionRun,
+    Segment,
+    collect_corrections,
+    expert_demo,
+    expert_rollout,
+)
+from robopocket_ros.sim.executor import (
+    EXEC_HORIZON,
+    MAX_STEPS,
+    EvalResult,
+    PredictFn,
+    check_actions,
+    evaluate,
+    observe,
+    sim_frame,
+)
+from robopocket_ros.sim.expert import (
+    PRED_HORIZON,
+    ExpertConfig,
+    ExpertPlan,
+    ExpertPolicy,
+    plan,
+    scene_from_observation,
+)
+from robopocket_ros.sim.extras import (
+    SIM_STATE_DIM,
+    SIM_STATE_EXTRA,
+    SIM_STATE_LABELS,
+    SIM_STATE_SPEC,
+    SimStateView,
+    decode_sim_state,
+    encode_sim_state,
+)
+from robopocket_ros.sim.intervention import (
+    Decision,
+    InterventionOperator,
+    InterventionRule,
+    PlanComparison,
+    compare_plans,
+)
+from robopocket_ros.sim.render import DEFAULT_CAMERA, CameraMount, Renderer, project_points
+from robopocket_ros.sim.scoring import (
+    MAX_POINTS,
+    EpisodeScore,
+    longest_increasing_subsequence,
+    score_episode,
+    score_points,
+)
+from robopocket_ros.sim.world import (
+    BLOCK_NAMES,
+    CONTROL_DT,
+    DIFFICULTIES,
+    GRIP_THRESHOLD,
+    MAX_WIDTH,
+    Difficulty,
+    EpisodeRecord,
+    Layout,
+    SceneState,
+    SimConfig,
+    SimError,
+    TaskGeometry,
+    World,
+    interpolate_scene,
+    sample_layout,
+    top_down_pose,
+)
+
+__all__ = [
+    'BLOCK_NAMES',
+    'CONTROL_DT',
+    'DEFAULT_CAMERA',
+    'DIFFICULTIES',
+    'EXEC_HORIZON',
+    'GRIP_THRESHOLD',
+    'MAX_POINTS',
+    'MAX_STEPS',
+    'MAX_WIDTH',
+    'PRED_HORIZON',
+    'SIM_STATE_DIM',
+    'SIM_STATE_EXTRA',
+    'SIM_STATE_LABELS',
+    'SIM_STATE_SPEC',
+    'CameraMount',
+    'CorrectionRun',
+    'Decision',
+    'Difficulty',
+    'EpisodeRecord',
+    'EpisodeScore',
+    'EvalResult',
+    'ExpertConfig',
+    'ExpertPlan',
+    'ExpertPolicy',
+    'InterventionOperator',
+    'InterventionRule',
+    'Layout',
+    'PlanComparison',
+    'PredictFn',
+    'Renderer',
+    'SceneState',
+    'Segment',
+    'SimConfig',
+    'SimError',
+    'SimStateView',
+    'TaskGeometry',
+    'World',
+    'check_actions',
+    'collect_corrections',
+    'compare_plans',
+    'decode_sim_state',
+    'encode_sim_state',
+    'evaluate',
+    'expert_demo',
+    'expert_rollout',
+    'interpolate_scene',
+    'longest_increasing_subsequence',
+    'observe',
+    'plan',
+    'project_points',
+    'sample_layout',
+    'scene_from_observation',
+    'score_episode',
+    'score_points',
+    'sim_frame',
+    'top_down_pose',
+]

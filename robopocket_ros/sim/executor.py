@@ -1,0 +1,121 @@
+"""Closed-loop evaluation: run a policy on many simulated episodes at once and score them.
+
+Each replanning step makes ONE ``predict`` call for all running episodes (a batch), then
+executes the first ``exec_horizon`` (8) of the predicted steps (16) kinematically, as the
+robot would: the TCP goes to each predicted pose in turn and the gripper takes each width.
+Observations are built by the same :func:`~robopocket_ros.observation.build_observation`
+that training and live inference use, from the frame the simulated phone would send.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from robopocket_ros.actions import ACTION_DIM, decode_actions
+from robopocket_ros.geometry import GeometryError
+from robopocket_ros.observation import (
+    Observation,
+    ObservationSpec,
+    TimedFrame,
+    build_observation,
+    encode_jpeg,
+)
+from robopocket_ros.sim.extras import SIM_STATE_EXTRA, encode_sim_state
+from robopocket_ros.sim.render import Renderer
+from robopocket_ros.sim.scoring import EpisodeScore, score_episode
+from robopocket_ros.sim.world import CONTROL_DT, SceneState, SimConfig, SimError, World
+
+PredictFn = Callable[[list[Observation]], npt.ArrayLike]
+"""A policy: observations of B episodes -> (B, pred_horizon, 10) actions."""
+
+EXEC_HORIZON = 8
+MAX_STEPS = 400
+"""Control steps per evaluation episode (40 s; the expert needs about 120)."""
+
+
+def sim_frame(scene: SceneState, renderer: Renderer | None = None, seq: int = -1,
+              jpeg_quality: int = 85) -> TimedFrame:
+    """The frame a simulated phone sends for ``scene`` (image only with a renderer)."""
+    jpeg = None if renderer is None else encode_jpeg(renderer.render(scene), jpeg_quality)
+    return TimedFrame(stamp_ns=round(scene.step * CONTROL_DT * 1e9), tcp_pose=scene.tcp,
+                      gripper_width=scene.width, jpeg=jpeg,
+                      extras={SIM_STATE_EXTRA: encode_sim_state(scene)}, seq=seq)
+
+
+def observe(scene: SceneState, spec: ObservationSpec, reference: npt.NDArray[np.float64],
+            renderer: Renderer | None = None) -> Observation:
+    """The policy observation of ``scene`` (rendered only if the spec takes an image)."""
+    frame = sim_frame(scene, renderer if spec.image_size is not None else None)
+    return build_observation(spec, frame, reference)
+
+
+@dataclass(frozen=True)
+class EvalResult:
+    """Scores of an evaluation, one per seed, and how many batched queries it took."""
+
+    seeds: tuple[int, ...]
+    scores: tuple[EpisodeScore, ...]
+    queries: int
+
+    @property
+    def mean_score(self) -> float:
+        """Mean normalised score (points / 9)."""
+        return float(np.mean([s.normalized for s in self.scores])) if self.scores else 0.0
+
+    @property
+    def success_rate(self) -> float:
+        """Fraction of episodes with all 9 points."""
+        return float(np.mean([s.points == 9 for s in self.scores])) if self.scores else 0.0
+
+
+def check_actions(actions: npt.ArrayLike, batch: int,
+                  exec_horizon: int) -> npt.NDArray[np.float64]:
+    """``predict``'s output as float64 (B, H, 10), checked for shape and finiteness."""
+    a = np.asarray(actions, dtype=np.float64)
+    if a.ndim != 3 or a.shape[0] != batch or a.shape[1] < exec_horizon or a.shape[2] != ACTION_DIM:
+        raise SimError(f'predict returned actions of shape {a.shape}; expected ({batch}, '
+                       f'>= {exec_horizon}, {ACTION_DIM}) for {batch} observations')
+    if not np.all(np.isfinite(a)):
+        raise SimError('predict returned non-finite actions')
+    return a
+
+
+def evaluate(predict: PredictFn, spec: ObservationSpec, seeds: Sequence[int],
+             config: SimConfig | None = None, *, exec_horizon: int = EXEC_HORIZON,
+             max_steps: int = MAX_STEPS, renderer: Renderer | None = None) -> EvalResult:
+    """Run ``predict`` closed-loop on the layouts of ``seeds`` and score every episode.
+
+    An episode ends when every block is in its own box or after ``max_steps`` steps.
+    """
+    if exec_horizon < 1 or max_steps < 1:
+        raise SimError('exec_horizon and max_steps must be at least 1')
+    cfg = config or SimConfig()
+    if spec.image_size is not None and renderer is None:
+        renderer = Renderer(geometry=cfg.geometry)
+    reference = cfg.robot_base_pose()
+    worlds = [World.from_seed(int(s), cfg) for s in seeds]
+    running = list(range(len(worlds)))
+    queries = 0
+    while running:
+        observations = [observe(worlds[i].state, spec, reference, renderer) for i in running]
+        actions = check_actions(predict(observations), len(running), exec_horizon)
+        queries += 1
+        for j, i in enumerate(running):
+            world = worlds[i]
+            try:
+                poses, widths = decode_actions(world.state.tcp, actions[j, :exec_horizon])
+            except GeometryError as exc:
+                raise SimError(f'episode {i} (seed {seeds[i]}): undecodable actions: {exc}'
+                               ) from exc
+            for pose, width in zip(poses, widths, strict=True):
+                if world.state.solved or world.state.step >= max_steps:
+                    break
+                world.step(pose, float(width))
+        running = [i for i in running
+                   if not worlds[i].state.solved and worlds[i].state.step < max_steps]
+    scores = tuple(score_episode(w.record, w.state) for w in worlds)
+    return EvalResult(seeds=tuple(int(s) for s in seeds), scores=scores, queries=queries)

@@ -1,0 +1,72 @@
+"""The paper's block-sorting score (appendix): 3 points per block, 9 in all.
+
+Per block: 0 the gripper never came near it; 1 it approached the block but never grasped
+it; 2 it grasped the block but the block did not end in its box; 3 the block ended in its
+own box. Blocks sorted in the wrong order are scored by the longest increasing subsequence
+(LIS) of the order in which they were sorted: each sorted block in that subsequence keeps
+its 3 points, a sorted block outside it scores 0 (R-B-G gives 6, B-G-R gives 3).
+"""
+
+from __future__ import annotations
+
+import bisect
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from robopocket_ros.sim.world import N_BLOCKS, EpisodeRecord, SceneState
+
+MAX_POINTS = 3 * N_BLOCKS
+
+
+def longest_increasing_subsequence(sequence: Sequence[int]) -> int:
+    """Length of the longest strictly increasing subsequence of ``sequence``."""
+    tails: list[int] = []
+    for value in sequence:
+        pos = bisect.bisect_left(tails, value)
+        if pos == len(tails):
+            tails.append(value)
+        else:
+            tails[pos] = value
+    return len(tails)
+
+
+def score_points(partial: Sequence[int], sorted_order: Sequence[int]) -> int:
+    """Points of an episode.
+
+    ``partial[i]`` is block i's points if it was not sorted (0, 1 or 2); ``sorted_order``
+    lists the sorted blocks (in their own box) in the order they were put there.
+    """
+    if len(partial) != N_BLOCKS or any(p not in (0, 1, 2) for p in partial):
+        raise ValueError(f'partial points must be {N_BLOCKS} values in 0..2, got {partial}')
+    if len(set(sorted_order)) != len(sorted_order) or any(
+            not 0 <= b < N_BLOCKS for b in sorted_order):
+        raise ValueError(f'sorted order must list distinct blocks 0..2, got {sorted_order}')
+    unsorted = sum(p for i, p in enumerate(partial) if i not in sorted_order)
+    return 3 * longest_increasing_subsequence(sorted_order) + unsorted
+
+
+@dataclass(frozen=True)
+class EpisodeScore:
+    """Points (0..9), per-block points before the order rule, and the sorting order."""
+
+    points: int
+    block_points: tuple[int, ...]
+    sorted_order: tuple[int, ...]
+    steps: int
+
+    @property
+    def normalized(self) -> float:
+        """Points / 9."""
+        return self.points / MAX_POINTS
+
+
+def score_episode(record: EpisodeRecord, final: SceneState) -> EpisodeScore:
+    """Score a finished episode from its record and its final scene."""
+    partial = [2 if record.grasped[i] else 1 if record.approached[i] else 0
+               for i in range(N_BLOCKS)]
+    done = [i for i in range(N_BLOCKS)
+            if final.in_own_box[i] and record.placed_step[i] >= 0]
+    order = sorted(done, key=lambda i: record.placed_step[i])
+    block_points = tuple(3 if i in done else partial[i] for i in range(N_BLOCKS))
+    return EpisodeScore(points=score_points(partial, order), block_points=block_points,
+                        sorted_order=tuple(order), steps=final.step)

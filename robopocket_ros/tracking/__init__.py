@@ -1,0 +1,37 @@
+"""Tracking-quality checks of a device's pose stream (SLAM state, features, jumps, gaps)."""
+
+from robopocket_ros.tracking.checks import (
+    ACCELERATION_SPIKE,
+    ANGULAR_JUMP,
+    ANGULAR_SPEED,
+    LOW_FEATURES,
+    POSITION_JUMP,
+    SPEED,
+    STAMP_GAP,
+    STAMP_ORDER,
+    TRACKING_STATES,
+    WARN_REASONS,
+    Latch,
+    TrackingChecker,
+    TrackingConfig,
+    TrackingConfigError,
+    rotation_vector,
+)
+
+__all__ = [
+    'ACCELERATION_SPIKE',
+    'ANGULAR_JUMP',
+    'ANGULAR_SPEED',
+    'LOW_FEATURES',
+    'POSITION_JUMP',
+    'SPEED',
+    'STAMP_GAP',
+    'STAMP_ORDER',
+    'TRACKING_STATES',
+    'WARN_REASONS',
+    'Latch',
+    'TrackingChecker',
+    'TrackingConfig',
+    'TrackingConfigError',
+    'rotation_vector',
+]

@@ -1,0 +1,15 @@
+"""Training: the shared optimisation step (:class:`Trainer`) and offline imitation learning."""
+
+from robopocket_ros.training.offline import TrainResult, load_config, plot_losses, train
+from robopocket_ros.training.trainer import EMA, TrainConfig, Trainer, TrainingError
+
+__all__ = [
+    'EMA',
+    'TrainConfig',
+    'TrainResult',
+    'Trainer',
+    'TrainingError',
+    'load_config',
+    'plot_losses',
+    'train',
+]

@@ -1,0 +1,181 @@
+"""Offline imitation learning: a dataset of samples in, one checkpoint file out.
+
+:func:`train` runs the loop over any torch dataset of sample items (``low_dim``,
+``image``, ``action``, ``action_mask``): progress bar, periodic checkpoints, loss-curve PNG,
+resume. :func:`train_data_root` builds that dataset from the episodes under a DATA_ROOT.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from collections.abc import Callable, Iterator, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.policy.config import PolicyConfig
+from robopocket_ros.policy.model import DiffusionModel
+from robopocket_ros.policy.normalizer import Normalizer
+from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
+
+LOG = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a training run left behind."""
+
+    checkpoint: Path
+    loss_plot: Path
+    steps: int
+    final_loss: float
+    version: str
+    interrupted: bool = False
+
+
+def load_config(path: str | Path | None) -> tuple[PolicyConfig, TrainConfig]:
+    """``policy:`` and ``train:`` sections of a YAML file (either may be left out)."""
+    if path is None:
+        return PolicyConfig(), TrainConfig()
+    import yaml
+
+    p = Path(path)
+    try:
+        doc = yaml.safe_load(p.read_text(encoding='utf8')) or {}
+    except (OSError, yaml.YAMLError) as exc:
+        raise TrainingError(f'cannot read training config {p}: {exc}') from exc
+    if not isinstance(doc, dict) or set(doc) - {'policy', 'train'}:
+        raise TrainingError(f'{p} must be a mapping with sections policy: and train: only')
+    return (PolicyConfig.from_dict(doc.get('policy') or {}),
+            TrainConfig.from_dict(doc.get('train') or {}))
+
+
+def version_name(prefix: str, step: int, when_ns: int | None = None) -> str:
+    """A checkpoint version: ``<prefix>-<UTC time>-s<step>``."""
+    stamp = time.strftime('%Y%m%dT%H%M%SZ', time.gmtime((when_ns or time.time_ns()) / 1e9))
+    return f'{prefix}-{stamp}-s{step}'
+
+
+def loss_plot_path(checkpoint: Path) -> Path:
+    """Where the loss curve of a checkpoint goes: next to it, ``<name>.loss.png``."""
+    return checkpoint.with_name(checkpoint.stem + '.loss.png')
+
+
+def plot_losses(losses: list[float], path: Path, title: str = 'training loss') -> Path:
+    """Write the loss curve (raw and moving average, log scale) as a PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    if losses:
+        steps = np.arange(1, len(losses) + 1)
+        ax.plot(steps, losses, lw=0.5, alpha=0.4, label='loss')
+        window = max(1, min(200, len(losses) // 20))
+        smooth = np.convolve(losses, np.ones(window) / window, mode='valid')
+        ax.plot(steps[window - 1:], smooth, lw=1.5, label=f'mean of {window}')
+        if min(losses) > 0:
+            ax.set_yscale('log')
+        ax.legend()
+    ax.set_xlabel('step')
+    ax.set_ylabel('masked MSE (normalised)')
+    ax.set_title(title)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(str(path))
+    return path
+
+
+def _batches(dataset: Dataset[Any], batch_size: int, seed: int, num_workers: int
+             ) -> Iterator[Mapping[str, torch.Tensor]]:
+    generator = torch.Generator().manual_seed(seed)
+    size = len(dataset)  # type: ignore[arg-type]
+    loader = DataLoader(dataset, batch_size=min(batch_size, size), shuffle=True,
+                        drop_last=True, generator=generator, num_workers=num_workers)
+    while True:
+        yield from loader
+
+
+def train(
+    dataset: Dataset[Any],
+    normalizer: Normalizer,
+    policy_config: PolicyConfig,
+    train_config: TrainConfig,
+    out: str | Path,
+    *,
+    resume: bool = False,
+    device: str = 'auto',
+    progress: bool = True,
+    version_prefix: str = 'offline',
+    on_checkpoint: Callable[[Checkpoint], None] | None = None,
+) -> TrainResult:
+    """Train to ``train_config.steps`` (or its epochs) and write the checkpoint ``out``.
+
+    With ``resume`` and an existing ``out``, training continues from the step, weights, EMA
+    and optimizer state saved there (the policy config comes from that file). Ctrl-C saves
+    a checkpoint before returning, so a run can always be resumed.
+    """
+    size = len(dataset)  # type: ignore[arg-type]
+    if size == 0:
+        raise TrainingError('the dataset has no samples: record some episodes first')
+    out_path = Path(out)
+    total = train_config.steps or train_config.epochs * math.ceil(
+        size / min(size, train_config.batch_size))
+    if resume and out_path.exists():
+        ckpt = Checkpoint.load(out_path)
+        if ckpt.training is None:
+            raise TrainingError(f'{out_path} holds no resume state (it was saved for serving);'
+                                ' train into a new file instead')
+        if ckpt.config.to_dict() != policy_config.to_dict():
+            LOG.warning('resuming %s: its policy config wins over the one given', out_path)
+        trainer = Trainer.resume(ckpt, train_config, total, device)
+        LOG.info('resumed %s at step %d of %d', out_path, trainer.step_count, total)
+    else:
+        model = DiffusionModel(policy_config)
+        trainer = Trainer(model, normalizer, train_config, total, device)
+    plot = loss_plot_path(out_path)
+    batches = _batches(dataset, train_config.batch_size, train_config.seed + trainer.step_count,
+                       train_config.num_workers)
+
+    def save() -> Checkpoint:
+        ckpt = trainer.checkpoint(version_name(version_prefix, trainer.step_count))
+        ckpt.save(out_path)
+        plot_losses(trainer.losses, plot, f'{out_path.name}: {trainer.step_count} steps')
+        if on_checkpoint is not None:
+            on_checkpoint(ckpt)
+        return ckpt
+
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=total, initial=trainer.step_count, unit='step', dynamic_ncols=True)
+    interrupted = False
+    last: Checkpoint | None = None
+    try:
+        while trainer.step_count < total:
+            loss = trainer.step(next(batches))
+            if bar is not None:
+                bar.update(1)
+                bar.set_postfix(loss=f'{loss:.4f}', lr=f"{trainer.current_lrs()['unet']:.1e}")
+            if train_config.checkpoint_every and (
+                    trainer.step_count % train_config.checkpoint_every == 0):
+                last = save()
+    except KeyboardInterrupt:
+        interrupted = True
+        LOG.warning('interrupted at step %d: saving %s', trainer.step_count, out_path)
+    finally:
+        if bar is not None:
+            bar.close()
+    if last is None or last.training is None or last.training['step'] != trainer.step_count:
+        last = save()
+    final = float(np.mean(trainer.losses[-50:])) if trainer.losses else float('nan')
+    return TrainResult(out_path, plot, trainer.step_count, final, last.version, interrupted)

@@ -1,0 +1,293 @@
+"""Online finetuning for instant policy iteration (ARCHITECTURE §6, facts/PAPER.md).
+
+An :class:`OnlineFinetuner` starts from a base checkpoint and keeps training while
+correction episodes arrive. Every batch mixes offline demos and online corrections
+(``online_fraction`` of it from the corrections, half by default) at a constant LR; every
+``sync_every`` steps it saves a checkpoint with its resume state and hands the model to a
+``publish`` callback (the trainer node sends it to the inference nodes). While there are no
+corrections it sleeps on an event: no busy loop.
+
+Only episodes with status ``complete`` are used; :class:`~robopocket_ros.dataset.samples.
+SampleDataset` drops every window that touches an invalid frame and masks the action steps
+that run past an episode's end. After a restart (``state_dir`` holds ``latest.ckpt`` and
+``online_state.json``) training resumes from the last published model, step and data.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import torch
+
+from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
+from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.store import write_atomic
+from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.training.offline import version_name
+from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
+
+LOG = logging.getLogger(__name__)
+
+STATE_FILE = 'online_state.json'
+LATEST_CHECKPOINT = 'latest.ckpt'
+_ENDLESS = 10**9
+
+
+@dataclass(frozen=True)
+class OnlineConfig:
+    """Online finetuning settings; defaults are the paper's instant PI (facts/PAPER.md)."""
+
+    batch_size: int = 32
+    online_fraction: float = 0.5
+    lr: float = 1e-4
+    encoder_lr: float = 1e-5
+    sync_every: int = 100
+    seed: int = 0
+    rescan_s: float = 10.0
+    task: str = ''
+    device: str = 'cpu'
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 2:
+            raise TrainingError(f'batch_size must be ≥ 2, got {self.batch_size}')
+        if not 0.0 < self.online_fraction <= 1.0:
+            raise TrainingError(f'online_fraction must be in (0, 1], got {self.online_fraction}')
+        if self.sync_every < 1:
+            raise TrainingError(f'sync_every must be ≥ 1, got {self.sync_every}')
+
+    def train_config(self) -> TrainConfig:
+        """The optimiser settings: constant LR, no warmup, the base's EMA rule."""
+        return TrainConfig(batch_size=self.batch_size, lr=self.lr, encoder_lr=self.encoder_lr,
+                           schedule='constant', warmup_steps=0, seed=self.seed)
+
+
+@dataclass
+class OnlineStatus:
+    """What the trainer reports (JSON on ``/trainer/status``)."""
+
+    state: str = 'starting'
+    step: int = 0
+    loss: float | None = None
+    version: str | None = None
+    published: int = 0
+    scans: int = 0
+    """Dataset index scans so far (an idle trainer adds one per ``rescan_s``)."""
+    demos: int = 0
+    corrections: int = 0
+    demo_samples: int = 0
+    correction_samples: int = 0
+    last_batch: dict[str, int] = field(default_factory=dict)
+    """Samples per correction episode in the last batch."""
+    drawn: dict[str, int] = field(default_factory=dict)
+    """Samples drawn so far from each correction episode."""
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return asdict(self)
+
+
+class EpisodePool:
+    """The training samples of a growing set of episodes, stacked for fast batch indexing."""
+
+    def __init__(self, checkpoint: Checkpoint) -> None:
+        self._spec = checkpoint.config.observation
+        self._horizon = checkpoint.config.pred_horizon
+        self._extras_dims = dict(checkpoint.config.extras_dims)
+        self.episode_ids: list[str] = []
+        self._arrays: dict[str, npt.NDArray[Any]] = {}
+        self._owner: npt.NDArray[np.int32] = np.zeros(0, np.int32)
+
+    def __len__(self) -> int:
+        return int(self._owner.shape[0])
+
+    def add(self, record: EpisodeRecord) -> int:
+        """Add one finished episode's samples; returns how many it gave."""
+        dataset = SampleDataset([record], self._spec, self._horizon)
+        for name, dim in dataset.extras_dims.items():
+            if name in self._spec.extras and self._extras_dims.get(name, dim) != dim:
+                raise DatasetError(f'episode {record.meta.episode_id}: extras {name!r} has '
+                                   f'{dim} values, the policy takes {self._extras_dims[name]}')
+        parts = {'low_dim': dataset.low_dim, 'action': dataset.action,
+                 'action_mask': dataset.action_mask}
+        if dataset.image is not None:
+            parts['image'] = dataset.image
+        for key, value in parts.items():
+            self._arrays[key] = (np.concatenate([self._arrays[key], value])
+                                 if key in self._arrays else value)
+        index = len(self.episode_ids)
+        self.episode_ids.append(record.meta.episode_id)
+        self._owner = np.concatenate([self._owner, np.full(len(dataset), index, np.int32)])
+        return len(dataset)
+
+    def draw(self, rng: np.random.Generator, count: int
+             ) -> tuple[dict[str, npt.NDArray[Any]], Counter[str]]:
+        """``count`` random samples (with replacement) and how many came from each episode."""
+        rows = rng.integers(0, len(self), size=count)
+        batch = {key: value[rows] for key, value in self._arrays.items()}
+        owners = Counter(self.episode_ids[i] for i in self._owner[rows].tolist())
+        return batch, owners
+
+
+def _collate(parts: Iterable[dict[str, npt.NDArray[Any]]]) -> dict[str, torch.Tensor]:
+    chunks = [p for p in parts if p]
+    keys = chunks[0].keys()
+    return {k: torch.from_numpy(np.concatenate([c[k] for c in chunks])) for k in keys}
+
+
+class OnlineFinetuner:
+    """Continuous finetuning from a base checkpoint on demos + arriving corrections."""
+
+    def __init__(
+        self,
+        data_root: Path | str,
+        base_checkpoint: Path | str,
+        state_dir: Path | str,
+        config: OnlineConfig,
+        publish: Callable[[Checkpoint], None],
+    ) -> None:
+        self.root = DataRoot(data_root)
+        self.state_dir = Path(state_dir)
+        self.state_dir.mkdir(parents=True, exist_ok=True)
+        self.config = config
+        self._publish = publish
+        self._wake = threading.Event()
+        self._pending: set[str] = set()
+        self._lock = threading.Lock()
+        self._rng = np.random.default_rng(config.seed)
+        self.status = OnlineStatus()
+        start, resumed = self._starting_checkpoint(Path(base_checkpoint))
+        self.trainer = Trainer.resume(start, config.train_config(), _ENDLESS, config.device)
+        self.trainer.set_learning_rates(config.lr, config.encoder_lr, 'constant')
+        self.model = start
+        self.demos = EpisodePool(start)
+        self.corrections = EpisodePool(start)
+        self.status.version = start.version
+        self.status.step = self.trainer.step_count
+        if not resumed and self.trainer.ema is not None:
+            # Restart the EMA warm-up, so corrections reach the served weights in tens of
+            # steps instead of the thousands a long offline run's decay would take.
+            self.trainer.ema.updates = 0
+        if resumed:
+            LOG.info('resumed online finetuning at step %d, version %s',
+                     self.trainer.step_count, start.version)
+
+    # -- start-up ---------------------------------------------------------------------------
+
+    def _starting_checkpoint(self, base: Path) -> tuple[Checkpoint, bool]:
+        latest = self.state_dir / LATEST_CHECKPOINT
+        if latest.is_file():
+            try:
+                return Checkpoint.load(latest), True
+            except ValueError as exc:
+                LOG.error('cannot resume from %s (%s): starting again from %s',
+                          latest, exc, base)
+        return Checkpoint.load(base), False
+
+    # -- data -------------------------------------------------------------------------------
+
+    def notify(self, episode_id: str) -> None:
+        """A finished episode was announced (thread-safe); training wakes up for it."""
+        with self._lock:
+            self._pending.add(episode_id)
+        self._wake.set()
+
+    def ingest(self) -> int:
+        """Add every finished episode not yet in a pool; returns how many were added."""
+        with self._lock:
+            self._pending.clear()
+        self.status.scans += 1
+        known = set(self.demos.episode_ids) | set(self.corrections.episode_ids)
+        added = 0
+        for record in self.root.episodes(status='complete', task=self.config.task or None):
+            episode_id = record.meta.episode_id
+            if episode_id in known:
+                continue
+            pool = self.corrections if record.meta.kind == 'correction' else self.demos
+            try:
+                samples = pool.add(record)
+            except (DatasetError, ValueError) as exc:
+                LOG.error('not training on episode %s: %s', episode_id, exc)
+                known.add(episode_id)
+                continue
+            added += 1
+            LOG.info('picked up %s %s: %d samples', record.meta.kind, episode_id, samples)
+        self.status.demos = len(self.demos.episode_ids)
+        self.status.corrections = len(self.corrections.episode_ids)
+        self.status.demo_samples = len(self.demos)
+        self.status.correction_samples = len(self.corrections)
+        return added
+
+    # -- training ---------------------------------------------------------------------------
+
+    def batch(self) -> tuple[dict[str, torch.Tensor], Counter[str]]:
+        """One mixed batch: ``online_fraction`` from corrections, the rest from demos."""
+        size = self.config.batch_size
+        online = size if not len(self.demos) else max(1, round(size * self.config.online_fraction))
+        parts = []
+        drawn_corrections, owners = self.corrections.draw(self._rng, online)
+        parts.append(drawn_corrections)
+        if size - online:
+            demo_part, _ = self.demos.draw(self._rng, size - online)
+            parts.append(demo_part)
+        return _collate(parts), owners
+
+    def train_step(self) -> float:
+        """One finetuning step; publishes a model every ``sync_every`` steps."""
+        batch, owners = self.batch()
+        loss = self.trainer.step(batch)
+        self.status.step = self.trainer.step_count
+        self.status.loss = loss
+        self.status.last_batch = dict(owners)
+        for episode_id, count in owners.items():
+            self.status.drawn[episode_id] = self.status.drawn.get(episode_id, 0) + count
+        if self.trainer.step_count % self.config.sync_every == 0:
+            self.sync()
+        return loss
+
+    def sync(self) -> Checkpoint:
+        """Save the current model with its resume state, then publish it."""
+        checkpoint = self.trainer.checkpoint(version_name('online', self.trainer.step_count))
+        checkpoint.save(self.state_dir / LATEST_CHECKPOINT)
+        write_atomic(self.state_dir / STATE_FILE, json.dumps({
+            'version': checkpoint.version, 'step': self.trainer.step_count,
+            'episodes': self.demos.episode_ids + self.corrections.episode_ids,
+            'saved_ns': time.time_ns(),
+        }, indent=1))
+        self.model = checkpoint
+        self.status.version = checkpoint.version
+        self.status.published += 1
+        self._publish(checkpoint)
+        return checkpoint
+
+    def run(self, stop: threading.Event) -> None:
+        """Train until ``stop`` is set, idling without a busy loop while there is no data."""
+        self._publish(self.model)
+        self.ingest()
+        last_scan = time.monotonic()
+        while not stop.is_set():
+            due = time.monotonic() - last_scan >= self.config.rescan_s
+            if self._wake.is_set() or due:
+                self._wake.clear()
+                self.ingest()
+                last_scan = time.monotonic()
+            if not len(self.corrections):
+                self.status.state = 'waiting_for_corrections'
+                self._wake.wait(timeout=self.config.rescan_s)
+                continue
+            self.status.state = 'training'
+            self.train_step()
+        self.status.state = 'stopped'
+
+    def wake(self) -> None:
+        """Interrupt an idle wait (used when stopping)."""
+        self._wake.set()

@@ -1,0 +1,124 @@
+"""msg_adapters.diagnostics: Verdict ↔ DiagnosticStatus/Array and the tracking status."""
+
+from __future__ import annotations
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from msg_adapters import AdapterError
+from msg_adapters.diagnostics import (
+    TRACKING_STATES,
+    tracking_from_status,
+    tracking_to_status,
+    verdict_from_status,
+    verdict_to_status,
+    verdicts_from_array,
+    verdicts_to_array,
+)
+from msg_adapters.time import from_time_msg
+from robopocket_ros.verdict import Level, Verdict
+
+SETTINGS = settings(deadline=None, max_examples=60)
+devices = st.from_regex(r'[a-z][a-z0-9_]{0,8}', fullmatch=True)
+names = st.from_regex(r'[a-z][a-z0-9_]{0,12}', fullmatch=True)
+numbers = st.floats(allow_nan=False, allow_infinity=False)
+verdicts = st.builds(
+    Verdict, device=devices, seq=st.integers(-1, 2**40), stamp_ns=st.integers(0, 2**62),
+    valid=st.booleans(), level=st.sampled_from(list(Level)),
+    reasons=st.lists(names, max_size=4).map(tuple),
+    metrics=st.dictionaries(names, numbers, max_size=4),
+    joints=st.none() | st.lists(numbers, max_size=7).map(tuple))
+
+
+@SETTINGS
+@given(verdicts)
+def test_verdict_round_trips(verdict: Verdict) -> None:
+    assert verdict_from_status(verdict_to_status(verdict)) == verdict
+
+
+@SETTINGS
+@given(st.lists(verdicts, max_size=5), st.integers(0, 2**62))
+def test_verdict_array_round_trips(items: list[Verdict], stamp_ns: int) -> None:
+    arr = verdicts_to_array(items, stamp_ns)
+    assert from_time_msg(arr.header.stamp) == stamp_ns
+    assert verdicts_from_array(arr) == items
+
+
+def test_verdict_status_fields() -> None:
+    verdict = Verdict('pocket_left', 42, 1_000, False, Level.ERROR,
+                      ('unreachable', 'singular'), {'kappa': 31.5}, (0.0, -0.7))
+    status = verdict_to_status(verdict)
+    assert (status.name, status.hardware_id) == ('pocket_left/frame', 'pocket_left')
+    assert status.level == DiagnosticStatus.ERROR
+    assert status.message == 'unreachable,singular'
+    assert {kv.key: kv.value for kv in status.values} == {
+        'seq': '42', 'stamp_ns': '1000', 'valid': 'false', 'reasons': 'unreachable,singular',
+        'metric.kappa': '31.5', 'joints': '0.0,-0.7'}
+
+
+def test_valid_verdict_says_ok_and_has_no_joints_key_when_unsolved() -> None:
+    status = verdict_to_status(Verdict('p', 1, 2, True, Level.OK))
+    assert status.message == 'ok' and status.level == DiagnosticStatus.OK
+    assert 'joints' not in {kv.key for kv in status.values}
+
+
+@pytest.mark.parametrize('reason', ['', 'a,b'])
+def test_reason_that_cannot_be_joined_rejected(reason: str) -> None:
+    with pytest.raises(AdapterError, match='non-empty and comma-free'):
+        verdict_to_status(Verdict('p', 1, 2, False, Level.ERROR, (reason,)))
+
+
+def test_status_of_another_kind_is_not_a_verdict() -> None:
+    with pytest.raises(AdapterError, match='is not a frame verdict'):
+        verdict_from_status(tracking_to_status('p', 'normal', 3))
+
+
+def test_verdict_status_missing_a_key_rejected() -> None:
+    status = verdict_to_status(Verdict('p', 1, 2, True, Level.OK))
+    status.values = [kv for kv in status.values if kv.key != 'stamp_ns']
+    with pytest.raises(AdapterError, match="lacks the key 'stamp_ns'"):
+        verdict_from_status(status)
+
+
+def test_verdict_status_with_bad_number_rejected() -> None:
+    status = verdict_to_status(Verdict('p', 1, 2, True, Level.OK))
+    status.values = [KeyValue(key=kv.key, value='x' if kv.key == 'seq' else kv.value)
+                     for kv in status.values]
+    with pytest.raises(AdapterError, match='malformed number'):
+        verdict_from_status(status)
+
+
+@pytest.mark.parametrize(('state', 'level'), [
+    ('normal', DiagnosticStatus.OK),
+    ('limited_initializing', DiagnosticStatus.WARN),
+    ('limited_relocalizing', DiagnosticStatus.WARN),
+    ('limited_excessive_motion', DiagnosticStatus.WARN),
+    ('limited_insufficient_features', DiagnosticStatus.WARN),
+    ('not_available', DiagnosticStatus.ERROR),
+])
+def test_tracking_level_follows_state(state: str, level: bytes) -> None:
+    status = tracking_to_status('pocket', state, 120)
+    assert (status.level, status.name, status.hardware_id) == (level, 'pocket/tracking',
+                                                               'pocket')
+    assert status.message == state
+    assert [(kv.key, kv.value) for kv in status.values] == [('features', '120')]
+
+
+@SETTINGS
+@given(devices, st.sampled_from(TRACKING_STATES), st.integers(0, 10**6))
+def test_tracking_round_trips(device: str, state: str, features: int) -> None:
+    assert tracking_from_status(tracking_to_status(device, state, features)) == (state,
+                                                                                 features)
+
+
+def test_unknown_tracking_state_rejected() -> None:
+    with pytest.raises(AdapterError, match="'lost' is not one of"):
+        tracking_to_status('p', 'lost', 0)
+
+
+@pytest.mark.parametrize('features', [-1, 2.5, True])
+def test_bad_feature_count_rejected(features: object) -> None:
+    with pytest.raises(AdapterError, match='non-negative integer'):
+        tracking_to_status('p', 'normal', features)  # type: ignore[arg-type]

@@ -1,0 +1,89 @@
+"""msg_adapters.extras (Float32MultiArray) and msg_adapters.events (JSON in String)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from std_msgs.msg import Float32MultiArray, String
+
+from msg_adapters import AdapterError
+from msg_adapters.events import event_from_msg, event_to_msg, json_from_msg, json_to_msg
+from msg_adapters.extras import extras_from_msg, extras_to_msg
+from robopocket_ros.events import ACTIONS, KINDS, EpisodeEvent, EventError
+
+SETTINGS = settings(deadline=None, max_examples=60)
+float32s = st.floats(width=32, allow_nan=False, allow_infinity=False)
+texts = st.text(max_size=12)
+events = st.builds(
+    EpisodeEvent, action=st.sampled_from(ACTIONS), episode=texts,
+    device=st.from_regex(r'[a-z][a-z0-9_]{0,8}', fullmatch=True),
+    stamp_ns=st.integers(0, 2**63 - 1), kind=st.sampled_from(KINDS), task=texts,
+    scene=texts, user=texts, rig=texts, arm=st.sampled_from(['single', 'left', 'right']),
+    model_version=st.none() | texts, reason=texts)
+json_values = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats(allow_nan=False,
+                                                          allow_infinity=False) | texts,
+    lambda inner: st.lists(inner, max_size=4) | st.dictionaries(texts, inner, max_size=4),
+    max_leaves=12)
+
+
+@SETTINGS
+@given(st.lists(float32s, max_size=32))
+def test_extras_round_trip(values: list[float]) -> None:
+    msg = extras_to_msg(values)
+    assert msg.layout.dim[0].size == len(values)
+    back = extras_from_msg(msg)
+    assert back.dtype == np.float32
+    np.testing.assert_array_equal(back, np.asarray(values, dtype=np.float32))
+
+
+def test_extras_data_offset_is_honoured() -> None:
+    msg = Float32MultiArray(data=[9.0, 1.0, 2.0])
+    msg.layout.data_offset = 1
+    np.testing.assert_array_equal(extras_from_msg(msg), [1.0, 2.0])
+
+
+@pytest.mark.parametrize(('values', 'match'), [
+    ([[1.0, 2.0]], 'flat list'),
+    ([1.0, float('nan')], 'finite'),
+])
+def test_bad_extras_rejected(values: list[object], match: str) -> None:
+    with pytest.raises(AdapterError, match=match):
+        extras_to_msg(values)
+
+
+def test_non_finite_extras_message_rejected() -> None:
+    with pytest.raises(AdapterError, match='finite'):
+        extras_from_msg(Float32MultiArray(data=[float('inf')]))
+
+
+@SETTINGS
+@given(events)
+def test_episode_event_round_trips(event: EpisodeEvent) -> None:
+    assert event_from_msg(event_to_msg(event)) == event
+
+
+def test_episode_event_with_unknown_action_rejected() -> None:
+    text = json.dumps({'action': 'pause', 'episode': 'e', 'device': 'd', 'stamp_ns': 1})
+    with pytest.raises(EventError, match="'pause' not in"):
+        event_from_msg(String(data=text))
+
+
+@SETTINGS
+@given(json_values)
+def test_json_round_trips(value: object) -> None:
+    assert json_from_msg(json_to_msg(value)) == value
+
+
+def test_nan_cannot_travel_as_json() -> None:
+    with pytest.raises(AdapterError, match='cannot travel as JSON'):
+        json_to_msg({'loss': float('nan')})
+
+
+def test_non_json_string_rejected() -> None:
+    with pytest.raises(AdapterError, match='not JSON'):
+        json_from_msg(String(data='{oops'))

@@ -1,0 +1,377 @@
+"""The phone bridge over a real WebSocket and real DDS (loopback, own domain)."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import time
+
+import numpy as np
+import pytest
+from bridge_rig import JPEG, TCP_IN_CAMERA, TOKEN, Collector, phone, running_bridge
+from conftest import free_port, wait_until
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
+from std_msgs.msg import Float32MultiArray, Header, String
+
+from msg_adapters.diagnostics import verdicts_to_array
+from msg_adapters.pose import pose_stamped_from_msg
+from msg_adapters.time import from_time_msg
+from msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
+from nodes.qos import EVENTS, LATCHED
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry import (
+    arkit_to_world,
+    matrix_from_pose7,
+    matrix_to_pose7,
+    tcp_from_arkit_camera,
+    world_to_arkit,
+)
+from robopocket_ros.phone import PhoneClientError
+from robopocket_ros.protocol import errors as codes
+from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.verdict import Level, Verdict
+
+CAMERA_POSE = (0.3, 1.2, -0.4, 0.1, 0.2, -0.3, float(np.sqrt(1 - 0.14)))
+
+
+@pytest.fixture
+def port() -> int:
+    return free_port()
+
+
+def _run(coro: object) -> object:
+    return asyncio.run(coro)  # type: ignore[arg-type]
+
+
+def test_frame_publishes_tcp_pose_in_world_image_gripper_tracking_and_extras(
+        ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    images = col.watch('/pocket_left/camera/image/compressed', CompressedImage)
+    grippers = col.watch('/pocket_left/gripper', JointState)
+    tracking = col.watch('/pocket_left/tracking', DiagnosticStatus)
+    forces = col.watch('/pocket_left/extras/force', Float32MultiArray)
+    infos = col.watch('/pocket_left/camera/camera_info', CameraInfo, latched=True)
+    with running_bridge(ros_context, executor, port):
+        async def go() -> int:
+            async with phone(port, clock_offset_ns=3_700_000_000) as p:
+                frame = await p.send_frame(CAMERA_POSE, gripper_width=0.042, image=JPEG,
+                                           tracking='limited_relocalizing', features=17,
+                                           extras={'force': [1.5, -2.0, 0.25]})
+                await asyncio.to_thread(wait_until, lambda: forces and poses and images,
+                                        10.0, 'frame topics')
+                return frame.stamp_ns
+        stamp = _run(go())
+        wait_until(lambda: infos, 10.0, 'camera info')
+    tcp, pose_stamp, frame_id = pose_stamped_from_msg(poses[0])
+    want = tcp_from_arkit_camera(matrix_from_pose7(CAMERA_POSE), matrix_from_pose7(TCP_IN_CAMERA))
+    np.testing.assert_allclose(tcp, want, atol=1e-9)
+    assert frame_id == 'world'
+    assert abs(pose_stamp - (stamp - 3_700_000_000)) < 5_000_000   # loopback: ms-accurate
+    assert bytes(images[0].data) == JPEG
+    assert images[0].header.frame_id == 'pocket_left/camera_optical'
+    assert from_time_msg(images[0].header.stamp) == pose_stamp
+    assert grippers[0].position[0] == pytest.approx(0.042)
+    assert tracking[0].message == 'limited_relocalizing'
+    assert list(forces[0].data) == [1.5, -2.0, 0.25]
+    assert infos[0].distortion_model == 'equidistant'
+    assert infos[0].width == 640
+
+
+def test_bad_token_closes_4001_and_creates_no_publishers(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port) as bridge:
+        async def go() -> int | None:
+            with pytest.raises(PhoneClientError) as err:
+                await phone(port, device='intruder', token='wrong').connect()
+            return err.value.code
+        assert _run(go()) == codes.CLOSE_BAD_TOKEN
+        names = [name for name, _ in bridge.get_topic_names_and_types()]
+        assert not [n for n in names if n.startswith('/intruder/')]
+        assert bridge.server.devices() == []
+
+
+def test_duplicate_device_closes_4009_and_first_session_lives_on(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port) as bridge:
+        async def go() -> tuple[int | None, bool]:
+            async with phone(port) as first:
+                with pytest.raises(PhoneClientError) as err:
+                    await phone(port).connect()
+                await asyncio.sleep(0.2)
+                return err.value.code, first.connected
+        assert _run(go()) == (codes.CLOSE_DUPLICATE_DEVICE, True)
+        assert bridge.server.devices() == []
+
+
+def test_oversize_message_closes_1009(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port, max_message_bytes=65536):
+        async def go() -> int | None:
+            p = phone(port)
+            await p.connect()
+            await p.send_frame(CAMERA_POSE, image=JPEG + bytes(70000))
+            return await p.wait_closed()
+        assert _run(go()) == codes.CLOSE_TOO_BIG
+
+
+def test_text_frame_gets_malformed_error_and_session_lives_on(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port):
+        async def go() -> str:
+            async with phone(port) as p:
+                await p.send_raw('{"type": "frame"}')
+                error = await asyncio.wait_for(p.errors.get(), 5)
+                await p.send_frame(CAMERA_POSE)
+                await asyncio.to_thread(wait_until, lambda: poses, 10.0, 'frame after error')
+                return error.code
+        assert _run(go()) == codes.MALFORMED
+
+
+@pytest.mark.parametrize(('hello', 'code'), [
+    ({'type': 'frame'}, codes.CLOSE_BAD_HELLO),
+    ({'type': 'hello', 'protocol': 2, 'token': TOKEN}, codes.CLOSE_UNSUPPORTED_PROTOCOL),
+    ({'type': 'hello', 'protocol': 1, 'token': TOKEN, 'device': 'Bad-Name'},
+     codes.CLOSE_BAD_HELLO),
+])
+def test_bad_hello_gets_its_close_code(ros_context, executor, port, hello, code):
+    import msgpack
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed
+
+    with running_bridge(ros_context, executor, port):
+        async def go() -> int | None:
+            async with connect(f'ws://127.0.0.1:{port}/v1') as ws:
+                await ws.send(msgpack.packb(hello))
+                with pytest.raises(ConnectionClosed):
+                    await ws.recv()
+                return ws.close_code
+        assert _run(go()) == code
+
+
+def test_no_hello_within_5_s_closes_4008(ros_context, executor, port):
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import ConnectionClosed
+
+    with running_bridge(ros_context, executor, port):
+        async def go() -> int | None:
+            async with connect(f'ws://127.0.0.1:{port}/v1') as ws:
+                with pytest.raises(ConnectionClosed):
+                    await asyncio.wait_for(ws.recv(), 10)
+                return ws.close_code
+        assert _run(go()) == codes.CLOSE_HELLO_TIMEOUT
+
+
+def test_phone_dropping_mid_episode_gets_abort_event(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    events = col.watch('/pocket_left/episode', String)
+    with running_bridge(ros_context, executor, port) as bridge:
+        async def go() -> str:
+            p = phone(port, user='ana', rig='bench')
+            await p.connect()
+            episode = await p.start_episode(kind='correction', task='sort')
+            await asyncio.to_thread(wait_until, lambda: events, 10.0, 'start event')
+            p.abort()
+            return episode
+        episode = _run(go())
+        wait_until(lambda: len(events) == 2, 10.0, 'abort event')
+        wait_until(lambda: bridge.server.devices() == [], 5.0, 'session cleanup')
+    start, abort = (EpisodeEvent.from_json(m.data) for m in events)
+    assert (start.action, start.episode, start.kind, start.user, start.rig) == (
+        'start', episode, 'correction', 'ana', 'bench')
+    assert (abort.action, abort.episode, abort.reason, abort.kind) == (
+        'abort', episode, 'disconnected', 'correction')
+
+
+def test_phone_that_stops_answering_pings_is_closed_4010(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port, ping_timeout_s=0.5) as bridge:
+        async def go() -> int | None:
+            p = phone(port)
+            await p.connect()
+            p.answer_pings = False
+            return await p.wait_closed(10)
+        assert _run(go()) == codes.CLOSE_PING_TIMEOUT
+        assert bridge.server.devices() == []
+
+
+def test_reconnect_gets_a_fresh_session(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port):
+        async def go() -> tuple[str, str]:
+            first = phone(port)
+            one = await first.connect()
+            await first.send_frame(CAMERA_POSE, seq=100)
+            first.abort()
+            await asyncio.sleep(0.3)
+            async with phone(port) as second:
+                two = second.welcome
+                await second.send_frame(CAMERA_POSE, seq=1)    # seq starts over
+                await asyncio.to_thread(wait_until, lambda: len(poses) == 2, 10.0, 'frames')
+            assert two is not None
+            return one.session, two.session
+        one, two = _run(go())
+        assert one != two
+
+
+def test_stale_frame_and_bad_pose_get_errors_and_are_dropped(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port):
+        async def go() -> list[tuple[str, int | None]]:
+            async with phone(port) as p:
+                await p.send_frame(CAMERA_POSE, seq=5)
+                await p.send_frame(CAMERA_POSE, seq=5)
+                await p.send_frame((0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.5), seq=6)
+                await p.send_frame(CAMERA_POSE, seq=6, image=b'\x89PNG....')
+                await p.send_frame(CAMERA_POSE, seq=7)
+                await asyncio.to_thread(wait_until, lambda: len(poses) == 2, 10.0, 'frames')
+                return [(e.code, e.seq) for e in [p.errors.get_nowait() for _ in range(3)]]
+        assert _run(go()) == [(codes.STALE_FRAME, 5), (codes.BAD_POSE, 6), (codes.BAD_IMAGE, 6)]
+    assert len(poses) == 2
+
+
+def test_frames_over_the_rate_limit_get_rate_limited(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port, max_frames_per_s=5.0):
+        async def go() -> set[str]:
+            async with phone(port) as p:
+                for _ in range(12):
+                    await p.send_frame(CAMERA_POSE)
+                await asyncio.sleep(0.3)
+                return {p.errors.get_nowait().code for _ in range(p.errors.qsize())}
+        assert _run(go()) == {codes.RATE_LIMITED}
+
+
+def test_intervene_and_robot_base_are_published(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    presses = col.watch('/pocket_left/intervene', Header)
+    bases = col.watch('/pocket_left/robot_base', PoseStamped, latched=True)
+    base = (0.5, 0.0, -1.0, 0.0, 0.7071067811865476, 0.0, 0.7071067811865476)
+    with running_bridge(ros_context, executor, port):
+        async def go() -> None:
+            async with phone(port) as p:
+                await p.intervene()
+                await p.send_robot_base(base)
+                await asyncio.to_thread(wait_until, lambda: presses and bases, 10.0, 'events')
+        _run(go())
+    pose, _, frame_id = pose_stamped_from_msg(bases[0])
+    np.testing.assert_allclose(pose, arkit_to_world(matrix_from_pose7(base)), atol=1e-9)
+    assert frame_id == 'world'
+    assert presses[0].frame_id == 'pocket_left'
+
+
+def _publisher(bridge, msg_type, topic, qos=EVENTS):
+    return bridge.create_publisher(msg_type, topic, qos)
+
+
+def test_foresight_is_relayed_in_arkit_world(ros_context, executor, port):
+    world = np.stack([matrix_from_pose7([0.1 * i, 0.2, 0.3, 0.0, 0.0, 0.3826834, 0.9238795])
+                      for i in range(4)])
+    path = trajectory_to_path(Trajectory(world, np.zeros(4), 0.1, 1_000_000_000))
+    meta = ForesightMeta(query=7, frame_seq=42, model_version='v3', widths=[0.01, 0.02, 0.03,
+                         0.04], dt=0.1, exec_horizon=8, server_latency_ms=95.5)
+    with running_bridge(ros_context, executor, port) as bridge:
+        pub_path = _publisher(bridge, Path, '/pocket_left/foresight/path')
+        pub_meta = _publisher(bridge, String, '/pocket_left/foresight/meta')
+
+        async def go():
+            async with phone(port) as p:
+                await asyncio.to_thread(wait_until, lambda: pub_path.get_subscription_count()
+                                        and pub_meta.get_subscription_count(), 10.0, 'relay')
+                pub_path.publish(path)
+                pub_meta.publish(foresight_meta_to_msg(meta))
+                return await asyncio.wait_for(p.foresight.get(), 10)
+        got = _run(go())
+    assert (got.query, got.frame_seq, got.model_version, got.exec_horizon) == (7, 42, 'v3', 8)
+    assert got.gripper == (0.01, 0.02, 0.03, 0.04)
+    assert got.server_latency_ms == 95.5
+    np.testing.assert_allclose(matrix_from_pose7(np.array(got.poses)), world_to_arkit(world),
+                               atol=1e-9)
+
+
+def test_validity_is_relayed_as_feedback_with_joints(ros_context, executor, port):
+    verdict = Verdict('pocket_left', 12, 5, False, Level.ERROR, ('unreachable',),
+                      joints=(0.1, -0.2, 0.3, 0.0, 0.5, 0.6, 0.7))
+    with running_bridge(ros_context, executor, port) as bridge:
+        pub = _publisher(bridge, DiagnosticArray, '/pocket_left/validity')
+
+        async def go():
+            async with phone(port) as p:
+                await asyncio.to_thread(wait_until, pub.get_subscription_count, 10.0, 'relay')
+                pub.publish(verdicts_to_array([verdict], 5))
+                return await asyncio.wait_for(p.feedback.get(), 10)
+        got = _run(go())
+    assert (got.seq, got.valid, got.reasons) == (12, False, ('unreachable',))
+    assert got.joints == pytest.approx(verdict.joints)
+
+
+def test_episode_ack_and_replay_are_relayed(ros_context, executor, port):
+    ack = {'episode': 'e1', 'action': 'stop', 'status': 'saved', 'frames': 300,
+           'invalid_frames': 4, 'reason': ''}
+    world = [[0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0], [0.2, 0.2, 0.3, 0.0, 0.0, 1.0, 0.0]]
+    replay = {'episode': 'e1', 'poses': world, 'gripper': [0.01, 0.02], 'valid': [True, False],
+              'dt': 0.1}
+    with running_bridge(ros_context, executor, port) as bridge:
+        pub_ack = _publisher(bridge, String, '/pocket_left/episode_ack')
+        pub_replay = _publisher(bridge, String, '/pocket_left/replay')
+
+        async def go():
+            async with phone(port) as p:
+                await asyncio.to_thread(wait_until, lambda: pub_ack.get_subscription_count()
+                                        and pub_replay.get_subscription_count(), 10.0, 'relay')
+                pub_ack.publish(String(data=json.dumps(ack)))
+                pub_replay.publish(String(data=json.dumps(replay)))
+                return (await asyncio.wait_for(p.episode_ack.get(), 10),
+                        await asyncio.wait_for(p.replay.get(), 10))
+        got_ack, got_replay = _run(go())
+    assert (got_ack.episode, got_ack.action, got_ack.status, got_ack.frames,
+            got_ack.invalid_frames) == ('e1', 'stop', 'saved', 300, 4)
+    assert (got_replay.gripper, got_replay.valid, got_replay.dt) == ((0.01, 0.02),
+                                                                      (True, False), 0.1)
+    want = matrix_to_pose7(world_to_arkit(matrix_from_pose7(np.array(world))))
+    np.testing.assert_allclose(np.array(got_replay.poses), want, atol=1e-9)
+
+
+def test_model_version_goes_into_welcome_and_to_live_phones(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port) as bridge:
+        pub = _publisher(bridge, String, '/model/version', LATCHED)
+
+        async def go():
+            async with phone(port) as p:
+                before = p.welcome.model_version
+                pub.publish(String(data=json.dumps({'version': 'ckpt-0007'})))
+                changed = await asyncio.wait_for(p.model.get(), 10)
+            async with phone(port) as again:
+                return before, changed.version, again.welcome.model_version
+        assert _run(go()) == (None, 'ckpt-0007', 'ckpt-0007')
+
+
+def test_frame_before_first_pong_is_not_synced(ros_context, executor, port):
+    from bridge_rig import CAMERA
+    from websockets.asyncio.client import connect
+
+    from robopocket_ros.protocol import Frame, Hello, decode_server, encode
+
+    with running_bridge(ros_context, executor, port):
+        async def go() -> str:
+            async with connect(f'ws://127.0.0.1:{port}/v1') as ws:
+                await ws.send(encode(Hello(1, TOKEN, 'pocket_left', CAMERA, TCP_IN_CAMERA)))
+                await ws.send(encode(Frame(1, time.time_ns(), CAMERA_POSE, 'normal', 0, 0.0)))
+                while True:
+                    msg = decode_server(await asyncio.wait_for(ws.recv(), 5))
+                    if msg.type == 'error':
+                        return msg.code
+        assert _run(go()) == codes.NOT_SYNCED
+
+
+def test_config_yaml_holds_the_dataclass_defaults():
+    import yaml
+
+    from nodes.parameters import config_defaults
+    from nodes.phone_bridge import PhoneBridgeConfig
+    from robopocket_ros.paths import config_file
+
+    yaml_params = yaml.safe_load(config_file('phone_bridge.yaml').read_text())
+    assert yaml_params == {'phone_bridge': {'ros__parameters': config_defaults(
+        PhoneBridgeConfig)}}

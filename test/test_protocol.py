@@ -1,0 +1,183 @@
+"""Protocol v1 codec: every message round-trips; every bad field gets its error code."""
+
+from __future__ import annotations
+
+import math
+
+import msgpack
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from robopocket_ros.camera import CameraModel
+from robopocket_ros.protocol import (
+    Episode,
+    EpisodeAck,
+    Error,
+    Feedback,
+    Foresight,
+    Frame,
+    FrameOrder,
+    Hello,
+    Intervene,
+    Model,
+    Ping,
+    Pong,
+    ProtocolError,
+    Replay,
+    RobotBase,
+    TokenBucket,
+    Welcome,
+    decode_client,
+    decode_server,
+    encode,
+    to_wire,
+)
+from robopocket_ros.protocol import errors as codes
+
+CAMERA = CameraModel('pinhole', 640, 480, 500.0, 500.0, 320.0, 240.0, (0.1, 0.0, 0.0, 0.0))
+POSE = (0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0)
+JPEG = b'\xff\xd8\xff\xe0rest'
+FRAME = Frame(3, 1_000, POSE, 'normal', 120, 0.05, JPEG, {'force': (1.0, 2.0)})
+
+CLIENT = [
+    Hello(1, 'tok', 'pocket_left', CAMERA, POSE, rig='bench', arm='left', user='ana'),
+    Pong(1, 10, 20, 30), FRAME, Frame(4, 2_000, POSE, 'not_available', 0, 0.0),
+    Episode('start', 'a1b2', 'correction', 'sort', 'table', 5), Intervene(9),
+    RobotBase(POSE, 3),
+]
+SERVER = [
+    Welcome('s1', 5, 16, 8, 0.1, None), Ping(4, 99),
+    Foresight(1, 3, 'v1', (POSE, POSE), (0.01, 0.02), 0.1, 8, 80.5),
+    Feedback(3, False, ('unreachable',), (0.1, 0.2)), Feedback(4, True),
+    EpisodeAck('a1b2', 'stop', 'saved', 10, 1, ''), Replay('a1b2', (POSE,), (0.0,), (True,), 0.1),
+    Model('v2'), Model(None), Error('bad_pose', 'quaternion', 3),
+]
+
+
+@pytest.mark.parametrize('message', CLIENT, ids=lambda m: m.type)
+def test_client_messages_round_trip(message):
+    assert decode_client(encode(message)) == message
+
+
+@pytest.mark.parametrize('message', SERVER, ids=lambda m: m.type)
+def test_server_messages_round_trip(message):
+    assert decode_server(encode(message)) == message
+
+
+def _frame(**changes):
+    raw = to_wire(FRAME)
+    raw.update(changes)
+    return msgpack.packb(raw, use_bin_type=True)
+
+
+@pytest.mark.parametrize(('changes', 'code'), [
+    ({'camera_pose': [0, 0, 0, 0, 0, 0, 0.9]}, codes.BAD_POSE),
+    ({'camera_pose': [math.nan, 0, 0, 0, 0, 0, 1]}, codes.BAD_POSE),
+    ({'camera_pose': [0, 0, 0, 0, 0, 1]}, codes.BAD_POSE),
+    ({'camera_pose': [1e6, 0, 0, 0, 0, 0, 1]}, codes.BAD_POSE),
+    ({'image': b'\x89PNG'}, codes.BAD_IMAGE),
+    ({'image': 'ffd8ff'}, codes.BAD_IMAGE),
+    ({'seq': -1}, codes.MALFORMED),
+    ({'seq': True}, codes.MALFORMED),
+    ({'stamp_ns': 1.5}, codes.MALFORMED),
+    ({'tracking': 'great'}, codes.MALFORMED),
+    ({'gripper_width': math.inf}, codes.MALFORMED),
+    ({'gripper_width': -0.01}, codes.MALFORMED),
+    ({'extras': {'Force': [1.0]}}, codes.MALFORMED),
+    ({'extras': {'force': [1.0, math.nan]}}, codes.MALFORMED),
+    ({'extras': {'force': 'x'}}, codes.MALFORMED),
+    ({'type': 'teleport'}, codes.UNKNOWN_TYPE),
+])
+def test_bad_frame_fields_get_their_error_code(changes, code):
+    with pytest.raises(ProtocolError) as err:
+        decode_client(_frame(**changes))
+    assert err.value.code == code
+
+
+def test_error_carries_the_frame_seq():
+    with pytest.raises(ProtocolError) as err:
+        decode_client(_frame(camera_pose=[0, 0, 0, 0, 0, 0, 2]))
+    assert err.value.seq == 3
+
+
+@pytest.mark.parametrize('data', [b'', b'\xc1', msgpack.packb([1, 2]), msgpack.packb({'a': 1}),
+                                  msgpack.packb({'type': 3}), msgpack.packb({1: 'x'}),
+                                  msgpack.packb({'type': 'frame'}) + b'\x00'])
+def test_undecodable_bytes_are_malformed(data):
+    with pytest.raises(ProtocolError) as err:
+        decode_client(data)
+    assert err.value.code == codes.MALFORMED
+
+
+@pytest.mark.parametrize(('changes', 'code'), [
+    ({'device': 'Pocket'}, codes.MALFORMED), ({'device': '../x'}, codes.MALFORMED),
+    ({'device': ''}, codes.MALFORMED), ({'arm': 'middle'}, codes.MALFORMED),
+    ({'camera': {'model': 'fisheye', 'width': 640}}, codes.MALFORMED),
+    ({'camera': {**to_wire(CLIENT[0])['camera'], 'distortion': [0.1]}}, codes.MALFORMED),
+    ({'tcp_in_camera': [0, 0, 0]}, codes.BAD_POSE), ({'rig': 'Rig 1'}, codes.MALFORMED),
+    ({'token': 5}, codes.MALFORMED),
+])
+def test_bad_hello_fields_get_their_error_code(changes, code):
+    raw = to_wire(CLIENT[0])
+    raw.update(changes)
+    with pytest.raises(ProtocolError) as err:
+        decode_client(msgpack.packb(raw))
+    assert err.value.code == code
+
+
+def test_episode_ids_cannot_escape_a_directory():
+    raw = to_wire(CLIENT[4])
+    raw['episode'] = '../../etc'
+    with pytest.raises(ProtocolError, match='episode'):
+        decode_client(msgpack.packb(raw))
+
+
+def test_frame_order_refuses_repeated_seq_and_backward_stamp_without_moving():
+    order = FrameOrder()
+    order.check(FRAME)
+    for bad in (Frame(3, 5_000, POSE, 'normal', 0, 0.0), Frame(9, 999, POSE, 'normal', 0, 0.0)):
+        with pytest.raises(ProtocolError) as err:
+            order.check(bad)
+        assert err.value.code == codes.STALE_FRAME
+    order.check(Frame(4, 1_000, POSE, 'normal', 0, 0.0))
+    assert (order.last_seq, order.last_stamp_ns) == (4, 1_000)
+
+
+def test_token_bucket_allows_burst_then_rate():
+    bucket = TokenBucket(rate=10.0, burst=2.0)
+    assert [bucket.take(0), bucket.take(0), bucket.take(0)] == [True, True, False]
+    assert bucket.take(100_000_000)
+
+
+_values = st.recursive(
+    st.none() | st.booleans() | st.integers(-2**64, 2**64) | st.floats() | st.text(max_size=8)
+    | st.binary(max_size=8),
+    lambda inner: st.lists(inner, max_size=8) | st.dictionaries(st.text(max_size=12), inner,
+                                                                max_size=8),
+    max_leaves=24)
+_keys = st.sampled_from(sorted(to_wire(FRAME)) + sorted(to_wire(CLIENT[0])) + ['x'])
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(CLIENT), st.dictionaries(_keys, _values, max_size=4))
+def test_mutated_messages_decode_or_raise_protocol_error(message, changes):
+    raw = to_wire(message)
+    raw.update(changes)
+    try:
+        data = msgpack.packb(raw, use_bin_type=True)
+    except (OverflowError, ValueError):
+        return
+    try:
+        decode_client(data)
+    except ProtocolError as exc:
+        assert exc.code in codes.ERROR_CODES
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=64))
+def test_random_bytes_decode_or_raise_protocol_error(data):
+    try:
+        decode_client(data)
+    except ProtocolError as exc:
+        assert exc.code in codes.ERROR_CODES
