@@ -68,6 +68,8 @@ validator:
     ik_max_iterations: 10
     # DLS iterations from the seed (first frame, or retry)
     ik_cold_iterations: 100
+    # while a pose stays unreachable, retry from the seed every this many frames
+    ik_cold_retry_every: 10
     # DLS damping λ (m)
     ik_damping: 0.001
     # gripper stroke (m); wider is flagged

@@ -7,6 +7,7 @@ and the rest of a foresight travel beside it as :class:`ForesightMeta` in a std_
 from __future__ import annotations
 
 import numpy as np
+import numpy.typing as npt
 from geometry_msgs.msg import Point
 from nav_msgs.msg import Path
 from std_msgs.msg import ColorRGBA, Header, String
@@ -36,7 +37,7 @@ def trajectory_to_path(traj: Trajectory) -> Path:
 
 
 def trajectory_from_path(
-    path: Path, widths: list[float] | np.ndarray, dt: float | None = None
+    path: Path, widths: npt.ArrayLike, dt: float | None = None
 ) -> Trajectory:
     """The Trajectory of a Path and its gripper widths (one per pose).
 

@@ -188,6 +188,13 @@ class DatasetWriterNode(Node):
                 String, topics.device_topic(device, topics.REPLAY), EVENTS)
             self.get_logger().info(f'new device {device}')
 
+    def ready_for(self, device: str, names: tuple[str, ...] = (topics.EPISODE,)) -> bool:
+        """Whether the writer subscribes to those topics of ``device`` and a phone bridge
+        hears its acknowledgements (an episode started now would be recorded and acked)."""
+        ack = self._acks.get(device)
+        return (ack is not None and ack.get_subscription_count() > 0 and all(
+            topics.device_topic(device, n) in self._subscribed for n in names))
+
     # -- disk thread --------------------------------------------------------------------------
 
     def _disk_loop(self) -> None:

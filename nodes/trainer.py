@@ -60,8 +60,8 @@ class TrainerConfig:
 class TrainerNode(Node):
     """Wires OnlineFinetuner to ROS: announcements in, checkpoints and status out."""
 
-    def __init__(self) -> None:
-        super().__init__(NODE_NAME)
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(NODE_NAME, **kwargs)  # type: ignore[arg-type]
         self.config = declare_config(self, TrainerConfig)
         cfg = self.config
         import torch

@@ -120,6 +120,9 @@ class ValidatorConfig:
                                    range=(1, 1000))
     ik_cold_iterations: int = param(
         100, 'DLS iterations from the seed (first frame, or retry)', range=(1, 10000))
+    ik_cold_retry_every: int = param(
+        10, 'while a pose stays unreachable, retry from the seed every this many frames',
+        range=(1, 10000))
     ik_damping: float = param(1e-3, 'DLS damping λ (m)', range=(0.0, 1.0))
     gripper_max_width: float = param(0.085, 'gripper stroke (m); wider is flagged',
                                      range=(0.0, 1.0))
@@ -152,6 +155,7 @@ def device_validator(device: str, model: RobotModel, config: ValidatorConfig) ->
         joint_limit_margin=c.joint_limit_margin, singularity_warn=c.singularity_warn,
         singularity_error=c.singularity_error, velocity_scale=c.velocity_scale,
         max_velocity_dt_s=c.max_velocity_dt_s, cold_iterations=c.ik_cold_iterations,
+        cold_retry_every=c.ik_cold_retry_every,
         seed=tuple(c.seed_joints),
         ik=IkConfig(max_iterations=c.ik_max_iterations, damping=c.ik_damping,
                     characteristic_length=c.characteristic_length))

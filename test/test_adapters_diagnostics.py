@@ -6,6 +6,7 @@ import pytest
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from strategies import stamps
 
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import (
@@ -39,7 +40,7 @@ def test_verdict_round_trips(verdict: Verdict) -> None:
 
 
 @SETTINGS
-@given(st.lists(verdicts, max_size=5), st.integers(0, 2**62))
+@given(st.lists(verdicts, max_size=5), stamps)
 def test_verdict_array_round_trips(items: list[Verdict], stamp_ns: int) -> None:
     arr = verdicts_to_array(items, stamp_ns)
     assert from_time_msg(arr.header.stamp) == stamp_ns

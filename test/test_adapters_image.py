@@ -155,3 +155,9 @@ def test_compressed_image_claiming_jpeg_with_other_bytes_rejected() -> None:
 def test_single_channel_image_with_channel_axis_is_accepted() -> None:
     mono = np.arange(12, dtype=np.uint8).reshape(3, 4, 1)
     np.testing.assert_array_equal(image_from_msg(image_to_msg(mono, 'mono8')), mono[:, :, 0])
+
+
+def test_non_contiguous_array_is_packed_row_major() -> None:
+    rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    bgr_view = rgb[:, :, ::-1]
+    np.testing.assert_array_equal(image_from_msg(image_to_msg(bgr_view, 'bgr8')), bgr_view)

@@ -95,8 +95,14 @@ def test_bag_reads_back_with_rosbags_and_mcap_libraries(root: DataRoot) -> None:
 
 
 def test_publisher_qos_is_recorded_as_offered_qos_profiles(root: DataRoot) -> None:
-    from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness
-    from rosbags.interfaces import QosReliability, QosTime
+    from rosbags.interfaces import (
+        Qos,
+        QosDurability,
+        QosHistory,
+        QosLiveliness,
+        QosReliability,
+        QosTime,
+    )
 
     zero = QosTime(0, 0)
     qos = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL,

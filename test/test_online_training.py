@@ -60,7 +60,7 @@ def test_batches_draw_half_from_corrections_and_half_from_demos(
     _record(data_root, 'fix_1', 'correction', 30, 20)
     finetuner = _finetuner(data_root, base_checkpoint, [])
     assert finetuner.ingest() == 3
-    batch, owners = finetuner.batch()
+    batch, owners = finetuner.batches.batch()
     assert batch['action'].shape == (8, 16, 10)
     assert owners == {'fix_1': 4}
     assert finetuner.status.demos == 2 and finetuner.status.corrections == 1
@@ -71,7 +71,7 @@ def test_online_fraction_sets_the_share_of_corrections(
     _record(data_root, 'fix_1', 'correction', 30, 20)
     finetuner = _finetuner(data_root, base_checkpoint, [], online_fraction=0.25)
     finetuner.ingest()
-    _, owners = finetuner.batch()
+    _, owners = finetuner.batches.batch()
     assert owners == {'fix_1': 2}
 
 

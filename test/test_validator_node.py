@@ -58,21 +58,21 @@ class FakeBridge:
                 JointState, topics.device_topic(d, topics.JOINT_STATES),
                 lambda msg, d=d: self.joints[d].append(joints_from_msg(msg)), STREAM_PUB)
         self.sent: dict[str, list[int]] = defaultdict(list)
-        self._waited: dict[str, int] = defaultdict(int)
+        self._waited = 0
 
-    def ready(self, device: str, patience: int = 25) -> bool:
-        """True when the last frame sent to ``device`` has its verdict (or seems lost).
+    def ready(self, *devices: str, patience: int = 25) -> bool:
+        """True when the last frame sent to each device has its verdict (or seems lost).
 
         Sending in lockstep keeps the best-effort queues short, so no frame is dropped
         between the test's publisher and the validator once they are matched.
         """
-        sent = self.sent[device]
-        if not sent or (self.verdicts[device] and self.verdicts[device][-1].stamp_ns == sent[-1]):
-            self._waited[device] = 0
-            return True
-        self._waited[device] += 1
-        if self._waited[device] >= patience:
-            self._waited[device] = 0
+        def answered(device: str) -> bool:
+            sent, got = self.sent[device], self.verdicts[device]
+            return not sent or bool(got and got[-1].stamp_ns == sent[-1])
+
+        self._waited += 1
+        if all(answered(d) for d in devices) or self._waited >= patience:
+            self._waited = 0
             return True
         return False
 
@@ -125,7 +125,7 @@ def test_two_devices_get_their_own_verdicts_and_joint_states(
 
     def step() -> bool:
         nonlocal k
-        if bridge.ready('pocket_left') and bridge.ready('pocket_right'):
+        if bridge.ready('pocket_left', 'pocket_right'):
             stamp = T0_NS + k * DT_NS
             bridge.send('pocket_left', circle(model, k), stamp)
             bridge.send('pocket_right', circle(model, k), stamp)
@@ -135,7 +135,6 @@ def test_two_devices_get_their_own_verdicts_and_joint_states(
                 >= 30 and sum('out_of_workspace' in v.reasons for v in right) >= 10)
 
     spin_until(executor, step, timeout=30.0, what='verdicts from both devices')
-    print('SENT', k, len(bridge.verdicts['pocket_left']), len(bridge.verdicts['pocket_right']))
     assert set(validator.devices) == {'pocket_left', 'pocket_right'}
 
     left = bridge.verdicts['pocket_left']

@@ -10,6 +10,7 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
@@ -95,6 +96,11 @@ class EpisodeReader:
     def topics(self) -> dict[str, tuple[str, int]]:
         """``topic -> (message type, message count)``."""
         return {c.topic: (c.msgtype, c.msgcount) for c in self._reader.connections}
+
+    def offered_qos(self) -> dict[str, list[Qos]]:
+        """``topic -> the publisher QoS profiles recorded for it``."""
+        return {c.topic: list(c.ext.offered_qos_profiles) for c in self._reader.connections
+                if isinstance(c.ext, ConnectionExtRosbag2)}
 
     def messages(self, topics: Sequence[str] | None = None) -> Iterator[RawMessage]:
         """Recorded messages in log-time order, optionally only those of ``topics``."""

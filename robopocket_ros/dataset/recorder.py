@@ -11,7 +11,7 @@ DDS does not order messages across topics:
 - after ``stop``, the episode stays open ``grace_ns`` (monotonic time) for messages
   published before the stop and for the validator's verdicts on its last frames;
 - the latest latched messages (camera_info, robot_base) are written at the start of each
-  episode, stamped with the start's publish time.
+  episode, stamped with the start's publish time, and any that arrive while it records.
 """
 
 from __future__ import annotations
@@ -122,6 +122,9 @@ class Recorder:
         if msg.name in LATCHED_NAMES:
             state.latched[msg.name] = msg
         rec = state.rec
+        if rec is not None and msg.name in LATCHED_NAMES and rec.stop is None:
+            # Latched state may be delivered late (transient local): it belongs to the episode.
+            return self._write(state, replace(msg, pub_ns=max(msg.pub_ns, rec.start_pub)))
         if rec is not None and msg.pub_ns >= rec.start_pub and (
                 rec.stop is None or msg.pub_ns <= rec.stop_pub or msg.name in LATE_NAMES):
             return self._write(state, msg)

@@ -54,7 +54,8 @@ def project_points(camera: CameraModel, world_optical: npt.ArrayLike, points: np
     if len(pts) == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=bool)
     rvec, _ = cv2.Rodrigues(cam[:3, :3])
-    tvec = cam[:3, 3].reshape(3, 1)
+    tvec = np.ascontiguousarray(cam[:3, 3].reshape(3, 1))
+    rvec = np.ascontiguousarray(rvec)
     if camera.model == 'fisheye':
         pixels, _ = cv2.fisheye.projectPoints(pts.reshape(-1, 1, 3), rvec, tvec, camera.matrix,
                                               camera.distortion_array)

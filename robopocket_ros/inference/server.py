@@ -72,8 +72,15 @@ def foresight_trajectory(frame: TimedFrame, actions: npt.ArrayLike, config: Poli
                          ) -> Trajectory:
     """World waypoints of a prediction: actions decoded from the query frame's TCP pose;
     waypoint i is stamped at the frame's stamp + (i + 1)·action_dt (the actions are the
-    steps that follow the frame)."""
-    poses, widths = decode_actions(frame.tcp_pose, actions)
+    steps that follow the frame). A degenerate predicted rotation (parallel or zero 6-D
+    columns, which an untrained model can output) keeps the frame's TCP orientation."""
+    act = np.array(actions, dtype=np.float64)
+    a, b = act[:, 3:6], act[:, 6:9]
+    na = np.linalg.norm(a, axis=-1)
+    cross = np.linalg.norm(np.cross(a, b), axis=-1)
+    bad = (na < 1e-6) | (cross < 1e-6 * np.maximum(na * np.linalg.norm(b, axis=-1), 1e-12))
+    act[bad, 3:9] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
+    poses, widths = decode_actions(frame.tcp_pose, act)
     start = frame.stamp_ns + round(config.action_dt * 1e9)
     return Trajectory(poses=poses, widths=widths, dt=config.action_dt, start_stamp_ns=start)
 

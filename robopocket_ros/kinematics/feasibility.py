@@ -8,6 +8,7 @@ the joint velocities implied by consecutive solutions at the data rate.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -43,6 +44,7 @@ class FeasibilityConfig:
     velocity_scale: float = 1.0
     max_velocity_dt_s: float = 0.2
     cold_iterations: int = 100
+    cold_retry_every: int = 10
     seed: tuple[float, ...] = ()
     ik: IkConfig = field(default_factory=IkConfig)
 
@@ -61,8 +63,10 @@ class FeasibilityConfig:
             raise KinematicsError(
                 'need 1 <= singularity_warn <= singularity_error, got '
                 f'{self.singularity_warn} and {self.singularity_error}')
-        if self.cold_iterations < 1:
-            raise KinematicsError(f'cold_iterations must be >= 1, got {self.cold_iterations}')
+        if self.cold_iterations < 1 or self.cold_retry_every < 1:
+            raise KinematicsError(
+                'need cold_iterations >= 1 and cold_retry_every >= 1, got '
+                f'{self.cold_iterations} and {self.cold_retry_every}')
 
 
 @dataclass(frozen=True)
@@ -77,8 +81,9 @@ def condition_number(jacobian: FloatArray, characteristic_length: float) -> floa
     """σmax/σmin of the Jacobian with its angular rows scaled by ``characteristic_length``."""
     scaled = jacobian.copy()
     scaled[3:] *= characteristic_length
-    sigma = np.linalg.svd(scaled, compute_uv=False)
-    return float('inf') if sigma[-1] <= 0 else float(sigma[0] / sigma[-1])
+    # Singular values are the square roots of the eigenvalues of J Jᵀ (6×6, cheaper).
+    eig = np.linalg.eigvalsh(scaled @ scaled.T)
+    return float('inf') if eig[0] <= 0 else math.sqrt(float(eig[-1] / eig[0]))
 
 
 class FeasibilityChecker:
@@ -104,6 +109,7 @@ class FeasibilityChecker:
         """Forget the warm start (a new episode, a moved robot base)."""
         self._last_q: FloatArray | None = None
         self._last_stamp_ns: int | None = None
+        self._failures = 0
 
     @property
     def seed(self) -> FloatArray:
@@ -128,8 +134,7 @@ class FeasibilityChecker:
         metrics['ik_position_error'] = ik.position_error
         metrics['ik_rotation_error'] = ik.rotation_error
         metrics['ik_iterations'] = float(ik.iterations)
-        reachable = (ik.position_error <= c.position_tolerance
-                     and ik.rotation_error <= c.rotation_tolerance)
+        reachable = self._reached(ik)
         if not reachable:
             reasons.append(UNREACHABLE)
 
@@ -164,15 +169,26 @@ class FeasibilityChecker:
                               tuple(float(v) for v in q))
 
     def _solve(self, goal: FloatArray) -> IkResult:
+        """Warm start from the last solution; when that fails, retry from the seed.
+
+        While a pose stays unreachable the costly cold retry runs on the first failing frame
+        and then every ``cold_retry_every`` frames, so a stream that stays out of reach does
+        not cost ``cold_iterations`` per frame.
+        """
         c = self.config
         if self._last_q is None:
-            return solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
-        warm = solve_ik(self.model, goal, self._last_q, c.ik)
-        if warm.position_error <= c.position_tolerance and \
-                warm.rotation_error <= c.rotation_tolerance:
-            return warm
-        cold = solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
-        return cold if _score(cold) < _score(warm) else warm
+            result = solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
+        else:
+            result = solve_ik(self.model, goal, self._last_q, c.ik)
+            if not self._reached(result) and self._failures % c.cold_retry_every == 0:
+                cold = solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
+                result = cold if _score(cold) < _score(result) else result
+        self._failures = 0 if self._reached(result) else self._failures + 1
+        return result
+
+    def _reached(self, ik: IkResult) -> bool:
+        return (ik.position_error <= self.config.position_tolerance
+                and ik.rotation_error <= self.config.rotation_tolerance)
 
 
 def _score(ik: IkResult) -> float:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -53,6 +54,10 @@ class IkResult:
     jacobian: FloatArray
 
 
+def _norm(v: FloatArray) -> float:
+    return math.sqrt(float(v @ v))
+
+
 def pose_error(target: FloatArray, pose: FloatArray) -> FloatArray:
     """``[dp; dω]`` taking ``pose`` to ``target`` (both 4×4 in one frame), frame axes."""
     err = np.empty(6)
@@ -74,8 +79,8 @@ def solve_ik(model: RobotModel, target: npt.ArrayLike, seed: npt.ArrayLike,
     err = pose_error(goal, pose)
     done = 0
     for done in range(1, iterations + 1):
-        pos_err = float(np.linalg.norm(err[:3]))
-        rot_err = float(np.linalg.norm(err[3:]))
+        pos_err = _norm(err[:3])
+        rot_err = _norm(err[3:])
         if pos_err <= c.position_tolerance and rot_err <= c.rotation_tolerance:
             return IkResult(q, pos_err, rot_err, done - 1, True, pose, jac)
         jw = jac.copy()
@@ -95,7 +100,7 @@ def solve_ik(model: RobotModel, target: npt.ArrayLike, seed: npt.ArrayLike,
         q = model.clip(q + dq)
         pose, jac = model.fk_jacobian(q)
         err = pose_error(goal, pose)
-    pos_err = float(np.linalg.norm(err[:3]))
-    rot_err = float(np.linalg.norm(err[3:]))
+    pos_err = _norm(err[:3])
+    rot_err = _norm(err[3:])
     converged = pos_err <= c.position_tolerance and rot_err <= c.rotation_tolerance
     return IkResult(q, pos_err, rot_err, done, converged, pose, jac)

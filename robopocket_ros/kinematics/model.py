@@ -79,6 +79,7 @@ class RobotModel:
         root_base = self.data.oMf[model.getFrameId(base_frame)]
         self._base_inv = root_base.inverse()
         self._base_rot_t: FloatArray = np.array(root_base.rotation.T, dtype=np.float64)
+        self._base_is_root = bool(np.allclose(root_base.homogeneous, np.eye(4), atol=1e-12))
 
     @property
     def nq(self) -> int:
@@ -96,6 +97,8 @@ class RobotModel:
                                        self._tip_id, pin.LOCAL_WORLD_ALIGNED)
         pin.updateFramePlacement(self.model, self.data, self._tip_id)
         pose = np.array((self._base_inv * self.data.oMf[self._tip_id]).homogeneous)
+        if self._base_is_root:
+            return pose, jac
         rot_t = self._base_rot_t
         jac_base = np.empty_like(jac)
         jac_base[:3] = rot_t @ jac[:3]

@@ -129,6 +129,10 @@ class Latch:
         self.active = False
 
 
+def _norm(v: FloatArray) -> float:
+    return math.sqrt(float(v @ v))
+
+
 def rotation_vector(rot: FloatArray) -> FloatArray:
     """The axis-angle vector (log map) of a 3×3 rotation matrix."""
     cos = max(-1.0, min(1.0, (float(np.trace(rot)) - 1.0) / 2.0))
@@ -219,9 +223,9 @@ class TrackingChecker:
         angular_velocity = rotation_vector(rotation @ self._rotation.T) / dt
         event = False
         if self._velocity is not None and self._angular_velocity is not None:
-            accel = float(np.linalg.norm(velocity - self._velocity)) / dt
+            accel = _norm(velocity - self._velocity) / dt
             jump = accel * dt * dt
-            omega_jump = float(np.linalg.norm(angular_velocity - self._angular_velocity))
+            omega_jump = _norm(angular_velocity - self._angular_velocity)
             metrics['acceleration'] = accel
             metrics['position_jump'] = jump
             metrics['angular_velocity_jump'] = omega_jump
@@ -244,8 +248,8 @@ class TrackingChecker:
             return self._result(reasons, metrics)
         self._events_in_row = 0
 
-        speed = float(np.linalg.norm(velocity))
-        angular_speed = float(np.linalg.norm(angular_velocity))
+        speed = _norm(velocity)
+        angular_speed = _norm(angular_velocity)
         metrics['speed'] = speed
         metrics['angular_speed'] = angular_speed
         if self._speed.update(bad=speed > c.max_speed,

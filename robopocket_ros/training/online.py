@@ -144,6 +144,60 @@ def _collate(parts: Iterable[dict[str, npt.NDArray[Any]]]) -> dict[str, torch.Te
     return {k: torch.from_numpy(np.concatenate([c[k] for c in chunks])) for k in keys}
 
 
+class MixedBatches:
+    """Batches drawn from two pools: ``online_fraction`` from the new data, the rest from the
+    offline demos (all from whichever pool is the only one with samples)."""
+
+    def __init__(self, checkpoint: Checkpoint, batch_size: int, online_fraction: float,
+                 seed: int) -> None:
+        self.demos = EpisodePool(checkpoint)
+        self.online = EpisodePool(checkpoint)
+        self.batch_size = batch_size
+        self.online_fraction = online_fraction
+        self._rng = np.random.default_rng(seed)
+
+    def batch(self) -> tuple[dict[str, torch.Tensor], Counter[str]]:
+        """One batch and how many of its samples came from each online episode."""
+        size = self.batch_size
+        if not len(self.online):
+            if not len(self.demos):
+                raise TrainingError('no samples to train on')
+            part, _ = self.demos.draw(self._rng, size)
+            return _collate([part]), Counter()
+        online = size if not len(self.demos) else max(1, round(size * self.online_fraction))
+        online_part, owners = self.online.draw(self._rng, online)
+        parts = [online_part]
+        if size - online:
+            parts.append(self.demos.draw(self._rng, size - online)[0])
+        return _collate(parts), owners
+
+
+def finetuning_trainer(start: Checkpoint, config: OnlineConfig, fresh: bool) -> Trainer:
+    """A Trainer continuing ``start`` at a constant LR; ``fresh`` restarts its EMA warm-up,
+    so new data reaches the served weights in tens of steps instead of the thousands a long
+    offline run's decay would take."""
+    trainer = Trainer.resume(start, config.train_config(), _ENDLESS, config.device)
+    trainer.set_learning_rates(config.lr, config.encoder_lr, 'constant')
+    if fresh and trainer.ema is not None:
+        trainer.ema.updates = 0
+    return trainer
+
+
+def finetune(base: Checkpoint, demos: Iterable[EpisodeRecord], additions: Iterable[EpisodeRecord],
+             steps: int, config: OnlineConfig, version: str) -> tuple[Checkpoint, list[float]]:
+    """Finetune ``base`` for ``steps`` on demos + additions mixed as the online trainer does
+    (no additions: on the demos alone); returns the checkpoint and the losses."""
+    trainer = finetuning_trainer(base, config, fresh=True)
+    batches = MixedBatches(base, config.batch_size, config.online_fraction, config.seed)
+    for record in demos:
+        batches.demos.add(record)
+    for record in additions:
+        batches.online.add(record)
+    for _ in range(steps):
+        trainer.step(batches.batch()[0])
+    return trainer.checkpoint(version, include_training=False), list(trainer.losses)
+
+
 class OnlineFinetuner:
     """Continuous finetuning from a base checkpoint on demos + arriving corrections."""
 
@@ -163,20 +217,16 @@ class OnlineFinetuner:
         self._wake = threading.Event()
         self._pending: set[str] = set()
         self._lock = threading.Lock()
-        self._rng = np.random.default_rng(config.seed)
         self.status = OnlineStatus()
         start, resumed = self._starting_checkpoint(Path(base_checkpoint))
-        self.trainer = Trainer.resume(start, config.train_config(), _ENDLESS, config.device)
-        self.trainer.set_learning_rates(config.lr, config.encoder_lr, 'constant')
+        self.trainer = finetuning_trainer(start, config, fresh=not resumed)
         self.model = start
-        self.demos = EpisodePool(start)
-        self.corrections = EpisodePool(start)
+        self.batches = MixedBatches(start, config.batch_size, config.online_fraction,
+                                    config.seed)
+        self.demos = self.batches.demos
+        self.corrections = self.batches.online
         self.status.version = start.version
         self.status.step = self.trainer.step_count
-        if not resumed and self.trainer.ema is not None:
-            # Restart the EMA warm-up, so corrections reach the served weights in tens of
-            # steps instead of the thousands a long offline run's decay would take.
-            self.trainer.ema.updates = 0
         if resumed:
             LOG.info('resumed online finetuning at step %d, version %s',
                      self.trainer.step_count, start.version)
@@ -229,21 +279,9 @@ class OnlineFinetuner:
 
     # -- training ---------------------------------------------------------------------------
 
-    def batch(self) -> tuple[dict[str, torch.Tensor], Counter[str]]:
-        """One mixed batch: ``online_fraction`` from corrections, the rest from demos."""
-        size = self.config.batch_size
-        online = size if not len(self.demos) else max(1, round(size * self.config.online_fraction))
-        parts = []
-        drawn_corrections, owners = self.corrections.draw(self._rng, online)
-        parts.append(drawn_corrections)
-        if size - online:
-            demo_part, _ = self.demos.draw(self._rng, size - online)
-            parts.append(demo_part)
-        return _collate(parts), owners
-
     def train_step(self) -> float:
         """One finetuning step; publishes a model every ``sync_every`` steps."""
-        batch, owners = self.batch()
+        batch, owners = self.batches.batch()
         loss = self.trainer.step(batch)
         self.status.step = self.trainer.step_count
         self.status.loss = loss

@@ -1,0 +1,184 @@
+"""bag_replay: plays recorded episodes back onto the device topics (offline PI, debugging).
+
+With the phone streams replayed, the validator and inference run on a recorded session as
+they do on a live phone. Timing follows the recorded publish times (divided by ``rate``);
+with ``remap_stamps`` every ``builtin_interfaces/Time`` in a message (header stamps, the
+stamps of a Path's poses...) is moved so that the recording happens now; without it the
+recorded bytes are published unchanged.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from builtin_interfaces.msg import Time
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message
+from rosbags.interfaces import QosDurability, QosReliability
+
+from nodes.dataset_writer import message_class
+from nodes.parameters import declare_config, param
+from nodes.qos import LATCHED, STREAM_PUB, STREAM_SUB
+from nodes.runner import run_node
+from robopocket_ros.dataset import EpisodeReader
+from robopocket_ros.dataset.replay import (
+    DEFAULT_EXCLUDE,
+    StampMap,
+    excluded,
+    replay_sources,
+    retarget,
+    schedule,
+)
+from robopocket_ros.topics import split_device_topic
+
+NODE_NAME = 'bag_replay'
+
+
+@dataclass
+class BagReplayConfig:
+    """Parameters of the bag_replay node (defaults in config/bag_replay.yaml)."""
+
+    path: str = param('', 'An episode bag, a data root, or a directory of episode bags',
+                      read_only=True)
+    rate: float = param(1.0, 'Playback speed factor (2.0 plays twice as fast)',
+                        range=(0.01, 100.0), read_only=True)
+    loop: bool = param(False, 'Start again from the first episode after the last',
+                       read_only=True)
+    start_offset_s: float = param(0.0, 'Skip this much of the start of every episode (s)',
+                                  range=(0.0, 86400.0), read_only=True)
+    remap_stamps: bool = param(True, 'Rewrite message stamps so the recording happens now',
+                               read_only=True)
+    device: str = param('', "Publish under this device name instead of the recorded one "
+                        "('' = as recorded)", read_only=True)
+    exclude: list[str] = param(list(DEFAULT_EXCLUDE), 'Per-device topics not played (a '
+                               'trailing / excludes every topic under it)', read_only=True)
+    delay_s: float = param(0.5, 'Wait this long after start-up before the first message, so '
+                           'that subscribers can connect (s)', range=(0.0, 3600.0),
+                           read_only=True)
+    exit_when_done: bool = param(True, 'Shut down after the last message (when not looping)',
+                                 read_only=True)
+
+
+def remap_stamps(msg: Any, remap: Callable[[int], int]) -> Any:
+    """Rewrite every builtin_interfaces/Time inside ``msg`` (in place) with ``remap`` of its
+    nanoseconds; returns ``msg``."""
+    for name in msg.get_fields_and_field_types():
+        value = getattr(msg, name)
+        if isinstance(value, Time):
+            ns = remap(value.sec * 1_000_000_000 + value.nanosec)
+            value.sec, value.nanosec = divmod(max(ns, 0), 1_000_000_000)
+        elif hasattr(value, 'get_fields_and_field_types'):
+            remap_stamps(value, remap)
+        elif isinstance(value, list) and value and hasattr(value[0],
+                                                           'get_fields_and_field_types'):
+            for item in value:
+                remap_stamps(item, remap)
+    return msg
+
+
+def publisher_qos(offered: list[Any]) -> QoSProfile:
+    """Publish as recorded: latched if it was transient local, best effort if it was."""
+    if offered and all(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered):
+        return LATCHED
+    if any(q.reliability == QosReliability.BEST_EFFORT for q in offered):
+        return STREAM_SUB
+    return STREAM_PUB
+
+
+class BagReplayNode(Node):
+    """Publishes the messages of recorded episodes at their recorded pace."""
+
+    def __init__(self, **node_kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **node_kwargs)
+        self.config = cfg = declare_config(self, BagReplayConfig)
+        if not cfg.path:
+            raise ValueError('bag_replay needs the parameter path (an episode bag or a '
+                             'directory of them)')
+        self.sources = replay_sources(cfg.path)
+        if not self.sources:
+            raise ValueError(f'no episode bags under {cfg.path}')
+        self._publishers: dict[str, Publisher] = {}
+        for bag in self.sources:
+            with EpisodeReader(bag) as reader:
+                for topic, (msgtype, _) in reader.topics().items():
+                    parts = split_device_topic(topic)
+                    if parts is not None and not excluded(parts[1], cfg.exclude):
+                        self._publisher(retarget(topic, cfg.device), msgtype,
+                                        reader.offered_qos().get(topic, []))
+        self.published = 0
+        self.done = threading.Event()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._play, name='bag-replay', daemon=True)
+        self.get_logger().info(f'playing {len(self.sources)} episode(s) from {cfg.path} at '
+                               f'{cfg.rate}x{" in a loop" if cfg.loop else ""}')
+        self._thread.start()
+
+    def _publisher(self, topic: str, msgtype: str, offered: list[Any]) -> Publisher:
+        pub = self._publishers.get(topic)
+        if pub is None:
+            pub = self.create_publisher(message_class(msgtype), topic, publisher_qos(offered))
+            self._publishers[topic] = pub
+        return pub
+
+    def _play(self) -> None:
+        cfg = self.config
+        try:
+            if self._stop.wait(cfg.delay_s):
+                return
+            while not self._stop.is_set():
+                for bag in self.sources:
+                    self._play_episode(bag)
+                    if self._stop.is_set():
+                        break
+                if not cfg.loop:
+                    break
+        except Exception as exc:  # a broken bag ends the replay with a clear message
+            self.get_logger().error(f'replay failed: {type(exc).__name__}: {exc}')
+        finally:
+            self.done.set()
+            self.get_logger().info(f'replay finished: {self.published} messages')
+            if cfg.exit_when_done and not self._stop.is_set():
+                self.context.try_shutdown()
+
+    def _play_episode(self, bag: Any) -> None:
+        cfg = self.config
+        with EpisodeReader(bag) as reader:
+            qos = reader.offered_qos()
+            start = time.monotonic_ns()
+            wall0 = time.time_ns()
+            stamp_map: StampMap | None = None
+            for item in schedule(reader, cfg.rate, cfg.start_offset_s, cfg.exclude):
+                msg = item.message
+                pub = self._publisher(retarget(msg.topic, cfg.device), msg.msgtype,
+                                      qos.get(msg.topic, []))
+                payload: Any = msg.data
+                if cfg.remap_stamps:
+                    stamp_map = stamp_map or StampMap(item.origin_ns, wall0, cfg.rate)
+                    payload = remap_stamps(
+                        deserialize_message(msg.data, message_class(msg.msgtype)), stamp_map)
+                delay = start + item.due_ns - time.monotonic_ns()
+                if delay > 0 and self._stop.wait(delay / 1e9):
+                    return
+                pub.publish(payload)
+                self.published += 1
+
+    def destroy_node(self) -> None:
+        """Stop playing."""
+        self._stop.set()
+        self._thread.join(timeout=5.0)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the bag replay."""
+    run_node(BagReplayNode, args)
+
+
+if __name__ == '__main__':
+    main()

@@ -1,0 +1,361 @@
+"""Inference node: remote inference with visual foresight for every phone (docs/policy.md).
+
+A timer discovers devices (``/<device>/tcp_pose`` topics) and opens one session per device
+(frames, robot base, episode state, current plan). Callbacks only convert messages, update
+the session and hand queries to :class:`robopocket_ros.inference.InferenceServer`, whose
+single worker thread runs the model (queries of several devices in one batch) and calls
+back here to publish ``foresight/path``, ``foresight/meta``, ``foresight/markers`` (and
+``camera/foresight_overlay`` when enabled). New weights arrive on ``/model/checkpoint``,
+are validated on the server's loader thread and swapped in between queries; every swap or
+rejection is published on the latched ``/model/version``.
+"""
+
+from __future__ import annotations
+
+import functools
+import threading
+from dataclasses import dataclass
+from pathlib import Path as FsPath
+from typing import Any
+
+import torch
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from rclpy.node import Node
+from rclpy.publisher import Publisher
+from rclpy.subscription import Subscription
+from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
+from std_msgs.msg import Float32MultiArray, Header, String, UInt8MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from msg_adapters.camera import camera_info_from_msg
+from msg_adapters.events import event_from_msg, json_to_msg
+from msg_adapters.extras import extras_from_msg
+from msg_adapters.gripper import gripper_from_msg
+from msg_adapters.image import compressed_from_msg, compressed_to_msg
+from msg_adapters.model import checkpoint_from_msg
+from msg_adapters.pose import pose_stamped_from_msg
+from msg_adapters.trajectory import (
+    foresight_meta_to_msg,
+    trajectory_to_markers,
+    trajectory_to_path,
+)
+from nodes.parameters import declare_config, param
+from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
+from nodes.runner import run_node
+from robopocket_ros import topics
+from robopocket_ros.camera import CameraModel
+from robopocket_ros.foresight import camera_optical_pose, render_overlay
+from robopocket_ros.geometry import matrix_from_pose7
+from robopocket_ros.inference import (
+    QUERY_POLICIES,
+    DeviceSession,
+    FrameAssembler,
+    InferenceServer,
+    ModelEvent,
+    Plan,
+    QueryRequest,
+    QueryResult,
+    QueryRules,
+)
+from robopocket_ros.observation import TimedFrame
+from robopocket_ros.policy import resolve_device
+from robopocket_ros.trajectory import ForesightMeta
+
+NODE_NAME = 'inference'
+
+
+@dataclass
+class InferenceConfig:
+    """Parameters of the inference node (defaults also in config/inference.yaml)."""
+
+    checkpoint: str = param('', "checkpoint file served at start-up; '' waits for the trainer "
+                                'on /model/checkpoint', read_only=True)
+    device: str = param('auto', 'torch device: auto (CUDA if available), cpu or cuda',
+                        read_only=True)
+    query_policy: str = param('either', 'when the operator reached the end of the execution '
+                                        'horizon: time, pose or either (first of the two)')
+    reach_distance_m: float = param(0.02, 'pose rule: TCP within this distance (m) of the '
+                                          'exec_horizon-th waypoint', range=(0.0, 1.0))
+    query_outside_episodes: bool = param(True, 'also serve foresight while no episode is '
+                                               'recording (the first frame of a device fires)')
+    max_batch: int = param(8, 'most queries in one forward pass', range=(1, 64))
+    discovery_period_s: float = param(0.5, 'seconds between looks for new devices',
+                                      range=(0.05, 10.0))
+    devices: list[str] = param([], "serve only these devices ([] = every device that appears)")
+    publish_overlay: bool = param(False, 'publish camera/foresight_overlay (the image with '
+                                         'the foresight drawn in, for RViz / Foxglove)')
+    tcp_in_camera: list[float] = param(
+        [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+        'overlay only: the TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw], as '
+        "the phone's hello tcp_in_camera")
+    torch_threads: int = param(0, 'torch intra-op threads (0 = torch default)', range=(0, 256),
+                               read_only=True)
+
+
+class _Device:
+    """ROS wiring of one device: its subscriptions and publishers around a DeviceSession."""
+
+    def __init__(self, node: InferenceNode, device: str) -> None:
+        self.device = device
+        self.session = DeviceSession(device, node.rules, FrameAssembler(node.need_image))
+        self.camera: CameraModel | None = None
+        self.extras: dict[str, Subscription] = {}
+        self._node = node
+        t = topics.device_topic
+        self.path_pub: Publisher = node.create_publisher(
+            Path, t(device, topics.FORESIGHT_PATH), EVENTS)
+        self.meta_pub: Publisher = node.create_publisher(
+            String, t(device, topics.FORESIGHT_META), EVENTS)
+        self.markers_pub: Publisher = node.create_publisher(
+            MarkerArray, t(device, topics.FORESIGHT_MARKERS), EVENTS)
+        self.overlay_pub: Publisher | None = None
+        if node.config.publish_overlay:
+            self.overlay_pub = node.create_publisher(
+                CompressedImage, t(device, topics.FORESIGHT_OVERLAY), STREAM_PUB)
+        self.subs = [
+            node.create_subscription(PoseStamped, t(device, topics.TCP_POSE), self._on_pose,
+                                     STREAM_SUB),
+            node.create_subscription(JointState, t(device, topics.GRIPPER), self._on_gripper,
+                                     STREAM_SUB),
+            node.create_subscription(CompressedImage, t(device, topics.IMAGE), self._on_image,
+                                     STREAM_SUB),
+            node.create_subscription(PoseStamped, t(device, topics.ROBOT_BASE),
+                                     self._on_robot_base, LATCHED),
+            node.create_subscription(CameraInfo, t(device, topics.CAMERA_INFO),
+                                     self._on_camera_info, LATCHED),
+            node.create_subscription(String, t(device, topics.EPISODE), self._on_episode,
+                                     EVENTS),
+            node.create_subscription(Header, t(device, topics.INTERVENE), self._on_intervene,
+                                     EVENTS),
+        ]
+
+    def add_extras(self, name: str) -> None:
+        """Subscribe one extras stream of this device (once)."""
+        if name in self.extras:
+            return
+        self.extras[name] = self._node.create_subscription(
+            Float32MultiArray, topics.extras_topic(self.device, name),
+            functools.partial(self._on_extras, name), STREAM_SUB)
+
+    def _warn(self, what: str, exc: Exception) -> None:
+        self._node.get_logger().warning(f'{self.device}: {what} ignored: {exc}',
+                                        throttle_duration_sec=5.0)
+
+    # -- callbacks (executor thread): convert, update the session, maybe submit ---------------
+    def _on_pose(self, msg: PoseStamped) -> None:
+        try:
+            pose, stamp, _ = pose_stamped_from_msg(msg)
+        except ValueError as exc:
+            self._warn('tcp_pose', exc)
+            return
+        with self._node.lock:
+            self._frame(self.session.assembler.add_pose(stamp, pose))
+
+    def _on_gripper(self, msg: JointState) -> None:
+        try:
+            width, stamp = gripper_from_msg(msg)
+        except ValueError as exc:
+            self._warn('gripper', exc)
+            return
+        with self._node.lock:
+            self._frame(self.session.assembler.add_gripper(stamp, width))
+
+    def _on_image(self, msg: CompressedImage) -> None:
+        try:
+            jpeg = compressed_from_msg(msg)
+        except ValueError as exc:
+            self._warn('image', exc)
+            return
+        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+        with self._node.lock:
+            self._frame(self.session.assembler.add_image(stamp, jpeg))
+
+    def _on_extras(self, name: str, msg: Float32MultiArray) -> None:
+        try:
+            values = extras_from_msg(msg)
+        except ValueError as exc:
+            self._warn(f'extras {name}', exc)
+            return
+        with self._node.lock:
+            self.session.assembler.add_extras(name, values)
+
+    def _on_robot_base(self, msg: PoseStamped) -> None:
+        try:
+            pose, _, _ = pose_stamped_from_msg(msg)
+        except ValueError as exc:
+            self._warn('robot_base', exc)
+            return
+        with self._node.lock:
+            self.session.robot_base = pose
+
+    def _on_camera_info(self, msg: CameraInfo) -> None:
+        try:
+            self.camera = camera_info_from_msg(msg)
+        except ValueError as exc:
+            self._warn('camera_info', exc)
+
+    def _on_episode(self, msg: String) -> None:
+        try:
+            event = event_from_msg(msg)
+        except ValueError as exc:
+            self._warn('episode event', exc)
+            return
+        with self._node.lock:
+            self.session.on_episode(event)
+
+    def _on_intervene(self, msg: Header) -> None:
+        with self._node.lock:
+            trigger = self.session.on_intervene()
+            if trigger is not None and self.session.latest is not None:
+                self._submit(self.session.latest, trigger)
+
+    def _frame(self, frame: TimedFrame | None) -> None:
+        if frame is None:
+            return
+        cfg = self._node.server.config
+        horizon, dt = (cfg.exec_horizon, cfg.action_dt) if cfg else (8, 0.1)
+        trigger = self.session.on_frame(frame, horizon, dt)
+        if trigger is not None:
+            self._submit(frame, trigger)
+
+    def _submit(self, frame: TimedFrame, trigger: str) -> None:
+        """Hand a query to the worker (under the node lock); with no model yet, keep the
+        trigger armed so the first frame after a model arrives fires."""
+        if not self._node.server.ready:
+            self.session.armed = trigger  # type: ignore[assignment]
+            return
+        query = self.session.start_query()
+        self._node.server.submit(QueryRequest(self.device, query, trigger, frame,
+                                              self.session.robot_base))
+
+    # -- results (worker thread) ---------------------------------------------------------
+    def publish(self, result: QueryResult) -> None:
+        """Publish a query's foresight (path, meta, markers, overlay)."""
+        request, traj = result.request, result.trajectory
+        plan = None if traj is None else Plan(request.query, request.frame.stamp_ns, traj)
+        with self._node.lock:
+            current = self.session.finish_query(request.query, plan)
+        if not current or traj is None:
+            return
+        meta = ForesightMeta(
+            query=request.query, frame_seq=request.frame.seq,
+            model_version=result.model_version, widths=[float(w) for w in traj.widths],
+            dt=traj.dt, exec_horizon=result.exec_horizon,
+            server_latency_ms=round(result.latency_ms, 3), stamp_ns=request.frame.stamp_ns,
+            extra={'device': self.device, 'trigger': request.trigger,
+                   'model_ms': round(result.model_ms, 3), 'batch': result.batch_size})
+        self.meta_pub.publish(foresight_meta_to_msg(meta))
+        self.path_pub.publish(trajectory_to_path(traj))
+        self.markers_pub.publish(trajectory_to_markers(traj, f'{self.device}/foresight',
+                                                       request.frame.stamp_ns))
+        if self.overlay_pub is not None and self.camera is not None and request.frame.jpeg:
+            optical = camera_optical_pose(request.frame.tcp_pose, self._node.tcp_in_camera)
+            try:
+                jpeg = render_overlay(request.frame.jpeg, self.camera, optical, traj)
+            except ValueError as exc:
+                self._warn('overlay', exc)
+                return
+            self.overlay_pub.publish(compressed_to_msg(
+                jpeg, request.frame.stamp_ns, f'{self.device}/camera_optical'))
+
+
+class InferenceNode(Node):
+    """Serves foresight to every phone from one model, swapped in as the trainer publishes."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        self.config = declare_config(self, InferenceConfig)
+        cfg = self.config
+        if cfg.query_policy not in QUERY_POLICIES:
+            raise ValueError(f'query_policy {cfg.query_policy!r} not in {QUERY_POLICIES}')
+        if cfg.torch_threads > 0:
+            torch.set_num_threads(cfg.torch_threads)
+        resolve_device(cfg.device)  # fails now, clearly, if cuda is asked for and absent
+        self.rules = QueryRules(cfg.query_policy, cfg.reach_distance_m,  # type: ignore[arg-type]
+                                cfg.query_outside_episodes)
+        self.tcp_in_camera = matrix_from_pose7(cfg.tcp_in_camera)
+        self.lock = threading.Lock()
+        self.need_image = True
+        self.devices: dict[str, _Device] = {}
+        self.version_pub = self.create_publisher(String, topics.MODEL_VERSION, LATCHED)
+        self._publish_version(ModelEvent(None, None))
+        self.server = InferenceServer(self._on_result, self._on_model, cfg.device,
+                                      cfg.max_batch)
+        self.server.start()
+        self.create_subscription(UInt8MultiArray, topics.MODEL_CHECKPOINT, self._on_checkpoint,
+                                 LATCHED)
+        if cfg.checkpoint:
+            path = FsPath(cfg.checkpoint).expanduser()
+            try:
+                self.server.load(path.read_bytes(), str(path))
+            except OSError as exc:
+                self.get_logger().error(f'cannot read checkpoint {path}: {exc.strerror}; '
+                                        'waiting for /model/checkpoint')
+        else:
+            self.get_logger().info('no checkpoint: waiting for the trainer on '
+                                   f'{topics.MODEL_CHECKPOINT}')
+        self.create_timer(cfg.discovery_period_s, self._discover)
+        self._discover()
+
+    def _discover(self) -> None:
+        wanted = set(self.config.devices)
+        for name, _types in self.get_topic_names_and_types():
+            split = topics.split_device_topic(name)
+            if split is None or (wanted and split[0] not in wanted):
+                continue
+            device, rel = split
+            if rel == topics.TCP_POSE and device not in self.devices:
+                self.devices[device] = _Device(self, device)
+                self.get_logger().info(f'serving device {device}')
+            if rel.startswith(topics.EXTRAS_PREFIX) and device in self.devices:
+                self.devices[device].add_extras(rel[len(topics.EXTRAS_PREFIX):])
+
+    def _on_checkpoint(self, msg: UInt8MultiArray) -> None:
+        try:
+            data = checkpoint_from_msg(msg)
+        except ValueError as exc:
+            self.get_logger().error(f'checkpoint message rejected: {exc}')
+            return
+        self.server.load(data, topics.MODEL_CHECKPOINT)
+
+    # -- worker / loader thread callbacks ----------------------------------------------------
+    def _on_result(self, result: QueryResult) -> None:
+        dev = self.devices.get(result.request.device)
+        if dev is not None:
+            dev.publish(result)
+
+    def _on_model(self, event: ModelEvent) -> None:
+        if event.rejected is not None:
+            self.get_logger().error(f'rejected checkpoint from {event.source}: '
+                                    f'{event.rejected}; still serving {event.version}')
+        else:
+            self.get_logger().info(f'now serving model {event.version} '
+                                   f'(was {event.previous})')
+            cfg = self.server.config
+            with self.lock:
+                self.need_image = cfg is None or cfg.observation.image_size is not None
+                for dev in self.devices.values():
+                    dev.session.assembler.need_image = self.need_image
+        self._publish_version(event)
+
+    def _publish_version(self, event: ModelEvent) -> None:
+        self.version_pub.publish(json_to_msg({'version': event.version,
+                                              'previous': event.previous,
+                                              'rejected': event.rejected}))
+
+    def destroy_node(self) -> None:
+        """Stop the worker threads, then the node."""
+        self.server.stop()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> None:
+    """Run the inference node."""
+    run_node(InferenceNode, args)
+
+
+__all__ = ['InferenceConfig', 'InferenceNode', 'main']
+
+if __name__ == '__main__':
+    main()

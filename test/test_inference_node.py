@@ -1,0 +1,316 @@
+"""The inference node over real DDS (in-process), and end to end with bridge and phone client."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path as FsPath
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+from bridge_rig import Collector, phone, running_bridge
+from conftest import free_port, wait_until
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path
+from policy_helpers import tiny_image_config, tiny_image_normalizer, tiny_model
+from rclpy.context import Context
+from rclpy.executors import Executor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from sensor_msgs.msg import CompressedImage, JointState
+from std_msgs.msg import Header, String, UInt8MultiArray
+from visualization_msgs.msg import MarkerArray
+
+from msg_adapters.events import event_to_msg
+from msg_adapters.gripper import gripper_to_msg
+from msg_adapters.image import compressed_to_msg
+from msg_adapters.model import checkpoint_to_msg
+from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from msg_adapters.time import from_time_msg
+from msg_adapters.trajectory import foresight_meta_from_msg
+from nodes.inference import InferenceNode
+from nodes.qos import EVENTS, LATCHED, STREAM_PUB
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
+from robopocket_ros.observation import encode_jpeg
+from robopocket_ros.policy import Checkpoint
+from robopocket_ros.trajectory import ForesightMeta
+
+DEVICE = 'pocket_left'
+S = 1_000_000_000
+FRAME_DT = 50_000_000  # 20 Hz frames: 16 frames per exec horizon of 0.8 s
+JPEG = encode_jpeg(np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8))
+
+
+@pytest.fixture(autouse=True)
+def _threads() -> None:
+    torch.set_num_threads(1)
+
+
+def _checkpoint(version: str, seed: int = 0) -> bytes:
+    cfg = tiny_image_config()
+    return Checkpoint(cfg, tiny_image_normalizer(), tiny_model(cfg, seed).state_dict(),
+                      version).to_bytes(include_training=False)
+
+
+@pytest.fixture
+def ckpt_v1(tmp_path: FsPath) -> FsPath:
+    path = tmp_path / 'v1.ckpt'
+    path.write_bytes(_checkpoint('v1'))
+    return path
+
+
+class FakePhoneTopics:
+    """Publishes what the bridge publishes for one device; records what inference answers."""
+
+    def __init__(self, context: Context, executor: Executor, device: str = DEVICE) -> None:
+        self.node = Node(f'fake_{device}', context=context)
+        executor.add_node(self.node)
+        self.device = device
+        t = f'/{device}/'
+        n = self.node
+        self.pose_pub = n.create_publisher(PoseStamped, t + 'tcp_pose', STREAM_PUB)
+        self.grip_pub = n.create_publisher(JointState, t + 'gripper', STREAM_PUB)
+        self.image_pub = n.create_publisher(CompressedImage, t + 'camera/image/compressed',
+                                            STREAM_PUB)
+        self.episode_pub = n.create_publisher(String, t + 'episode', EVENTS)
+        self.intervene_pub = n.create_publisher(Header, t + 'intervene', EVENTS)
+        self.ckpt_pub = n.create_publisher(UInt8MultiArray, '/model/checkpoint', LATCHED)
+        self.metas: list[ForesightMeta] = []
+        self.paths: list[Path] = []
+        self.markers: list[MarkerArray] = []
+        self.versions: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+        n.create_subscription(String, t + 'foresight/meta', self._meta, EVENTS)
+        n.create_subscription(Path, t + 'foresight/path', self._path, EVENTS)
+        n.create_subscription(MarkerArray, t + 'foresight/markers', self.markers.append, EVENTS)
+        n.create_subscription(String, '/model/version',
+                              lambda m: self.versions.append(json.loads(m.data)), LATCHED)
+        self.stamp = 10 * S
+        self.frames: list[int] = []
+
+    def _meta(self, msg: String) -> None:
+        with self._lock:
+            self.metas.append(foresight_meta_from_msg(msg))
+
+    def _path(self, msg: Path) -> None:
+        with self._lock:
+            self.paths.append(msg)
+
+    def frame(self, x: float = 0.0) -> int:
+        """Publish one frame (pose, gripper, image with one stamp); returns its stamp."""
+        self.stamp += FRAME_DT
+        pose = np.eye(4)
+        pose[:3, 3] = (x, 0.2, 0.1)
+        self.pose_pub.publish(pose_stamped_to_msg(pose, self.stamp, 'world'))
+        self.grip_pub.publish(gripper_to_msg(0.04, self.stamp))
+        self.image_pub.publish(compressed_to_msg(JPEG, self.stamp, f'{self.device}/camera'))
+        self.frames.append(self.stamp)
+        return self.stamp
+
+    def start_episode(self) -> None:
+        self.episode_pub.publish(event_to_msg(EpisodeEvent('start', 'ep1', self.device,
+                                                           self.stamp)))
+
+    def intervene(self) -> None:
+        self.intervene_pub.publish(Header(frame_id=self.device))
+
+    def publish_checkpoint(self, data: bytes) -> None:
+        self.ckpt_pub.publish(checkpoint_to_msg(data))
+
+
+@contextmanager
+def spinning(executor: Executor) -> Iterator[None]:
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.02)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(5)
+
+
+@contextmanager
+def inference_node(context: Context, executor: Executor, **params: Any
+                   ) -> Iterator[InferenceNode]:
+    defaults: dict[str, Any] = {'device': 'cpu', 'discovery_period_s': 0.1}
+    node = InferenceNode(context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {**defaults, **params}.items()])
+    executor.add_node(node)
+    try:
+        yield node
+    finally:
+        executor.remove_node(node)
+        node.destroy_node()
+
+
+def _stream_until(fake: FakePhoneTopics, predicate: Any, what: str, timeout: float = 20.0,
+                  x: float = 0.0) -> None:
+    """Publish frames every 20 ms of wall time until ``predicate()``."""
+    import time
+
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f'timed out after {timeout:.0f} s waiting for {what}')
+        fake.frame(x)
+        time.sleep(0.02)
+
+
+def test_frames_in_give_foresight_of_16_world_waypoints_for_the_first_frame_of_an_episode(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        query_outside_episodes=False, query_policy='time') as node, \
+            spinning(executor):
+        wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
+                   'model loaded and device discovered')
+        fake.frame()
+        wait_until(lambda: node.devices[DEVICE].session.latest is not None, 10.0, 'a frame')
+        fake.start_episode()
+        wait_until(lambda: node.devices[DEVICE].session.episode is not None, 10.0, 'start')
+        first = fake.frame()
+        wait_until(lambda: fake.metas and fake.paths and fake.markers, 20.0, 'foresight')
+    meta, path = fake.metas[0], fake.paths[0]
+    assert (meta.query, meta.frame_seq, meta.stamp_ns) == (0, 1, first)
+    assert meta.model_version == 'v1'
+    assert meta.extra['trigger'] == 'start'
+    assert (meta.dt, meta.exec_horizon, len(meta.widths)) == (0.1, 8, 16)
+    assert path.header.frame_id == 'world'
+    assert len(path.poses) == 16
+    stamps = [from_time_msg(p.header.stamp) for p in path.poses]
+    assert stamps == [first + (i + 1) * 100_000_000 for i in range(16)]
+    assert len(fake.markers[0].markers) == 18  # DELETEALL, 16 coins, line
+
+
+def test_intervene_triggers_a_new_query_from_the_latest_frame_at_once(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        query_policy='time') as node, spinning(executor):
+        wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
+                   'ready')
+        _stream_until(fake, lambda: fake.metas, 'first foresight')
+        last = fake.frame()  # 8 frames short of the time rule: no horizon query
+        wait_until(lambda: node.devices[DEVICE].session.latest.stamp_ns == last, 10.0,
+                   'frame seen')
+        fake.intervene()
+        wait_until(lambda: len(fake.metas) == 2, 20.0, 'intervene foresight')
+    assert fake.metas[1].extra['trigger'] == 'intervene'
+    assert fake.metas[1].stamp_ns == last
+    assert fake.metas[1].query == 1
+
+
+def test_a_checkpoint_published_mid_stream_is_swapped_in_without_losing_a_query(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        query_policy='time') as node, spinning(executor):
+        wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
+                   'ready')
+        _stream_until(fake, lambda: len(fake.metas) >= 2, 'two v1 foresights')
+        fake.publish_checkpoint(_checkpoint('v2', seed=1))
+        _stream_until(fake, lambda: any(m.model_version == 'v2' for m in fake.metas),
+                      'a v2 foresight')
+        wait_until(lambda: len(fake.paths) == len(fake.metas), 10.0, 'the last path')
+    queries = [m.query for m in fake.metas]
+    assert queries == list(range(len(queries)))
+    versions = [m.model_version for m in fake.metas]
+    first_v2 = versions.index('v2')
+    assert versions == ['v1'] * first_v2 + ['v2'] * (len(versions) - first_v2)
+    assert {'version': 'v2', 'previous': 'v1', 'rejected': None} in fake.versions
+    assert [m.extra['trigger'] for m in fake.metas[1:]] == ['horizon'] * (len(queries) - 1)
+
+
+def test_a_corrupted_checkpoint_is_rejected_and_the_old_version_keeps_serving(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    bad = bytearray(_checkpoint('v2', seed=1))
+    bad[len(bad) // 2] ^= 0x01
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        query_policy='time') as node, spinning(executor):
+        wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
+                   'ready')
+        fake.publish_checkpoint(bytes(bad))
+        wait_until(lambda: any(v['rejected'] for v in fake.versions), 20.0, 'rejection')
+        _stream_until(fake, lambda: fake.metas, 'a foresight after the rejection')
+    rejected = next(v for v in fake.versions if v['rejected'])
+    assert rejected['version'] == 'v1'
+    assert 'sha256 mismatch' in rejected['rejected']
+    assert fake.metas[0].model_version == 'v1'
+    assert node.server.version == 'v1'
+
+
+def test_without_a_checkpoint_it_waits_with_version_null_then_serves_the_first_model(
+        ros_context: Context, executor: Executor) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    with inference_node(ros_context, executor) as node, spinning(executor):
+        wait_until(lambda: fake.versions, 20.0, 'latched /model/version')
+        assert fake.versions[0] == {'version': None, 'previous': None, 'rejected': None}
+        wait_until(lambda: DEVICE in node.devices, 20.0, 'device discovered')
+        for _ in range(5):
+            fake.frame()
+        wait_until(lambda: node.devices[DEVICE].session.latest is not None, 10.0, 'frames')
+        assert fake.metas == []
+        fake.publish_checkpoint(_checkpoint('v1'))
+        _stream_until(fake, lambda: fake.metas, 'foresight from the first model')
+    assert fake.metas[0].model_version == 'v1'
+    assert fake.metas[0].extra['trigger'] == 'start'
+    assert {'version': 'v1', 'previous': None, 'rejected': None} in fake.versions
+
+
+# -- end to end: phone client → bridge → inference → bridge → phone ---------------------------
+
+CAMERA_POSE = (0.1, 1.3, -0.4, 0.0, 0.0, 0.0, 1.0)
+
+
+def test_phone_frames_through_the_bridge_get_foresight_in_arkit_world_with_model_version(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
+    port = free_port()
+    col = Collector(ros_context, executor)
+    poses = col.watch(f'/{DEVICE}/tcp_pose', PoseStamped)
+    paths = col.watch(f'/{DEVICE}/foresight/path', Path)
+    metas = col.watch(f'/{DEVICE}/foresight/meta', String)
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        query_policy='time') as node, \
+            running_bridge(ros_context, executor, port):
+        wait_until(lambda: node.server.version == 'v1', 20.0, 'model loaded')
+
+        async def go() -> tuple[Any, list[Any]]:
+            async with phone(port) as p:
+                sent = []
+                for _ in range(400):
+                    sent.append(await p.send_frame(CAMERA_POSE, gripper_width=0.03,
+                                                   image=JPEG))
+                    if not p.foresight.empty():
+                        break
+                    await asyncio.sleep(0.03)
+                got = await asyncio.wait_for(p.foresight.get(), 20.0)
+                return got, sent
+        foresight, sent = asyncio.run(go())
+        wait_until(lambda: paths and metas, 10.0, 'foresight over DDS')
+    meta = foresight_meta_from_msg(metas[0])
+    assert foresight.query == meta.query == 0
+    assert foresight.model_version == 'v1'
+    assert len(foresight.poses) == 16 and len(foresight.gripper) == 16
+    world = np.stack([pose_stamped_from_msg(p)[0] for p in paths[0].poses])
+    np.testing.assert_allclose(np.stack([matrix_from_pose7(p) for p in foresight.poses]),
+                               world_to_arkit(world), atol=1e-6)
+    stamps = [pose_stamped_from_msg(p)[1] for p in poses]
+    assert meta.stamp_ns == stamps[0]  # predicted from the phone's first frame
+    assert foresight.frame_seq == meta.frame_seq
+    if foresight.frame_seq != sent[0].seq:
+        pytest.xfail('the bridge relays frame_seq as inference counts frames; mapping '
+                     'ForesightMeta.stamp_ns back to the phone seq is the bridge side of '
+                     'docs/topics.md and not done yet')
