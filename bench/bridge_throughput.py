@@ -4,8 +4,10 @@ For N = 1, 2, 4, 8, 12, 16, … the bridge runs in this process; the phones (ref
 client) and a DDS subscriber that counts every image run as two child processes. A run has
 zero drops when the subscriber got every image every phone sent. Per frame, the bridge's
 overhead is the time from the WebSocket receive (``recv`` returned) to the last publish of
-that frame returning; the baseline is a bare websockets echo server fed the same bytes at
-the same rate in the same run, timed from receive to its ``send`` returning.
+that frame returning (decode, checks, clock mapping, ARKit → world, message adapters and the
+rclpy publish calls, which with a matched reliable subscriber include the DDS write); the
+baseline is a bare websockets echo server fed the same bytes at the same rate in the same
+run, timed from receive to its ``send`` returning.
 
     .venv/bin/python bench/bridge_throughput.py [--seconds 6] [--max-phones 16]
 
@@ -195,19 +197,22 @@ class EchoServer:
         self._thread.join(5)
 
 
-def _bridge(token: str) -> tuple[Any, Any, list[float], threading.Event]:
+def _bridge(token: str) -> tuple[Any, Any, list[tuple[float, float]], threading.Thread,
+                               threading.Event]:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
     from nodes.phone_bridge import PhoneBridgeNode
 
-    overhead_ms: list[float] = []
+    overhead_ms: list[tuple[float, float]] = []
 
     class TimedBridge(PhoneBridgeNode):
         def frame(self, info: Any, frame: Any) -> None:
+            start = time.time_ns()
             super().frame(info, frame)
-            overhead_ms.append((time.time_ns() - frame.received_ns) / 1e6)
+            end = time.time_ns()
+            overhead_ms.append(((end - frame.received_ns) / 1e6, (end - start) / 1e6))
 
     rclpy.init()
     node = TimedBridge(parameter_overrides=[
@@ -220,8 +225,9 @@ def _bridge(token: str) -> tuple[Any, Any, list[float], threading.Event]:
     def spin() -> None:
         while not stop.is_set():
             executor.spin_once(timeout_sec=0.05)
-    threading.Thread(target=spin, daemon=True).start()
-    return node, executor, overhead_ms, stop
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    return node, executor, overhead_ms, thread, stop
 
 
 def _pct(values: list[float], q: float) -> float:
@@ -251,7 +257,9 @@ def main() -> None:
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
     os.environ.setdefault('ROS_DOMAIN_ID', str(100 + secrets.randbelow(100)))
     token = secrets.token_urlsafe(12)
-    node, _, overhead_ms, stop = _bridge(token)
+    import rclpy
+
+    node, executor, overhead_ms, spinner, stop = _bridge(token)
     echo = EchoServer()
     ladder = [n for n in (1, 2, 4, 8, 12, 16, 24, 32) if n <= args.max_phones]
     rows: list[dict[str, Any]] = []
@@ -269,7 +277,8 @@ def main() -> None:
                             seconds=args.seconds, settle=args.settle)
             sent = _result(phones, duration + 30)
             got = _result(sub, duration + 30)
-            bridge_ms = list(overhead_ms)
+            bridge_ms = [total for total, _ in overhead_ms]
+            publish_ms = [pub for _, pub in overhead_ms]
             echo_phones = _child('phones', url=f'ws://127.0.0.1:{echo.port}/', token='', n=n,
                                  seconds=min(3.0, args.seconds), settle=0.5, echo=1)
             _result(echo_phones, 60)
@@ -278,6 +287,8 @@ def main() -> None:
             dropped = sum(sent['images']) - sum(got['counts'])
             row = {'phones': n, 'images_sent': sum(sent['images']), 'dropped': dropped,
                    'bridge_p50_ms': _pct(bridge_ms, 50), 'bridge_p95_ms': _pct(bridge_ms, 95),
+                   'publish_p50_ms': _pct(publish_ms, 50),
+                   'publish_p95_ms': _pct(publish_ms, 95),
                    'echo_p50_ms': _pct(echo_ms, 50), 'echo_p95_ms': _pct(echo_ms, 95),
                    'e2e_p50_ms': _pct(got['latency_ms'], 50),
                    'e2e_p95_ms': _pct(got['latency_ms'], 95)}
@@ -291,15 +302,20 @@ def main() -> None:
     finally:
         echo.close()
         stop.set()
+        spinner.join(5)
+        executor.shutdown()
         node.destroy_node()
+        rclpy.try_shutdown()
 
     print()
-    print('| phones | images sent | dropped | bridge recv→publish p50 / p95 ms | '
-          'bare echo recv→send p50 / p95 ms | phone→subscriber p50 / p95 ms |')
-    print('|---|---|---|---|---|---|')
+    print('| phones | images sent | dropped | bridge recv→published p50 / p95 ms | '
+          'of which adapters + publish calls | bare echo recv→sent p50 / p95 ms | '
+          'phone→subscriber p50 / p95 ms |')
+    print('|---|---|---|---|---|---|---|')
     for r in rows:
         print(f"| {r['phones']} | {r['images_sent']} | {r['dropped']} | "
               f"{r['bridge_p50_ms']:.3f} / {r['bridge_p95_ms']:.3f} | "
+              f"{r['publish_p50_ms']:.3f} / {r['publish_p95_ms']:.3f} | "
               f"{r['echo_p50_ms']:.3f} / {r['echo_p95_ms']:.3f} | "
               f"{r['e2e_p50_ms']:.2f} / {r['e2e_p95_ms']:.2f} |")
     at = next((r for r in rows if r['phones'] == best), rows[0])
@@ -307,6 +323,7 @@ def main() -> None:
         'bench': 'bridge_throughput', 'max_phones_zero_drop': best, 'jpeg_bytes': jpeg_bytes,
         'bridge_p50_ms': round(at['bridge_p50_ms'], 4),
         'bridge_p95_ms': round(at['bridge_p95_ms'], 4),
+        'publish_p95_ms': round(at['publish_p95_ms'], 4),
         'echo_p50_ms': round(at['echo_p50_ms'], 4), 'echo_p95_ms': round(at['echo_p95_ms'], 4),
         'e2e_p95_ms': round(at['e2e_p95_ms'], 3), 'at_phones': at['phones'],
         'ladder': [{k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()}

@@ -22,6 +22,8 @@ trainer:
     task: ''
     # how often to rescan the dataset index (s)
     rescan_s: 10.0
+    # stop finetuning at this step (after publishing it); 0: never
+    max_steps: 0
     # torch device: cpu, cuda or auto
     device: 'cpu'
     # torch CPU threads for training (0: torch default)

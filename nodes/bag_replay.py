@@ -27,6 +27,7 @@ from nodes.parameters import declare_config, param
 from nodes.qos import LATCHED, STREAM_PUB, STREAM_SUB
 from nodes.runner import run_node
 from robopocket_ros.dataset import EpisodeReader
+from robopocket_ros.dataset.recorder import LATCHED_NAMES
 from robopocket_ros.dataset.replay import (
     DEFAULT_EXCLUDE,
     StampMap,
@@ -82,8 +83,12 @@ def remap_stamps(msg: Any, remap: Callable[[int], int]) -> Any:
     return msg
 
 
-def publisher_qos(offered: list[Any]) -> QoSProfile:
-    """Publish as recorded: latched if it was transient local, best effort if it was."""
+def publisher_qos(topic: str, offered: list[Any]) -> QoSProfile:
+    """Publish as recorded: latched if it was transient local (or, with no QoS recorded, if
+    it is camera_info or robot_base), best effort if it was."""
+    parts = split_device_topic(topic)
+    if not offered and parts is not None and parts[1] in LATCHED_NAMES:
+        return LATCHED
     if offered and all(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered):
         return LATCHED
     if any(q.reliability == QosReliability.BEST_EFFORT for q in offered):
@@ -103,7 +108,7 @@ class BagReplayNode(Node):
         self.sources = replay_sources(cfg.path)
         if not self.sources:
             raise ValueError(f'no episode bags under {cfg.path}')
-        self._publishers: dict[str, Publisher] = {}
+        self._pubs: dict[str, Publisher] = {}
         for bag in self.sources:
             with EpisodeReader(bag) as reader:
                 for topic, (msgtype, _) in reader.topics().items():
@@ -120,10 +125,11 @@ class BagReplayNode(Node):
         self._thread.start()
 
     def _publisher(self, topic: str, msgtype: str, offered: list[Any]) -> Publisher:
-        pub = self._publishers.get(topic)
+        pub = self._pubs.get(topic)
         if pub is None:
-            pub = self.create_publisher(message_class(msgtype), topic, publisher_qos(offered))
-            self._publishers[topic] = pub
+            pub = self.create_publisher(message_class(msgtype), topic,
+                                        publisher_qos(topic, offered))
+            self._pubs[topic] = pub
         return pub
 
     def _play(self) -> None:

@@ -51,6 +51,8 @@ class TrainerConfig:
     task: str = param('', 'train only on episodes of this task; empty: all tasks')
     rescan_s: float = param(10.0, 'how often to rescan the dataset index (s)',
                             range=(0.1, 3600.0))
+    max_steps: int = param(0, 'stop finetuning at this step (after publishing it); 0: never',
+                           range=(0, 10**9))
     device: str = param('cpu', 'torch device: cpu, cuda or auto')
     torch_threads: int = param(1, 'torch CPU threads for training (0: torch default)',
                                range=(0, 256))
@@ -78,7 +80,8 @@ class TrainerNode(Node):
         self._online = OnlineConfig(
             batch_size=cfg.batch_size, online_fraction=cfg.online_fraction, lr=cfg.lr,
             encoder_lr=cfg.encoder_lr, sync_every=cfg.sync_every, seed=cfg.seed,
-            rescan_s=cfg.rescan_s, task=cfg.task, device=cfg.device)
+            rescan_s=cfg.rescan_s, task=cfg.task, device=cfg.device,
+            max_steps=cfg.max_steps)
         self._data_root = data_root
         self.finetuner: OnlineFinetuner | None = None
         self._waiting = OnlineStatus(state='waiting_for_base_checkpoint')

@@ -137,3 +137,25 @@ def test_idles_without_corrections_then_trains_when_one_is_announced(
         finetuner.wake()
         thread.join(timeout=30)
     assert not thread.is_alive()
+
+
+def test_stops_at_max_steps_after_publishing_the_last_model(
+        data_root: DataRoot, base_checkpoint: Path) -> None:
+    _record(data_root, 'fix_1', 'correction', 30, 20)
+    published: list[Checkpoint] = []
+    finetuner = _finetuner(data_root, base_checkpoint, published, max_steps=4, rescan_s=0.2)
+    stop = threading.Event()
+    thread = threading.Thread(target=finetuner.run, args=(stop,))
+    thread.start()
+    try:
+        deadline = time.monotonic() + 30
+        while finetuner.status.state != 'finished' and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(0.5)
+    finally:
+        stop.set()
+        finetuner.wake()
+        thread.join(timeout=30)
+    assert finetuner.status.state == 'stopped'
+    assert finetuner.trainer.step_count == 4
+    assert [c.version.rsplit('-s', 1)[-1] for c in published[1:]] == ['3', '4']

@@ -12,6 +12,7 @@ import threading
 from collections import defaultdict
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from typing import Any
 
 import numpy as np
 import pytest
@@ -119,8 +120,8 @@ def bridge(sink: ScriptedServer) -> Iterator[PhoneBridgeServer]:
         server.stop()
 
 
-def _phone(server: PhoneBridgeServer, device: str, **kwargs: object) -> SimPhone:
-    config = SimPhoneConfig(device=device, expert=FAST, **kwargs)  # type: ignore[arg-type]
+def _phone(server: PhoneBridgeServer, device: str, **kwargs: Any) -> SimPhone:
+    config = SimPhoneConfig(device=device, expert=FAST, **kwargs)
     return SimPhone(server.url, TOKEN, config)
 
 
@@ -144,7 +145,7 @@ def test_two_phones_record_demos_at_once_with_frames_true_to_the_world() -> None
         events = [(e.action, e.kind, e.user) for e in sink.events if e.device == device]
         assert events == [('start', 'demo', phone.config.user), ('stop', 'demo',
                                                                  phone.config.user)]
-        assert [e.scene for e in sink.events if e.device == device][0] == phone.config.scene
+        assert next(e.scene for e in sink.events if e.device == device) == phone.config.scene
         frames = sink.frames[device]
         assert [f.seq for f in frames] == list(range(1, len(frames) + 1))
         # Three frames per control step; bridge TCP == simulated TCP; extras == scene state.

@@ -56,6 +56,8 @@ class OnlineConfig:
     rescan_s: float = 10.0
     task: str = ''
     device: str = 'cpu'
+    max_steps: int = 0
+    """Stop training (after a last publish) at this step; 0 trains for as long as it runs."""
 
     def __post_init__(self) -> None:
         if self.batch_size < 2:
@@ -221,6 +223,7 @@ class OnlineFinetuner:
         start, resumed = self._starting_checkpoint(Path(base_checkpoint))
         self.trainer = finetuning_trainer(start, config, fresh=not resumed)
         self.model = start
+        self._synced_step = self.trainer.step_count
         self.batches = MixedBatches(start, config.batch_size, config.online_fraction,
                                     config.seed)
         self.demos = self.batches.demos
@@ -302,6 +305,7 @@ class OnlineFinetuner:
             'saved_ns': time.time_ns(),
         }, indent=1))
         self.model = checkpoint
+        self._synced_step = self.trainer.step_count
         self.status.version = checkpoint.version
         self.status.published += 1
         self._publish(checkpoint)
@@ -313,6 +317,12 @@ class OnlineFinetuner:
         self.ingest()
         last_scan = time.monotonic()
         while not stop.is_set():
+            if self.config.max_steps and self.trainer.step_count >= self.config.max_steps:
+                if self._synced_step != self.trainer.step_count:
+                    self.sync()
+                self.status.state = 'finished'
+                stop.wait(self.config.rescan_s)
+                continue
             due = time.monotonic() - last_scan >= self.config.rescan_s
             if self._wake.is_set() or due:
                 self._wake.clear()

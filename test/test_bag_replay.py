@@ -1,0 +1,179 @@
+"""bag_replay over real DDS: recorded messages come back in order, bytes or remapped stamps."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import defaultdict
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from builtin_interfaces.msg import Time
+from conftest import wait_until
+from dataset_helpers import (
+    line_episode,
+    make_meta,
+    pose_at,
+    robot_base_message,
+    validity_message,
+    write_episode,
+)
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Path as PathMsg
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.serialization import deserialize_message
+from writer_rig import spinning
+
+from nodes.bag_replay import BagReplayNode, remap_stamps
+from nodes.dataset_writer import message_class
+from nodes.qos import LATCHED, RECORD_SUB
+from robopocket_ros.dataset import DataRoot, EpisodeReader
+
+DEV = 'pocket_left'
+T0 = 1_700_000_000_000_000_000
+PERIOD = 33_333_333
+PLAYED = ('camera/image/compressed', 'tcp_pose', 'gripper', 'robot_base')
+
+
+@pytest.fixture
+def root(tmp_path: Path) -> Iterator[DataRoot]:
+    data = DataRoot(tmp_path / 'data')
+    data.acquire()
+    yield data
+    data.release()
+
+
+def recorded(root: DataRoot, name: str = 'ep', start: int = T0, n: int = 12) -> Path:
+    msgs = [robot_base_message(DEV, pose_at(0.5), start)]
+    msgs += line_episode(DEV, start, n)
+    msgs.append(validity_message(DEV, [(0, start, True)], start + PERIOD))
+    return write_episode(root, make_meta(name, start_ns=start), msgs).path
+
+
+class Listener:
+    """Raw subscriptions to the played topics; remembers bytes in arrival order."""
+
+    def __init__(self, context: Context, device: str = DEV) -> None:
+        self.node = Node('listener', context=context)
+        self.got: dict[str, list[bytes]] = defaultdict(list)
+        self._lock = threading.Lock()
+        types = {'camera/image/compressed': 'sensor_msgs/msg/CompressedImage',
+                 'tcp_pose': 'geometry_msgs/msg/PoseStamped', 'robot_base':
+                 'geometry_msgs/msg/PoseStamped', 'gripper': 'sensor_msgs/msg/JointState',
+                 'validity': 'diagnostic_msgs/msg/DiagnosticArray'}
+        for name, msgtype in types.items():
+            topic = f'/{device}/{name}'
+            self.node.create_subscription(
+                message_class(msgtype), topic, self._keep(topic),
+                LATCHED if name == 'robot_base' else RECORD_SUB, raw=True)
+
+    def _keep(self, topic: str) -> Any:
+        def keep(data: bytes) -> None:
+            with self._lock:
+                self.got[topic].append(data)
+        return keep
+
+
+def replay(context: Context, path: Path, **params: Any) -> BagReplayNode:
+    values = {'path': str(path), 'exit_when_done': False, 'delay_s': 1.0, **params}
+    return BagReplayNode(context=context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in values.items()])
+
+
+def recorded_bytes(path: Path) -> dict[str, list[bytes]]:
+    out: dict[str, list[bytes]] = defaultdict(list)
+    with EpisodeReader(path) as reader:
+        for msg in reader.messages():
+            out[msg.topic].append(msg.data)
+    return out
+
+
+def test_replay_reproduces_the_recorded_bytes_in_order(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    bag = recorded(root)
+    listener = Listener(ros_context)
+    with spinning(executor, listener.node):
+        node = replay(ros_context, bag, remap_stamps=False)
+        try:
+            wait_until(node.done.is_set, 20, 'replay done')
+            wait_until(lambda: len(listener.got[f'/{DEV}/gripper']) == 12, 10, 'last frames')
+        finally:
+            node.destroy_node()
+    want = recorded_bytes(bag)
+    for name in PLAYED:
+        topic = f'/{DEV}/{name}'
+        assert listener.got[topic] == want[topic], topic
+    assert listener.got[f'/{DEV}/validity'] == []  # the validator's output is not replayed
+    assert node.published == 12 * 3 + 1
+
+
+def test_replay_remaps_stamps_to_now_keeping_their_spacing_scaled_by_rate(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    bag = recorded(root)
+    listener = Listener(ros_context)
+    before = time.time_ns()
+    with spinning(executor, listener.node):
+        node = replay(ros_context, bag, rate=2.0)
+        try:
+            wait_until(node.done.is_set, 20, 'replay done')
+            wait_until(lambda: len(listener.got[f'/{DEV}/tcp_pose']) == 12, 10, 'poses')
+        finally:
+            node.destroy_node()
+    stamps = []
+    for data in listener.got[f'/{DEV}/tcp_pose']:
+        msg = deserialize_message(data, PoseStamped)
+        stamps.append(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec)
+    assert stamps[0] >= before
+    assert [s - stamps[0] for s in stamps] == [round(i * PERIOD / 2) for i in range(12)]
+
+
+def test_start_offset_skips_frames_but_keeps_latched_state_and_device_is_retargeted(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    bag = recorded(root)
+    listener = Listener(ros_context, device='replayed')
+    with spinning(executor, listener.node):
+        node = replay(ros_context, bag, remap_stamps=False, start_offset_s=0.2,
+                      device='replayed')
+        try:
+            wait_until(node.done.is_set, 20, 'replay done')
+            wait_until(lambda: len(listener.got['/replayed/tcp_pose']) == 6, 10, 'poses')
+        finally:
+            node.destroy_node()
+    want = recorded_bytes(bag)
+    # frames 6..11 are at or after 200 ms; the robot base recorded at 0 is still played
+    assert listener.got['/replayed/tcp_pose'] == want[f'/{DEV}/tcp_pose'][6:]
+    assert listener.got['/replayed/robot_base'] == want[f'/{DEV}/robot_base']
+
+
+def test_a_data_root_plays_its_episodes_in_start_order(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    second = recorded(root, 'b', start=T0 + 10**9, n=3)
+    first = recorded(root, 'a', start=T0, n=4)
+    listener = Listener(ros_context)
+    with spinning(executor, listener.node):
+        node = replay(ros_context, root.root, remap_stamps=False, rate=4.0)
+        try:
+            wait_until(node.done.is_set, 20, 'replay done')
+            wait_until(lambda: len(listener.got[f'/{DEV}/tcp_pose']) == 7, 10, 'poses')
+        finally:
+            node.destroy_node()
+    topic = f'/{DEV}/tcp_pose'
+    assert listener.got[topic] == recorded_bytes(first)[topic] + recorded_bytes(second)[topic]
+
+
+def test_remap_stamps_rewrites_nested_stamps() -> None:
+    path = PathMsg()
+    path.header.stamp = Time(sec=10, nanosec=5)
+    for sec in (11, 12):
+        pose = PoseStamped()
+        pose.header.stamp = Time(sec=sec, nanosec=0)
+        path.poses.append(pose)
+    remap_stamps(path, lambda ns: ns + 1_500_000_000)
+    assert (path.header.stamp.sec, path.header.stamp.nanosec) == (11, 500_000_005)
+    assert [(p.header.stamp.sec, p.header.stamp.nanosec) for p in path.poses] == [
+        (12, 500_000_000), (13, 500_000_000)]
