@@ -78,8 +78,10 @@ def tiny_image_config(**changes: Any) -> PolicyConfig:
 
 
 def tiny_image_normalizer() -> Normalizer:
-    """Unit statistics for :func:`tiny_image_config` (10 low-dim values)."""
-    return Normalizer.fit(-np.ones(10), np.ones(10), np.zeros(10), np.ones(10))
+    """Unit statistics for :func:`tiny_image_config` (10 low-dim values); widths 0–0.085 m."""
+    low, high = -np.ones(10), np.ones(10)
+    low[9], high[9] = 0.0, 0.085
+    return Normalizer.fit(low, high, np.zeros(10), np.ones(10))
 
 
 def tiny_model(config: PolicyConfig, seed: int = 0) -> DiffusionModel:

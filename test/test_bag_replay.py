@@ -137,7 +137,7 @@ def test_start_offset_skips_frames_but_keeps_latched_state_and_device_is_retarge
     bag = recorded(root)
     listener = Listener(ros_context, device='replayed')
     with spinning(executor, listener.node):
-        node = replay(ros_context, bag, remap_stamps=False, start_offset_s=0.2,
+        node = replay(ros_context, bag, remap_stamps=False, start_offset_s=0.19,
                       device='replayed')
         try:
             wait_until(node.done.is_set, 20, 'replay done')
@@ -145,7 +145,7 @@ def test_start_offset_skips_frames_but_keeps_latched_state_and_device_is_retarge
         finally:
             node.destroy_node()
     want = recorded_bytes(bag)
-    # frames 6..11 are at or after 200 ms; the robot base recorded at 0 is still played
+    # frames 6..11 are at or after 190 ms; the robot base recorded at 0 is still played
     assert listener.got['/replayed/tcp_pose'] == want[f'/{DEV}/tcp_pose'][6:]
     assert listener.got['/replayed/robot_base'] == want[f'/{DEV}/robot_base']
 

@@ -6,7 +6,6 @@ import threading
 
 import numpy as np
 import pytest
-import torch
 from conftest import wait_until
 from policy_helpers import goal_config, tiny_image_config, tiny_image_normalizer, tiny_model
 
@@ -276,3 +275,13 @@ def test_a_degenerate_predicted_rotation_keeps_the_tcp_orientation() -> None:
     traj = foresight_trajectory(frame, actions, goal_config())
     np.testing.assert_allclose(traj.poses[:, :3, :3], np.broadcast_to(np.eye(3), (16, 3, 3)))
     np.testing.assert_allclose(traj.poses[:, :3, 3], np.broadcast_to([2.0, 1.0, 1.0], (16, 3)))
+
+
+def test_negative_predicted_widths_are_clipped_at_zero() -> None:
+    frame = TimedFrame(stamp_ns=0, tcp_pose=_pose(), gripper_width=0.0)
+    actions = np.zeros((16, 10), np.float32)
+    actions[:, 3] = actions[:, 7] = 1.0
+    actions[:, 9] = np.linspace(-0.01, 0.02, 16)
+    traj = foresight_trajectory(frame, actions, goal_config())
+    assert traj.widths.min() == 0.0
+    assert traj.widths[-1] == pytest.approx(0.02)

@@ -208,10 +208,10 @@ def test_pretrained_weights_of_another_architecture_are_rejected(tmp_path: Path)
     torch.save(ResNetEncoder((8, 16), (1, 1), 4).state_dict(), tmp_path / 'enc.pt')
     cfg = EncoderConfig(widths=(8, 32), blocks=(1, 1), groups=4,
                         pretrained_path=str(tmp_path / 'enc.pt'))
-    with pytest.raises(EncoderError, match='do not fit the encoder.*wrong shape'):
+    with pytest.raises(EncoderError, match=r'do not fit the encoder.*wrong shape'):
         build_encoder(cfg)
     missing = EncoderConfig(pretrained_path=str(tmp_path / 'nope.pt'))
-    with pytest.raises(EncoderError, match='nope.pt do not exist'):
+    with pytest.raises(EncoderError, match=r'nope\.pt do not exist'):
         build_encoder(missing)
 
 

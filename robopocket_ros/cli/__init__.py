@@ -11,7 +11,7 @@ import importlib
 import sys
 from types import ModuleType
 
-SUBCOMMANDS: tuple[str, ...] = ('up', 'demo')
+SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train')
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -73,7 +73,8 @@ def foresight_trajectory(frame: TimedFrame, actions: npt.ArrayLike, config: Poli
     """World waypoints of a prediction: actions decoded from the query frame's TCP pose;
     waypoint i is stamped at the frame's stamp + (i + 1)·action_dt (the actions are the
     steps that follow the frame). A degenerate predicted rotation (parallel or zero 6-D
-    columns, which an untrained model can output) keeps the frame's TCP orientation."""
+    columns, which an untrained model can output) keeps the frame's TCP orientation, and
+    widths are clipped at 0 (a gripper cannot close past shut)."""
     act = np.array(actions, dtype=np.float64)
     a, b = act[:, 3:6], act[:, 6:9]
     na = np.linalg.norm(a, axis=-1)
@@ -81,6 +82,7 @@ def foresight_trajectory(frame: TimedFrame, actions: npt.ArrayLike, config: Poli
     bad = (na < 1e-6) | (cross < 1e-6 * np.maximum(na * np.linalg.norm(b, axis=-1), 1e-12))
     act[bad, 3:9] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0)
     poses, widths = decode_actions(frame.tcp_pose, act)
+    widths = np.maximum(widths, 0.0)
     start = frame.stamp_ns + round(config.action_dt * 1e9)
     return Trajectory(poses=poses, widths=widths, dt=config.action_dt, start_stamp_ns=start)
 

@@ -101,8 +101,6 @@ class FeasibilityChecker:
         self._ws_offset_inv = (np.linalg.inv(model.fixed_offset(c.workspace_frame))
                                if c.workspace_radius > 0 else np.eye(4))
         self._velocity_limit = model.velocity_limit * c.velocity_scale
-        self._lower = model.lower + c.joint_limit_margin
-        self._upper = model.upper - c.joint_limit_margin
         self.reset()
 
     def reset(self) -> None:
@@ -139,9 +137,9 @@ class FeasibilityChecker:
             reasons.append(UNREACHABLE)
 
         q = ik.q
-        limit_distance = float(min(np.min(q - self.model.lower), np.min(self.model.upper - q)))
+        limit_distance = float(np.minimum(q - self.model.lower, self.model.upper - q).min())
         metrics['joint_limit_distance'] = limit_distance
-        if np.any(q < self._lower) or np.any(q > self._upper):
+        if limit_distance < c.joint_limit_margin:
             reasons.append(JOINT_LIMIT)
 
         kappa = condition_number(ik.jacobian, c.ik.characteristic_length)
@@ -155,7 +153,7 @@ class FeasibilityChecker:
             if self._last_q is not None and self._last_stamp_ns is not None:
                 dt = (stamp_ns - self._last_stamp_ns) * 1e-9
                 if 0 < dt <= c.max_velocity_dt_s:
-                    ratio = float(np.max(np.abs(q - self._last_q) / (dt * self._velocity_limit)))
+                    ratio = float((np.abs(q - self._last_q) / self._velocity_limit).max()) / dt
                     metrics['joint_velocity_ratio'] = ratio
                     if ratio > 1.0:
                         reasons.append(JOINT_VELOCITY)
@@ -165,8 +163,7 @@ class FeasibilityChecker:
         level = Level.OK
         for reason in reasons:
             level = max(level, Level.WARN if reason in WARN_REASONS else Level.ERROR)
-        return KinematicCheck(CheckResult(level, tuple(reasons), metrics),
-                              tuple(float(v) for v in q))
+        return KinematicCheck(CheckResult(level, tuple(reasons), metrics), tuple(q.tolist()))
 
     def _solve(self, goal: FloatArray) -> IkResult:
         """Warm start from the last solution; when that fails, retry from the seed.

@@ -72,9 +72,10 @@ def solve_ik(model: RobotModel, target: npt.ArrayLike, seed: npt.ArrayLike,
     c = config or IkConfig()
     goal = np.asarray(target, dtype=np.float64)
     q = model.clip(seed)
-    length = c.characteristic_length
+    weight = np.array([1.0, 1.0, 1.0, *(3 * [c.characteristic_length])])
     damping2 = c.damping * c.damping * np.eye(6)
     iterations = max_iterations if max_iterations is not None else c.max_iterations
+    lower, upper = model.lower, model.upper
     pose, jac = model.fk_jacobian(q)
     err = pose_error(goal, pose)
     done = 0
@@ -83,21 +84,20 @@ def solve_ik(model: RobotModel, target: npt.ArrayLike, seed: npt.ArrayLike,
         rot_err = _norm(err[3:])
         if pos_err <= c.position_tolerance and rot_err <= c.rotation_tolerance:
             return IkResult(q, pos_err, rot_err, done - 1, True, pose, jac)
-        jw = jac.copy()
-        jw[3:] *= length
-        ew = err.copy()
-        ew[3:] *= length
+        jw = jac * weight[:, None]
+        ew = err * weight
         dq = jw.T @ np.linalg.solve(jw @ jw.T + damping2, ew)
-        blocked = (q + dq < model.lower) | (q + dq > model.upper)
+        stepped = q + dq
+        blocked = (stepped < lower) | (stepped > upper)
         if blocked.any():
             # Joints that would pass a limit stay put; the others (a 7-DoF arm has one
             # to spare) take over their share of the motion.
             jw[:, blocked] = 0.0
             dq = jw.T @ np.linalg.solve(jw @ jw.T + damping2, ew)
-        biggest = float(np.max(np.abs(dq)))
+        biggest = float(np.abs(dq).max())
         if biggest > c.max_step:
             dq *= c.max_step / biggest
-        q = model.clip(q + dq)
+        q = np.clip(q + dq, lower, upper)
         pose, jac = model.fk_jacobian(q)
         err = pose_error(goal, pose)
     pos_err = _norm(err[:3])

@@ -95,10 +95,10 @@ class RobotModel:
         """The tip pose (4×4) and 6×n Jacobian, both in the base frame, at ``q``."""
         jac = pin.computeFrameJacobian(self.model, self.data, np.asarray(q, dtype=np.float64),
                                        self._tip_id, pin.LOCAL_WORLD_ALIGNED)
-        pin.updateFramePlacement(self.model, self.data, self._tip_id)
-        pose = np.array((self._base_inv * self.data.oMf[self._tip_id]).homogeneous)
+        placement = pin.updateFramePlacement(self.model, self.data, self._tip_id)
         if self._base_is_root:
-            return pose, jac
+            return placement.homogeneous, jac
+        pose = np.array((self._base_inv * placement).homogeneous)
         rot_t = self._base_rot_t
         jac_base = np.empty_like(jac)
         jac_base[:3] = rot_t @ jac[:3]

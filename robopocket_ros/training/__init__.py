@@ -1,6 +1,12 @@
 """Training: the shared optimisation step (:class:`Trainer`) and offline imitation learning."""
 
-from robopocket_ros.training.offline import TrainResult, load_config, plot_losses, train
+from robopocket_ros.training.offline import (
+    TrainResult,
+    load_config,
+    plot_losses,
+    train,
+    train_data_root,
+)
 from robopocket_ros.training.trainer import EMA, TrainConfig, Trainer, TrainingError
 
 __all__ = [
@@ -12,4 +18,5 @@ __all__ = [
     'load_config',
     'plot_losses',
     'train',
+    'train_data_root',
 ]

@@ -179,3 +179,48 @@ def train(
         last = save()
     final = float(np.mean(trainer.losses[-50:])) if trainer.losses else float('nan')
     return TrainResult(out_path, plot, trainer.step_count, final, last.version, interrupted)
+
+
+def train_data_root(
+    data_root: str | Path,
+    out: str | Path,
+    policy_config: PolicyConfig,
+    train_config: TrainConfig,
+    *,
+    resume: bool = False,
+    device: str = 'auto',
+    progress: bool = True,
+    task: str | None = None,
+    kind: str | None = None,
+    include_incomplete: bool = False,
+) -> TrainResult:
+    """Train on the finished episodes under ``data_root`` (optionally one task / kind).
+
+    Samples come from :class:`robopocket_ros.dataset.samples.SampleDataset` (10 Hz, masked
+    windows); the normaliser is fitted on its statistics; extras lengths come from the data.
+    """
+    from robopocket_ros.dataset import DataRoot, DatasetError
+    from robopocket_ros.dataset.samples import SampleDataset
+
+    root = DataRoot(data_root)
+    if not root.root.is_dir():
+        raise TrainingError(f'data root {root.root} does not exist')
+    records = root.episodes(task=task, kind=kind,
+                            status=None if include_incomplete else 'complete')
+    if not records:
+        raise TrainingError(f'no finished episodes under {root.root}'
+                            + (f' for task {task!r}' if task else '')
+                            + (f' of kind {kind!r}' if kind else ''))
+    spec = policy_config.observation
+    try:
+        dataset = SampleDataset(records, spec, policy_config.pred_horizon,
+                                policy_config.action_dt)
+        stats = dataset.stats()
+    except DatasetError as exc:
+        raise TrainingError(f'cannot build training samples: {exc}') from exc
+    dims = {name: dataset.extras_dims[name] for name in spec.extras}
+    config = policy_config.with_(extras_dims=dims)
+    LOG.info('%d samples from %d episodes (%d windows dropped as invalid, %d unobservable)',
+             len(dataset), len(records), dataset.dropped_invalid, dataset.dropped_unobservable)
+    return train(dataset, Normalizer.from_stats(stats), config, train_config, out,
+                 resume=resume, device=device, progress=progress)

@@ -1,0 +1,55 @@
+"""``robopocket train``: offline imitation learning from a data root into one checkpoint."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+HELP = 'train a diffusion policy on the episodes under DATA_ROOT (offline IL)'
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``robopocket train``."""
+    parser.add_argument('data_root', metavar='DATA_ROOT', help='dataset directory (episodes/)')
+    parser.add_argument('--out', required=True, metavar='CHECKPOINT',
+                        help='checkpoint file to write (saved periodically, atomically)')
+    parser.add_argument('--steps', type=int, default=None,
+                        help='optimisation steps (default: train.steps of the config, or the '
+                             "paper's 600 epochs)")
+    parser.add_argument('--resume', action='store_true',
+                        help='continue from --out (weights, EMA, optimizer, step)')
+    parser.add_argument('--config', metavar='YAML', default=None,
+                        help='YAML with policy: and train: sections (docs/policy.md)')
+    parser.add_argument('--device', choices=('auto', 'cpu', 'cuda'), default='auto')
+    parser.add_argument('--task', default=None, help='only episodes of this task')
+    parser.add_argument('--kind', choices=('demo', 'correction'), default=None,
+                        help='only demos or only corrections')
+    parser.add_argument('--include-incomplete', action='store_true',
+                        help='also train on episodes marked incomplete')
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Train; 0 on success, 2 on bad input, 130 when interrupted (a checkpoint is saved)."""
+    import logging
+
+    from robopocket_ros.policy import CheckpointError, PolicyConfigError
+    from robopocket_ros.training import TrainingError, load_config, train_data_root
+
+    logging.basicConfig(level=logging.INFO, format='[robopocket train] %(message)s')
+    try:
+        policy_config, train_config = load_config(args.config)
+        if args.steps is not None:
+            if args.steps < 1:
+                raise TrainingError(f'--steps must be positive, got {args.steps}')
+            train_config = train_config.with_(steps=args.steps)
+        result = train_data_root(
+            args.data_root, args.out, policy_config, train_config, resume=args.resume,
+            device=args.device, progress=not args.no_progress, task=args.task,
+            kind=args.kind, include_incomplete=args.include_incomplete)
+    except (TrainingError, CheckpointError, PolicyConfigError) as exc:
+        print(f'robopocket train: {exc}', file=sys.stderr)
+        return 2
+    print(f'checkpoint {result.checkpoint} (version {result.version}), {result.steps} steps, '
+          f'loss {result.final_loss:.4f}; loss curve {result.loss_plot}')
+    return 130 if result.interrupted else 0

@@ -1,0 +1,124 @@
+"""Simulated episodes written straight into a data root, in the dataset writer's bag format.
+
+Streaming demonstrations through the bridge happens in real time (the recorded stamps are
+server time), so the demo synthesises the bulk of its expert demonstrations here instead:
+the same topics, types and metadata the dataset writer records from the bridge (tcp_pose,
+gripper, extras, robot_base, optionally the camera image), serialised with rosbags' CDR
+serialiser, frames 100 ms apart. The instant-PI corrections always go through the system.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from robopocket_ros.dataset import DataRoot, EpisodeMeta, EpisodeRecord
+from robopocket_ros.dataset.cdr import TYPESTORE
+from robopocket_ros.geometry import matrix_to_pose7
+from robopocket_ros.sim.corrections import Segment
+from robopocket_ros.sim.executor import sim_frame
+from robopocket_ros.sim.render import Renderer
+from robopocket_ros.sim.world import CONTROL_DT
+from robopocket_ros.topics import (
+    EXTRAS_PREFIX,
+    GRIPPER,
+    IMAGE,
+    ROBOT_BASE,
+    TCP_POSE,
+    device_topic,
+)
+
+Message = tuple[str, str, bytes, int]
+"""``(topic, msgtype, CDR bytes, log time ns)``."""
+
+_T = TYPESTORE.types
+POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
+JOINT_STATE = 'sensor_msgs/msg/JointState'
+FLOAT32_ARRAY = 'std_msgs/msg/Float32MultiArray'
+COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
+STEP_NS = round(CONTROL_DT * 1e9)
+
+
+def _header(stamp_ns: int, frame_id: str) -> Any:
+    stamp = _T['builtin_interfaces/msg/Time'](sec=stamp_ns // 10**9, nanosec=stamp_ns % 10**9)
+    return _T['std_msgs/msg/Header'](stamp=stamp, frame_id=frame_id)
+
+
+def _pose_stamped(pose: npt.NDArray[np.float64], stamp_ns: int) -> bytes:
+    x, y, z, qx, qy, qz, qw = (float(v) for v in matrix_to_pose7(pose))
+    msg = _T[POSE_STAMPED](
+        header=_header(stamp_ns, 'world'),
+        pose=_T['geometry_msgs/msg/Pose'](
+            position=_T['geometry_msgs/msg/Point'](x=x, y=y, z=z),
+            orientation=_T['geometry_msgs/msg/Quaternion'](x=qx, y=qy, z=qz, w=qw)))
+    return bytes(TYPESTORE.serialize_cdr(msg, POSE_STAMPED))
+
+
+def _gripper(width: float, stamp_ns: int) -> bytes:
+    empty = np.zeros(0, np.float64)
+    msg = _T[JOINT_STATE](header=_header(stamp_ns, ''), name=['gripper_width'],
+                          position=np.array([width], np.float64), velocity=empty, effort=empty)
+    return bytes(TYPESTORE.serialize_cdr(msg, JOINT_STATE))
+
+
+def _extras(values: npt.NDArray[np.float32]) -> bytes:
+    dim = _T['std_msgs/msg/MultiArrayDimension'](label='values', size=values.size,
+                                                 stride=values.size)
+    msg = _T[FLOAT32_ARRAY](layout=_T['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0),
+                            data=np.asarray(values, np.float32))
+    return bytes(TYPESTORE.serialize_cdr(msg, FLOAT32_ARRAY))
+
+
+def _image(jpeg: bytes, stamp_ns: int, device: str) -> bytes:
+    msg = _T[COMPRESSED_IMAGE](header=_header(stamp_ns, f'{device}/camera_optical'),
+                               format='jpeg', data=np.frombuffer(jpeg, np.uint8))
+    return bytes(TYPESTORE.serialize_cdr(msg, COMPRESSED_IMAGE))
+
+
+def segment_messages(segment: Segment, device: str, start_ns: int,
+                     robot_base: npt.NDArray[np.float64],
+                     renderer: Renderer | None = None) -> Iterator[Message]:
+    """The messages the bridge would publish for ``segment``: one frame per control step."""
+    yield device_topic(device, ROBOT_BASE), POSE_STAMPED, _pose_stamped(robot_base, start_ns), \
+        start_ns
+    for k, scene in enumerate(segment.states):
+        stamp = start_ns + k * STEP_NS
+        frame = sim_frame(scene, renderer, seq=k)
+        if frame.jpeg is not None:
+            yield device_topic(device, IMAGE), COMPRESSED_IMAGE, _image(
+                frame.jpeg, stamp, device), stamp
+        yield device_topic(device, TCP_POSE), POSE_STAMPED, _pose_stamped(
+            frame.tcp_pose, stamp), stamp
+        yield device_topic(device, GRIPPER), JOINT_STATE, _gripper(frame.gripper_width,
+                                                                   stamp), stamp
+        for name, values in frame.extras.items():
+            yield device_topic(device, EXTRAS_PREFIX + name), FLOAT32_ARRAY, _extras(
+                values), stamp
+
+
+def record_segments(root: DataRoot, segments: Sequence[Segment], *, device: str,
+                    user: str, task: str, robot_base: npt.NDArray[np.float64],
+                    start_ns: int, prefix: str, renderer: Renderer | None = None,
+                    gap_s: float = 1.0) -> list[EpisodeRecord]:
+    """Write each segment as one finished episode (``root`` must hold the writer lock).
+
+    Episode ``i`` is ``<prefix>-<i>`` and starts ``gap_s`` after the previous one ended.
+    """
+    records = []
+    stamp = start_ns
+    for i, segment in enumerate(segments):
+        meta = EpisodeMeta(episode_id=f'{prefix}-{i:04d}', device=device, start_ns=stamp,
+                           client_episode=f'{prefix}-{i:04d}', user=user, task=task,
+                           scene=f'seed-{segment.seed}', kind=segment.kind)
+        writer = root.begin(meta)
+        last = stamp
+        for topic, msgtype, data, log in segment_messages(segment, device, stamp, robot_base,
+                                                          renderer):
+            writer.write(topic, msgtype, data, log)
+            last = log
+        records.append(writer.finish('complete', last))
+        stamp = last + round(gap_s * 1e9)
+    return records
