@@ -1,15 +1,19 @@
 """Phone bridge throughput: N simulated phones (30 Hz 640×480 JPEG, 60 Hz poses) → DDS.
 
-For N = 1, 2, 4, 8, 12, 16, … the bridge runs in this process; the phones (reference
+For N = 1, 2, 4, 8, 12, 16, 24 the bridge runs in this process; the phones (reference
 client) and a DDS subscriber that counts every image run as two child processes. A run has
-zero drops when the subscriber got every image every phone sent. Per frame, the bridge's
-overhead is the time from the WebSocket receive (``recv`` returned) to the last publish of
-that frame returning (decode, checks, clock mapping, ARKit → world, message adapters and the
-rclpy publish calls, which with a matched reliable subscriber include the DDS write); the
-baseline is a bare websockets echo server fed the same bytes at the same rate in the same
-run, timed from receive to its ``send`` returning.
+zero drops when the subscriber got every image every phone sent; it keeps up (real time)
+when besides that the images' phone → subscriber p95 stays within REALTIME_P95_MS (and did
+for every smaller N).
 
-    .venv/bin/python bench/bridge_throughput.py [--seconds 6] [--max-phones 16]
+Per frame, the bridge's overhead is the time from the WebSocket receive (``recv``
+returned) to the last publish of that frame returning: decode, checks, clock mapping,
+ARKit → world, message adapters and the rclpy publish calls (which, with a matched
+reliable subscriber, include the DDS write). The baseline is a bare websockets echo server
+fed the same bytes at the same rate in the same run, timed from receive to its ``send``
+returning.
+
+    .venv/bin/python bench/bridge_throughput.py [--seconds 6] [--max-phones 24]
 
 Prints a table, then one JSON line.
 """
@@ -33,6 +37,10 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
+REALTIME_P95_MS = 50.0
+"""A run keeps up when, besides losing nothing, images reach the subscriber this fast
+(p95, phone send → DDS callback): beyond it frames queue up somewhere (the bridge's socket
+backlog or the phones' own process) and arrive late rather than never."""
 FRAME_HZ = 60          # poses
 IMAGE_EVERY = 2        # every second frame carries a JPEG: 30 Hz
 POSE = (0.1, 1.2, -0.3, 0.0, 0.0, 0.0, 1.0)
@@ -244,7 +252,7 @@ def main() -> None:
     parser.add_argument('--settle', type=float, default=3.0)
     parser.add_argument('--duration', type=float, default=0.0)
     parser.add_argument('--echo', type=int, default=0)
-    parser.add_argument('--max-phones', type=int, default=16)
+    parser.add_argument('--max-phones', type=int, default=24)
     args = parser.parse_args()
     if args.role == 'phones':
         print(json.dumps(asyncio.run(_phones(args.url, args.token, args.n, args.seconds,
@@ -264,6 +272,8 @@ def main() -> None:
     ladder = [n for n in (1, 2, 4, 8, 12, 16, 24, 32) if n <= args.max_phones]
     rows: list[dict[str, Any]] = []
     best = 0
+    realtime = 0
+    keeping_up = True
     jpeg_bytes = 0
     try:
         for n in ladder:
@@ -275,7 +285,14 @@ def main() -> None:
             sub.stdout.readline()                       # 'ready'
             phones = _child('phones', url=node.server.url, token=token, n=n,
                             seconds=args.seconds, settle=args.settle)
-            sent = _result(phones, duration + 30)
+            try:
+                sent = _result(phones, duration + 30)
+            except RuntimeError as exc:      # the bridge closed overloaded phones (4010)
+                sub.kill()
+                sub.communicate()
+                print(f'N={n:3d} failed: {str(exc).strip().splitlines()[-1]}', flush=True)
+                rows.append({'phones': n, 'failed': True})
+                break
             got = _result(sub, duration + 30)
             bridge_ms = [total for total, _ in overhead_ms]
             publish_ms = [pub for _, pub in overhead_ms]
@@ -299,6 +316,9 @@ def main() -> None:
             if dropped != 0:
                 break
             best = n
+            keeping_up = keeping_up and row['e2e_p95_ms'] <= REALTIME_P95_MS
+            if keeping_up:
+                realtime = n
     finally:
         echo.close()
         stop.set()
@@ -313,14 +333,20 @@ def main() -> None:
           'phone→subscriber p50 / p95 ms |')
     print('|---|---|---|---|---|---|---|')
     for r in rows:
+        if r.get('failed'):
+            print(f"| {r['phones']} | – | sessions closed: overloaded | | | |")
+            continue
         print(f"| {r['phones']} | {r['images_sent']} | {r['dropped']} | "
               f"{r['bridge_p50_ms']:.3f} / {r['bridge_p95_ms']:.3f} | "
               f"{r['publish_p50_ms']:.3f} / {r['publish_p95_ms']:.3f} | "
               f"{r['echo_p50_ms']:.3f} / {r['echo_p95_ms']:.3f} | "
               f"{r['e2e_p50_ms']:.2f} / {r['e2e_p95_ms']:.2f} |")
-    at = next((r for r in rows if r['phones'] == best), rows[0])
+    if best == 0:
+        raise SystemExit('not even one phone streamed without drops')
+    at = next(r for r in rows if r['phones'] == (realtime or best))
     print(json.dumps({
-        'bench': 'bridge_throughput', 'max_phones_zero_drop': best, 'jpeg_bytes': jpeg_bytes,
+        'bench': 'bridge_throughput', 'max_phones_zero_drop': best,
+        'max_phones_realtime': realtime, 'jpeg_bytes': jpeg_bytes,
         'bridge_p50_ms': round(at['bridge_p50_ms'], 4),
         'bridge_p95_ms': round(at['bridge_p95_ms'], 4),
         'publish_p95_ms': round(at['publish_p95_ms'], 4),

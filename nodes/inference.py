@@ -89,8 +89,9 @@ class InferenceConfig:
         [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
         'overlay only: the TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw], as '
         "the phone's hello tcp_in_camera")
-    torch_threads: int = param(0, 'torch intra-op threads (0 = torch default)', range=(0, 256),
-                               read_only=True)
+    torch_threads: int = param(1, 'torch intra-op threads (0 = torch default); 1 because '
+                                  'a CPU shared with other nodes slows 2 threads down 5×',
+                               range=(0, 256), read_only=True)
 
 
 class _Device:

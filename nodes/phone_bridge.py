@@ -28,7 +28,7 @@ from msg_adapters.events import event_to_msg
 from msg_adapters.extras import extras_to_msg
 from msg_adapters.gripper import gripper_to_msg
 from msg_adapters.image import compressed_to_msg
-from msg_adapters.pose import pose_stamped_to_msg
+from msg_adapters.pose import pose7_to_msg, pose_stamped_to_msg
 from msg_adapters.time import to_time_msg
 from msg_adapters.trajectory import foresight_meta_from_msg, trajectory_from_path
 from nodes.parameters import declare_config, param
@@ -239,7 +239,8 @@ class PhoneBridgeNode(Node):
         stamp = frame.stamp_ns
         if frame.image is not None:
             dev.image.publish(compressed_to_msg(frame.image, stamp, dev.optical_frame))
-        dev.tcp_pose.publish(pose_stamped_to_msg(frame.tcp_pose, stamp, WORLD))
+        dev.tcp_pose.publish(PoseStamped(header=Header(stamp=to_time_msg(stamp), frame_id=WORLD),
+                                         pose=pose7_to_msg(frame.tcp_pose)))
         dev.gripper.publish(gripper_to_msg(frame.gripper_width, stamp))
         dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features))
         for name, values in frame.extras.items():

@@ -10,6 +10,7 @@ checks and publishes ``/<device>/validity`` (one DiagnosticStatus per frame) and
 from __future__ import annotations
 
 import queue
+import sys
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -368,10 +369,14 @@ class ValidatorNode(Node):
 
 
 def main(args: list[str] | None = None) -> None:
-    """Run the validator node."""
+    """Run the validator node; a configuration it cannot use exits with status 2."""
     from nodes.runner import run_node
 
-    run_node(ValidatorNode, args)
+    try:
+        run_node(ValidatorNode, args)
+    except (ValueError, FileNotFoundError) as exc:  # KinematicsError, config errors
+        print(f'validator: {exc}', file=sys.stderr)
+        raise SystemExit(2) from None
 
 
 if __name__ == '__main__':

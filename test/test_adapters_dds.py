@@ -6,6 +6,7 @@ consumer does, in a fresh Context and domain, then checks the decoded value exac
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
@@ -163,7 +164,15 @@ def test_adapter_round_trips_through_dds(
     node.create_subscription(case.msg_type, topic, received.append, case.sub_qos)
     publisher = node.create_publisher(case.msg_type, topic, case.pub_qos)
     spin_until(executor, lambda: publisher.get_subscription_count() > 0, what='DDS match')
-    publisher.publish(case.build())
-    spin_until(executor, lambda: bool(received), timeout=10.0, what=f'{name} message')
+    msg, sent_at = case.build(), [-1.0]
+
+    def arrived() -> bool:
+        # Best-effort readers may still be matching the writer: resend every 0.5 s.
+        if not received and time.monotonic() - sent_at[0] > 0.5:
+            publisher.publish(msg)
+            sent_at[0] = time.monotonic()
+        return bool(received)
+
+    spin_until(executor, arrived, timeout=10.0, what=f'{name} message')
     case.check(received[0])
     node.destroy_node()

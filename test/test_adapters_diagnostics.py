@@ -123,3 +123,8 @@ def test_unknown_tracking_state_rejected() -> None:
 def test_bad_feature_count_rejected(features: object) -> None:
     with pytest.raises(AdapterError, match='non-negative integer'):
         tracking_to_status('p', 'normal', features)  # type: ignore[arg-type]
+
+
+def test_infinite_metric_survives_the_round_trip() -> None:
+    verdict = Verdict('p', 1, 2, False, Level.ERROR, ('singular',), {'kappa': float('inf')})
+    assert verdict_from_status(verdict_to_status(verdict)).metrics == {'kappa': float('inf')}

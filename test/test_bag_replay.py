@@ -177,3 +177,36 @@ def test_remap_stamps_rewrites_nested_stamps() -> None:
     assert (path.header.stamp.sec, path.header.stamp.nanosec) == (11, 500_000_005)
     assert [(p.header.stamp.sec, p.header.stamp.nanosec) for p in path.poses] == [
         (12, 500_000_000), (13, 500_000_000)]
+
+
+def test_offline_pi_a_replayed_session_is_checked_by_the_validator(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from msg_adapters.diagnostics import verdicts_from_array
+    from nodes.validator import ValidatorNode
+
+    bag = recorded(root, n=20)
+    listener = Listener(ros_context)
+    validator = ValidatorNode(context=ros_context, parameter_overrides=[
+        Parameter('discovery_period_s', value=0.1)])
+    with spinning(executor, listener.node, validator):
+        node = replay(ros_context, bag, delay_s=3.0)
+        try:
+            wait_until(lambda: listener.node.count_subscribers(f'/{DEV}/tcp_pose') >= 2, 3,
+                       'the validator subscribed before the replay starts')
+            wait_until(node.done.is_set, 20, 'replay done')
+            wait_until(lambda: len([v for d in listener.got[f'/{DEV}/validity']
+                                    for v in verdicts_from_array(
+                                        deserialize_message(d, DiagnosticArray))]) >= 20,
+                       15, 'a verdict per replayed frame')
+        finally:
+            node.destroy_node()
+            validator.destroy_node()
+    verdicts = [v for d in listener.got[f'/{DEV}/validity']
+                for v in verdicts_from_array(deserialize_message(d, DiagnosticArray))]
+    replayed = [deserialize_message(d, PoseStamped).header.stamp
+                for d in listener.got[f'/{DEV}/tcp_pose']]
+    assert sorted(v.stamp_ns for v in verdicts) == [s.sec * 10**9 + s.nanosec
+                                                     for s in replayed]
+    assert {v.device for v in verdicts} == {DEV}

@@ -116,7 +116,7 @@ def test_image_and_extras_observations_follow_the_spec(root: DataRoot) -> None:
 
 def test_missing_extras_are_refused_with_their_names(root: DataRoot) -> None:
     spec = ObservationSpec(image_size=None, extras=('touch',))
-    with pytest.raises(DatasetError, match="episode ep: .*lacks extras 'touch'"):
+    with pytest.raises(DatasetError, match=r"episode ep: .*lacks extras 'touch'"):
         SampleDataset([episode(root, 'ep')], spec)
 
 

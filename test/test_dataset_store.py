@@ -48,9 +48,9 @@ def root(tmp_path: Path) -> DataRoot:
 def test_finished_episode_is_moved_into_episodes_with_its_metadata(root: DataRoot) -> None:
     meta = make_meta('ep1', start_ns=T0, task='sort', user='ana', kind='correction',
                      model_version='v3', scene='s1', rig='rig_a', arm='left')
-    msgs = line_episode(DEV, T0, 12) + [validity_message(DEV, [(0, T0, True),
-                                                               (1, T0 + 33_333_333, False)],
-                                                         T0 + 50_000_000)]
+    verdicts = validity_message(DEV, [(0, T0, True), (1, T0 + 33_333_333, False)],
+                                T0 + 50_000_000)
+    msgs = [*line_episode(DEV, T0, 12), verdicts]
     record = write_episode(root, meta, msgs)
     assert record.path == root.root / 'episodes' / 'ep1'
     assert sorted(p.name for p in record.path.iterdir()) == ['ep1.mcap', 'metadata.yaml']
@@ -297,3 +297,28 @@ def test_frame_topic_counts_only_the_episode_device(root: DataRoot) -> None:
     with EpisodeReader(record) as reader:
         assert reader.topics()[device_topic(DEV, TCP_POSE)] == ('geometry_msgs/msg/PoseStamped',
                                                                 4)
+
+
+def test_episodes_cli_lists_filters_and_rebuilds_the_index(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from robopocket_ros.cli import build_parser
+
+    data = DataRoot(tmp_path / 'data')
+    data.acquire()
+    write_episode(data, make_meta('a', start_ns=T0, kind='demo', task='sort'),
+                  line_episode(DEV, T0, 3, images=False))
+    write_episode(data, make_meta('b', start_ns=T0 + 1, kind='correction', task='sort'),
+                  line_episode(DEV, T0 + 1, 2, images=False))
+    data.release()
+
+    def run(*argv: str) -> int:
+        args = build_parser().parse_args(['episodes', *argv, '--data-root', str(data.root)])
+        return int(args._run(args))
+
+    assert run('--kind', 'correction', '--json') == 0
+    (line,) = capsys.readouterr().out.splitlines()
+    assert (json.loads(line)['episode_id'], json.loads(line)['frames']) == ('b', 2)
+    data.index_path.unlink()
+    assert run('rebuild-index') == 0
+    assert capsys.readouterr().out.startswith('indexed 2 episode(s)')
+    assert [m.episode_id for m in data.load_index()] == ['a', 'b']

@@ -197,3 +197,25 @@ def test_sigkill_mid_episode_keeps_earlier_episodes_and_recovers_the_cut_one(
         assert len(reader.frames()) == 12
     with EpisodeReader(root.episode(metas[1].episode_id)) as reader:
         assert len(reader.frames()) == metas[1].frames
+
+
+def test_recorded_type_hashes_are_those_of_the_ros_types(ros_context: Context) -> None:
+    """The bags carry rosbags' type hashes: they must equal Jazzy's, or ros2 bag play and
+    Foxglove would reject the types."""
+    from rclpy.node import Node
+
+    from nodes.dataset_writer import message_class
+    from robopocket_ros.dataset.cdr import TYPESTORE
+
+    types = sorted({'sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/CameraInfo',
+                    'geometry_msgs/msg/PoseStamped', 'sensor_msgs/msg/JointState',
+                    'diagnostic_msgs/msg/DiagnosticStatus', 'std_msgs/msg/Header',
+                    'std_msgs/msg/String', 'std_msgs/msg/Float32MultiArray',
+                    'diagnostic_msgs/msg/DiagnosticArray', 'nav_msgs/msg/Path',
+                    'visualization_msgs/msg/MarkerArray'})
+    node = Node('hashes', context=ros_context)
+    for i, msgtype in enumerate(types):
+        node.create_publisher(message_class(msgtype), f'/hash_{i}', 1)
+    got = {t: str(node.get_publishers_info_by_topic(f'/hash_{i}')[0].topic_type_hash)
+           for i, t in enumerate(types)}
+    assert got == {t: TYPESTORE.hash_rihs01(t) for t in types}

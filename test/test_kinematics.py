@@ -218,3 +218,17 @@ def test_pose_beyond_reach_inside_sphere_is_unreachable(model: RobotModel) -> No
 def test_seed_of_wrong_length_is_rejected(model: RobotModel) -> None:
     with pytest.raises(KinematicsError, match='seed has 3 joints'):
         FeasibilityChecker(model, FeasibilityConfig(seed=(0.0, 0.0, 0.0)))
+
+
+def test_stream_back_in_reach_is_solved_again_within_the_retry_period(
+        model: RobotModel) -> None:
+    stuck = np.eye(4)
+    stuck[:3, 3] = [0.05, 0.0, 0.05]  # unreachable, inside the sphere
+    home = model.fk(HOME)
+    feas = checker(model, cold_retry_every=10)
+    frames = [stuck] * 5 + [home] * 20
+    results = [feas.check(pose, k * DT_NS).result for k, pose in enumerate(frames)]
+    assert all(UNREACHABLE in r.reasons for r in results[:5])
+    first_valid = next(k for k, r in enumerate(results) if r.valid)
+    assert 5 <= first_valid <= 15
+    assert all(r.valid for r in results[first_valid:])

@@ -102,7 +102,7 @@ def test_duplicate_device_closes_4009_and_first_session_lives_on(ros_context, ex
                 await asyncio.sleep(0.2)
                 return err.value.code, first.connected
         assert _run(go()) == (codes.CLOSE_DUPLICATE_DEVICE, True)
-        assert bridge.server.devices() == []
+        wait_until(lambda: bridge.server.devices() == [], 5.0, 'session cleanup')
 
 
 def test_oversize_message_closes_1009(ros_context, executor, port):
@@ -192,7 +192,7 @@ def test_phone_that_stops_answering_pings_is_closed_4010(ros_context, executor, 
             p.answer_pings = False
             return await p.wait_closed(10)
         assert _run(go()) == codes.CLOSE_PING_TIMEOUT
-        assert bridge.server.devices() == []
+        wait_until(lambda: bridge.server.devices() == [], 5.0, 'session cleanup')
 
 
 def test_reconnect_gets_a_fresh_session(ros_context, executor, port):
@@ -227,7 +227,8 @@ def test_stale_frame_and_bad_pose_get_errors_and_are_dropped(ros_context, execut
                 await p.send_frame(CAMERA_POSE, seq=6, image=b'\x89PNG....')
                 await p.send_frame(CAMERA_POSE, seq=7)
                 await asyncio.to_thread(wait_until, lambda: len(poses) == 2, 10.0, 'frames')
-                return [(e.code, e.seq) for e in [p.errors.get_nowait() for _ in range(3)]]
+                errors = [await asyncio.wait_for(p.errors.get(), 5) for _ in range(3)]
+                return [(e.code, e.seq) for e in errors]
         assert _run(go()) == [(codes.STALE_FRAME, 5), (codes.BAD_POSE, 6), (codes.BAD_IMAGE, 6)]
     assert len(poses) == 2
 
@@ -238,8 +239,10 @@ def test_frames_over_the_rate_limit_get_rate_limited(ros_context, executor, port
             async with phone(port) as p:
                 for _ in range(12):
                     await p.send_frame(CAMERA_POSE)
+                first = await asyncio.wait_for(p.errors.get(), 5)
                 await asyncio.sleep(0.3)
-                return {p.errors.get_nowait().code for _ in range(p.errors.qsize())}
+                rest = [p.errors.get_nowait() for _ in range(p.errors.qsize())]
+                return {e.code for e in [first, *rest]}
         assert _run(go()) == {codes.RATE_LIMITED}
 
 
@@ -375,3 +378,32 @@ def test_config_yaml_holds_the_dataclass_defaults():
     yaml_params = yaml.safe_load(config_file('phone_bridge.yaml').read_text())
     assert yaml_params == {'phone_bridge': {'ros__parameters': config_defaults(
         PhoneBridgeConfig)}}
+
+
+def test_bridge_with_a_certificate_serves_wss(ros_context, executor, port, tmp_path):
+    import shutil
+    import ssl
+    import subprocess
+
+    from bridge_rig import CAMERA
+
+    from robopocket_ros.phone import PhoneClient
+
+    if shutil.which('openssl') is None:
+        pytest.skip('openssl CLI not installed')
+    cert, key = tmp_path / 'cert.pem', tmp_path / 'key.pem'
+    subprocess.run(['openssl', 'req', '-x509', '-newkey', 'rsa:2048', '-nodes', '-days', '1',
+                    '-keyout', str(key), '-out', str(cert), '-subj', '/CN=127.0.0.1',
+                    '-addext', 'subjectAltName=IP:127.0.0.1'], check=True, capture_output=True)
+    context = ssl.create_default_context(cafile=str(cert))
+    with running_bridge(ros_context, executor, port, tls_cert=str(cert), tls_key=str(key)):
+        async def go() -> tuple[str, bool]:
+            secure = PhoneClient(f'wss://127.0.0.1:{port}/v1', TOKEN, 'pocket_left', CAMERA,
+                                 ssl_context=context)
+            welcome = await secure.connect()
+            await secure.close()
+            with pytest.raises(PhoneClientError):
+                await phone(port, device='pocket_plain').connect(timeout=2)
+            return welcome.session, True
+        session, refused_plain = _run(go())
+    assert len(session) == 32 and refused_plain

@@ -57,8 +57,8 @@ def test_sim_state_changes_when_only_the_gripper_moves() -> None:
     moved = replace(scene, tcp=shift @ scene.tcp)
     red = [SIM_STATE_LABELS.index(f'red_block_{a}') for a in 'xyz']
     delta = encode_sim_state(moved)[red] - encode_sim_state(scene)[red]
-    # TCP axes: x = (cos 0.4, sin 0.4, 0), y = (sin 0.4, -cos 0.4, 0), z down.
-    assert delta == pytest.approx([-0.1 * math.cos(0.4), -0.1 * math.sin(0.4), 0.0], abs=1e-6)
+    # TCP axes: x = (-cos 0.4, -sin 0.4, 0), y = (-sin 0.4, cos 0.4, 0), z down.
+    assert delta == pytest.approx([0.1 * math.cos(0.4), 0.1 * math.sin(0.4), 0.0], abs=1e-6)
 
 
 def test_sim_state_flags_say_what_is_held_sorted_and_next() -> None:

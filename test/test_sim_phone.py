@@ -27,6 +27,7 @@ from robopocket_ros.bridge.server import (
     WorldFrame,
 )
 from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.observation import Observation, TimedFrame, build_observation, decode_jpeg
 from robopocket_ros.protocol import EpisodeAck
@@ -96,11 +97,12 @@ class ScriptedServer:
             self._last_query[device] = frame.stamp_ns
             self._queries += 1
             query = self._queries
-        timed = TimedFrame(stamp_ns=frame.stamp_ns, tcp_pose=frame.tcp_pose,
+        tcp = matrix_from_pose7(frame.tcp_pose)
+        timed = TimedFrame(stamp_ns=frame.stamp_ns, tcp_pose=tcp,
                            gripper_width=frame.gripper_width,
                            extras={k: np.asarray(v, np.float32) for k, v in frame.extras.items()})
         actions = self.policy([build_observation(SIM_STATE_SPEC, timed, self.bases[device])])[0]
-        poses, widths = decode_actions(frame.tcp_pose, actions)
+        poses, widths = decode_actions(tcp, actions)
         path = Trajectory(poses=poses, widths=widths, dt=0.1)
         meta = ForesightMeta(query=query, frame_seq=frame.seq, model_version='scripted-1',
                              widths=widths.tolist(), dt=0.1, exec_horizon=8,
@@ -153,7 +155,7 @@ def test_two_phones_record_demos_at_once_with_frames_true_to_the_world() -> None
         for frame in frames[::7]:
             state = phone.state_of(frame.seq)
             assert state is not None
-            assert frame.tcp_pose == pytest.approx(state.tcp, abs=1e-9)
+            assert matrix_from_pose7(frame.tcp_pose) == pytest.approx(state.tcp, abs=1e-9)
             assert frame.gripper_width == pytest.approx(state.width)
             assert frame.extras['sim_state'] == pytest.approx(encode_sim_state(state), abs=1e-6)
         assert sink.bases[device] == pytest.approx(SimConfig().robot_base_pose(), abs=1e-12)

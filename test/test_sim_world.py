@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from robopocket_ros.geometry import rotation_angle
 from robopocket_ros.sim import (
     Difficulty,
     SimConfig,
@@ -135,7 +136,8 @@ def test_interpolated_scenes_lie_between_steps() -> None:
     b = world.step(top_down_pose(a.tcp[:3, 3] + [0.03, 0.0, 0.0], yaw=0.3), 0.0)
     mid = interpolate_scene(a, b, 1 / 3)
     assert mid.tcp[:3, 3] == pytest.approx(a.tcp[:3, 3] + [0.01, 0.0, 0.0])
-    assert math.atan2(mid.tcp[1, 0], mid.tcp[0, 0]) == pytest.approx(0.1)
+    assert rotation_angle(a.tcp[:3, :3], mid.tcp[:3, :3]) == pytest.approx(0.1)
+    assert rotation_angle(mid.tcp[:3, :3], b.tcp[:3, :3]) == pytest.approx(0.2)
     assert mid.width == pytest.approx(0.085 * 2 / 3)
     assert not mid.closed and interpolate_scene(a, b, 2 / 3).closed
     assert np.allclose(interpolate_scene(a, b, 1.0).tcp, b.tcp)

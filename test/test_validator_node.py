@@ -205,6 +205,28 @@ def test_unusable_pose_gets_a_bad_pose_verdict(
                for v in bridge.verdicts['pocket_left'])
 
 
+def test_pose_outside_the_world_frame_gets_a_wrong_frame_verdict(
+        ros_context: Context, executor: SingleThreadedExecutor, model: RobotModel,
+        validator_factory: object) -> None:
+    validator = validator_factory(devices=['pocket_left'])  # type: ignore[operator]
+    bridge = FakeBridge(ros_context, ['pocket_left'])
+    executor.add_node(validator)
+    executor.add_node(bridge.node)
+    k = 0
+
+    def step() -> bool:
+        nonlocal k
+        stamp = T0_NS + k * DT_NS
+        bridge.poses['pocket_left'].publish(pose_stamped_to_msg(circle(model, k), stamp, 'map'))
+        k += 1
+        return len(bridge.verdicts['pocket_left']) >= 3
+
+    spin_until(executor, step, timeout=30.0, what='wrong_frame verdicts')
+    assert all(v.reasons == ('wrong_frame',) and not v.valid and v.joints is None
+               for v in bridge.verdicts['pocket_left'])
+    assert bridge.joints['pocket_left'] == []
+
+
 def test_config_yaml_equals_the_dataclass_defaults() -> None:
     with open(config_file('validator.yaml')) as f:
         loaded = yaml.safe_load(f)['validator']['ros__parameters']

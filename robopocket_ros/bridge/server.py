@@ -24,9 +24,10 @@ from typing import Protocol
 import websockets
 from websockets.asyncio.server import Server, ServerConnection, serve
 
+from robopocket_ros.bridge.poses import tcp_from_arkit_camera7
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.geometry import arkit_to_world, tcp_from_arkit_camera
+from robopocket_ros.geometry import arkit_to_world
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import (
     PATH,
@@ -42,6 +43,7 @@ from robopocket_ros.protocol import (
     Intervene,
     Ping,
     Pong,
+    Pose7,
     ProtocolError,
     RobotBase,
     ServerMessage,
@@ -68,6 +70,8 @@ OUTBOX_DEPTH = 256
 MAX_EXTRAS_NAMES = 32
 """Distinct extras names one device may publish (each one is a topic)."""
 ERROR_REPLIES_PER_S = 20.0
+BAD_TOKEN_DELAY_S = 0.5
+"""A bad token is answered (4001) only after this long, to slow down guessing."""
 
 
 @dataclass(frozen=True)
@@ -104,7 +108,7 @@ class SessionInfo:
     device: str
     session: str
     camera: CameraModel
-    tcp_in_camera: FloatArray      # 4×4, TCP in the ARKit camera frame
+    tcp_in_camera: Pose7           # TCP in the ARKit camera frame
     rig: str
     arm: str
     user: str
@@ -118,8 +122,8 @@ class WorldFrame:
     seq: int
     stamp_ns: int                  # capture time, server clock
     received_ns: int               # when the bridge received it, server clock
-    tcp_pose: FloatArray           # 4×4, <device>/tcp in world
-    camera_pose: FloatArray        # 4×4, ARKit camera pose in ARKit world (as sent)
+    tcp_pose: Pose7                # <device>/tcp in world
+    camera_pose: Pose7             # ARKit camera pose in ARKit world (as sent)
     tracking: str
     features: int
     gripper_width: float
@@ -332,7 +336,7 @@ class PhoneBridgeServer:
             return
         now = time.time_ns()
         info = SessionInfo(device=hello.device, session=uuid.uuid4().hex, camera=hello.camera,
-                           tcp_in_camera=pose_matrix(hello.tcp_in_camera), rig=hello.rig,
+                           tcp_in_camera=hello.tcp_in_camera, rig=hello.rig,
                            arm=hello.arm, user=hello.user, connected_ns=now)
         loop = asyncio.get_running_loop()
         s = self.settings
@@ -390,6 +394,7 @@ class PhoneBridgeServer:
             return None
         token = raw.get('token')
         if not isinstance(token, str) or not hmac.compare_digest(token.encode(), self._token):
+            await asyncio.sleep(BAD_TOKEN_DELAY_S)     # slows down guessing
             await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'bad token')
             return None
         try:
@@ -509,11 +514,10 @@ class PhoneBridgeServer:
                                 'extras names', frame.seq)
         session.order.check(frame)
         session.extras_names |= new_names
-        camera = pose_matrix(frame.camera_pose)
         self._sink.frame(session.info, WorldFrame(
             seq=frame.seq, stamp_ns=stamp, received_ns=rx_ns,
-            tcp_pose=tcp_from_arkit_camera(camera, session.info.tcp_in_camera),
-            camera_pose=camera, tracking=frame.tracking, features=frame.features,
+            tcp_pose=tcp_from_arkit_camera7(frame.camera_pose, session.info.tcp_in_camera),
+            camera_pose=frame.camera_pose, tracking=frame.tracking, features=frame.features,
             gripper_width=frame.gripper_width, image=frame.image, extras=dict(frame.extras)))
 
     @staticmethod

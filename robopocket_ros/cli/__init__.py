@@ -11,7 +11,7 @@ import importlib
 import sys
 from types import ModuleType
 
-SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train')
+SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train', 'phone', 'eval', 'episodes')
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -3,8 +3,9 @@
 Training samples live in :mod:`robopocket_ros.dataset.samples` (it imports torch).
 """
 
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
-from robopocket_ros.dataset.reader import EpisodeReader, RawMessage, replay_trajectory
+from robopocket_ros.dataset.cdr import RawMessage
+from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
+from robopocket_ros.dataset.reader import EpisodeReader, align_frames, replay_trajectory
 from robopocket_ros.dataset.store import (
     DataRoot,
     EpisodeRecord,
@@ -22,6 +23,8 @@ __all__ = [
     'EpisodeWriter',
     'RawMessage',
     'RecoveryReport',
+    'align_frames',
+    'make_episode_id',
     'read_bag_meta',
     'replay_trajectory',
 ]

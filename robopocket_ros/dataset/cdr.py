@@ -8,6 +8,7 @@ Verdicts are read from ``validity`` DiagnosticArrays in the convention that
 from __future__ import annotations
 
 import struct
+from dataclasses import dataclass
 from typing import Any
 
 from rosbags.typesys import Stores, get_typestore
@@ -20,6 +21,16 @@ TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 DIAGNOSTIC_ARRAY = 'diagnostic_msgs/msg/DiagnosticArray'
 _HEADER_STAMP = struct.Struct('<iI')
 _HEADER_STAMP_BE = struct.Struct('>iI')
+
+
+@dataclass(frozen=True)
+class RawMessage:
+    """One recorded message: topic, type, log time (ns) and CDR bytes."""
+
+    topic: str
+    msgtype: str
+    log_ns: int
+    data: bytes
 
 
 class CdrError(ValueError):

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import bisect
-from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -14,7 +13,7 @@ from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
-from robopocket_ros.dataset.cdr import deserialize, verdicts_of
+from robopocket_ros.dataset.cdr import RawMessage, deserialize, verdicts_of
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 from robopocket_ros.dataset.store import EpisodeRecord, read_bag_meta
 from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
@@ -33,19 +32,13 @@ from robopocket_ros.verdict import Verdict
 GRIPPER_JOINT = 'gripper_width'
 
 
-@dataclass(frozen=True)
-class RawMessage:
-    """One recorded message: topic, type, log time (ns) and CDR bytes."""
-
-    topic: str
-    msgtype: str
-    log_ns: int
-    data: bytes
+def _pose7(pose: Any) -> list[float]:
+    p, q = pose.position, pose.orientation
+    return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
 
 
 def _pose_matrix(pose: Any) -> npt.NDArray[np.float64]:
-    p, q = pose.position, pose.orientation
-    return matrix_from_pose7([p.x, p.y, p.z, q.x, q.y, q.z, q.w])
+    return matrix_from_pose7(_pose7(pose))
 
 
 def _stamp(header: Any) -> int:
@@ -129,66 +122,88 @@ class EpisodeReader:
         return None if last is None else _pose_matrix(last.pose)
 
     def frames(self, device: str | None = None, images: bool = True) -> list[TimedFrame]:
-        """The device's frames in stamp order, one per recorded ``tcp_pose``.
-
-        Gripper and image are the latest at or before the pose stamp (the bridge stamps a
-        phone frame's messages alike, so they normally match exactly); unstamped extras are
-        attached to the pose nearest in log time and then held. ``valid`` is the validator's
-        verdict for the stamp, True where none was recorded. Frames before the first
-        gripper message are left out.
-        """
+        """The device's frames in stamp order, one per recorded ``tcp_pose`` (see
+        :func:`align_frames`); ``images=False`` leaves the JPEGs out."""
         dev = self._device(device)
-        pose_topic, grip_topic = device_topic(dev, TCP_POSE), device_topic(dev, GRIPPER)
-        image_topic, validity_topic = device_topic(dev, IMAGE), device_topic(dev, VALIDITY)
-        extras_root = device_topic(dev, EXTRAS_PREFIX)
-        wanted = [t for t in self.topics() if t in (pose_topic, grip_topic, validity_topic)
-                  or (images and t == image_topic) or t.startswith(extras_root)]
-        poses: list[tuple[int, int, npt.NDArray[np.float64]]] = []
-        grips: list[tuple[int, float]] = []
-        jpegs: list[tuple[int, bytes]] = []
-        extras_raw: dict[str, list[tuple[int, npt.NDArray[np.float32]]]] = {}
-        verdicts: dict[int, Verdict] = {}
-        for raw in self.messages(wanted):
-            msg = deserialize(raw.data, raw.msgtype)
-            if raw.topic == pose_topic:
-                poses.append((_stamp(msg.header), raw.log_ns, _pose_matrix(msg.pose)))
-            elif raw.topic == grip_topic:
-                names = list(msg.name)
-                if GRIPPER_JOINT in names:
-                    grips.append((_stamp(msg.header),
-                                  float(msg.position[names.index(GRIPPER_JOINT)])))
-            elif raw.topic == image_topic:
-                jpegs.append((_stamp(msg.header), bytes(msg.data)))
-            elif raw.topic == validity_topic:
-                for v in verdicts_of(msg):
-                    if v.device == dev:
-                        verdicts[v.stamp_ns] = v
-            else:
-                name = raw.topic[len(extras_root):]
-                values = np.asarray(msg.data, dtype=np.float32)[int(msg.layout.data_offset):]
-                extras_raw.setdefault(name, []).append((raw.log_ns, values))
-        poses.sort(key=lambda p: p[0])
-        grips.sort(key=lambda g: g[0])
-        jpegs.sort(key=lambda j: j[0])
-        pose_stamps = [p[0] for p in poses]
-        ticks = pose_stamps
-        grip_at = hold_indices([g[0] for g in grips], ticks)
-        jpeg_at = hold_indices([j[0] for j in jpegs], ticks)
-        extras_at = {name: _extras_hold(poses, samples) for name, samples in extras_raw.items()}
-        frames = []
-        for i, (stamp, _, pose) in enumerate(poses):
-            if grip_at[i] < 0:
-                continue
-            extras = {name: samples[at[i]] for name, (at, samples) in extras_at.items()
-                      if at[i] >= 0}
-            verdict = verdicts.get(stamp)
-            frames.append(TimedFrame(
-                stamp_ns=stamp, tcp_pose=pose, gripper_width=grips[grip_at[i]][1],
-                jpeg=jpegs[jpeg_at[i]][1] if jpeg_at[i] >= 0 else None,
-                extras=extras, seq=verdict.seq if verdict is not None else i,
-                valid=verdict.valid if verdict is not None else True,
-            ))
-        return frames
+        wanted = [t for t in self.topics() if frame_topic(dev, t, images)]
+        return align_frames(self.messages(wanted), dev, images)
+
+
+def frame_topic(device: str, topic: str, images: bool = True) -> bool:
+    """Whether ``topic`` feeds the device's frames: pose, gripper, validity, extras, image."""
+    if topic in (device_topic(device, TCP_POSE), device_topic(device, GRIPPER),
+                 device_topic(device, VALIDITY)):
+        return True
+    if topic == device_topic(device, IMAGE):
+        return images
+    return topic.startswith(device_topic(device, EXTRAS_PREFIX))
+
+
+def align_frames(messages: Iterable[RawMessage], device: str,
+                 images: bool = True) -> list[TimedFrame]:
+    """A device's time-aligned frames from its recorded messages, one per ``tcp_pose``.
+
+    Gripper and image are the latest at or before the pose stamp (the bridge stamps a
+    phone frame's messages alike, so they normally match exactly); unstamped extras are
+    attached to the pose nearest in log time and then held. ``valid`` is the validator's
+    verdict for the stamp, True where none was recorded. Frames before the first gripper
+    message are left out. Messages of other topics are ignored.
+    """
+    dev = device
+    pose_topic, grip_topic = device_topic(dev, TCP_POSE), device_topic(dev, GRIPPER)
+    image_topic, validity_topic = device_topic(dev, IMAGE), device_topic(dev, VALIDITY)
+    extras_root = device_topic(dev, EXTRAS_PREFIX)
+    pose_rows: list[tuple[int, int, list[float]]] = []
+    grips: list[tuple[int, float]] = []
+    jpegs: list[tuple[int, bytes]] = []
+    extras_raw: dict[str, list[tuple[int, npt.NDArray[np.float32]]]] = {}
+    verdicts: dict[int, Verdict] = {}
+    for raw in messages:
+        if not frame_topic(dev, raw.topic, images):
+            continue
+        msg = deserialize(raw.data, raw.msgtype)
+        if raw.topic == pose_topic:
+            pose_rows.append((_stamp(msg.header), raw.log_ns, _pose7(msg.pose)))
+        elif raw.topic == grip_topic:
+            names = list(msg.name)
+            if GRIPPER_JOINT in names:
+                grips.append((_stamp(msg.header),
+                              float(msg.position[names.index(GRIPPER_JOINT)])))
+        elif raw.topic == image_topic:
+            jpegs.append((_stamp(msg.header), bytes(msg.data)))
+        elif raw.topic == validity_topic:
+            for v in verdicts_of(msg):
+                if v.device == dev:
+                    verdicts[v.stamp_ns] = v
+        else:
+            name = raw.topic[len(extras_root):]
+            values = np.asarray(msg.data, dtype=np.float32)[int(msg.layout.data_offset):]
+            extras_raw.setdefault(name, []).append((raw.log_ns, values))
+    pose_rows.sort(key=lambda p: p[0])
+    matrices = matrix_from_pose7(np.array([r[2] for r in pose_rows], dtype=np.float64)
+                                 .reshape(len(pose_rows), 7))
+    poses = [(stamp, log, matrices[i]) for i, (stamp, log, _) in enumerate(pose_rows)]
+    grips.sort(key=lambda g: g[0])
+    jpegs.sort(key=lambda j: j[0])
+    pose_stamps = [p[0] for p in poses]
+    ticks = pose_stamps
+    grip_at = hold_indices([g[0] for g in grips], ticks)
+    jpeg_at = hold_indices([j[0] for j in jpegs], ticks)
+    extras_at = {name: _extras_hold(poses, samples) for name, samples in extras_raw.items()}
+    frames = []
+    for i, (stamp, _, pose) in enumerate(poses):
+        if grip_at[i] < 0:
+            continue
+        extras = {name: samples[at[i]] for name, (at, samples) in extras_at.items()
+                  if at[i] >= 0}
+        verdict = verdicts.get(stamp)
+        frames.append(TimedFrame(
+            stamp_ns=stamp, tcp_pose=pose, gripper_width=grips[grip_at[i]][1],
+            jpeg=jpegs[jpeg_at[i]][1] if jpeg_at[i] >= 0 else None,
+            extras=extras, seq=verdict.seq if verdict is not None else i,
+            valid=verdict.valid if verdict is not None else True,
+        ))
+    return frames
 
 
 def _extras_hold(
@@ -196,6 +211,8 @@ def _extras_hold(
     samples: Sequence[tuple[int, npt.NDArray[np.float32]]],
 ) -> tuple[list[int], list[npt.NDArray[np.float32]]]:
     """Per pose, the index of the extras sample attached at or before it (by log time)."""
+    if not poses:
+        return [], []
     logs = sorted((p[1], i) for i, p in enumerate(poses))
     log_times = [t for t, _ in logs]
     owner = []
@@ -222,9 +239,10 @@ def replay_trajectory(episode_id: str, frames: Sequence[TimedFrame],
     stamps = [f.stamp_ns for f in frames]
     ticks = tick_stamps(stamps[0], stamps[-1], round(dt * 1e9))
     picks = [frames[i] for i in hold_indices(stamps, ticks, HOLD_SLACK_NS)]
+    pose7 = matrix_to_pose7(np.stack([f.tcp_pose for f in picks]))
     return {
         'episode': episode_id,
-        'poses': [[round(float(v), 6) for v in matrix_to_pose7(f.tcp_pose)] for f in picks],
+        'poses': [[round(float(v), 6) for v in row] for row in pose7],
         'gripper': [round(float(f.gripper_width), 6) for f in picks],
         'valid': [bool(f.valid) for f in picks],
         'dt': dt,

@@ -9,7 +9,8 @@ DDS does not order messages across topics:
 - messages taken just before the ``start`` event (up to ``preroll_ns`` old) but published
   after it are kept back and recorded when the start arrives;
 - after ``stop``, the episode stays open ``grace_ns`` (monotonic time) for messages
-  published before the stop and for the validator's verdicts on its last frames;
+  published before the stop and for the validator's verdicts on its last frames; each
+  such message that arrives extends the grace, so a backlog is drained, not cut;
 - the latest latched messages (camera_info, robot_base) are written at the start of each
   episode, stamped with the start's publish time, and any that arrive while it records.
 """
@@ -24,7 +25,7 @@ from typing import Any
 from rosbags.interfaces import Qos
 
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
-from robopocket_ros.dataset.reader import EpisodeReader, replay_trajectory
+from robopocket_ros.dataset.reader import align_frames, replay_trajectory
 from robopocket_ros.dataset.store import DataRoot, EpisodeRecord, EpisodeWriter
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.topics import CAMERA_INFO, JOINT_STATES, ROBOT_BASE, VALIDITY
@@ -116,8 +117,10 @@ class Recorder:
 
     # -- input ------------------------------------------------------------------------------
 
-    def message(self, msg: Incoming) -> list[Outcome]:
-        """Take one message: record it, or keep it back for an episode about to start."""
+    def message(self, msg: Incoming, now_ns: int) -> list[Outcome]:
+        """Take one message (at monotonic ``now_ns``): record it, or keep it back for an
+        episode about to start. During a stop's grace, every message published before the
+        stop that still arrives extends the grace (a backlog is drained, not cut)."""
         state = self._devices.setdefault(msg.device, _DeviceState())
         if msg.name in LATCHED_NAMES:
             state.latched[msg.name] = msg
@@ -127,6 +130,8 @@ class Recorder:
             return self._write(state, replace(msg, pub_ns=max(msg.pub_ns, rec.start_pub)))
         if rec is not None and msg.pub_ns >= rec.start_pub and (
                 rec.stop is None or msg.pub_ns <= rec.stop_pub or msg.name in LATE_NAMES):
+            if rec.stop is not None and msg.pub_ns <= rec.stop_pub:
+                rec.deadline_ns = max(rec.deadline_ns, now_ns + self.grace_ns)
             return self._write(state, msg)
         state.preroll.append(msg)
         while state.preroll and state.preroll[0].pub_ns < msg.pub_ns - self.preroll_ns:
@@ -168,7 +173,7 @@ class Recorder:
             if rec.stop is not None and now_ns >= rec.deadline_ns:
                 out += self._finish(state)
             elif now_ns - rec.last_flush_ns >= self.flush_ns:
-                rec.writer.flush()
+                rec.writer.flush(sync=False)
                 rec.last_flush_ns = now_ns
         return out
 
@@ -254,8 +259,7 @@ class Recorder:
         meta = record.meta
         LOG.info('%s: saved episode %s (%s, %d frames, %d invalid) at %s', stop.device,
                  rec.start.episode, meta.status, meta.frames, meta.invalid_frames, record.path)
-        with EpisodeReader(record) as reader:
-            frames = reader.frames(stop.device, images=False)
+        frames = align_frames(rec.writer.track, stop.device, images=False)
         replay = replay_trajectory(rec.start.episode, frames, self.replay_dt)
         ack = _ack(stop, 'saved', meta.frames, meta.invalid_frames, why)
         return [ack, Saved(stop.device, record, replay)]

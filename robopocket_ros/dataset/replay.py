@@ -6,8 +6,9 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from robopocket_ros.dataset.cdr import RawMessage
 from robopocket_ros.dataset.meta import DatasetError
-from robopocket_ros.dataset.reader import EpisodeReader, RawMessage
+from robopocket_ros.dataset.reader import EpisodeReader
 from robopocket_ros.dataset.recorder import LATCHED_NAMES
 from robopocket_ros.dataset.store import DataRoot, read_bag_meta
 from robopocket_ros.topics import split_device_topic

@@ -31,10 +31,16 @@ from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 
-from robopocket_ros.dataset.cdr import TYPESTORE, CdrError, header_stamp_ns, verdicts_of_cdr
+from robopocket_ros.dataset.cdr import (
+    TYPESTORE,
+    CdrError,
+    RawMessage,
+    header_stamp_ns,
+    verdicts_of_cdr,
+)
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, check_episode_id
 from robopocket_ros.dataset.salvage import salvage_mcap
-from robopocket_ros.topics import TCP_POSE, VALIDITY, device_topic
+from robopocket_ros.topics import GRIPPER, TCP_POSE, VALIDITY, device_topic
 from robopocket_ros.verdict import EpisodeSummary, Verdict
 
 LOG = logging.getLogger(__name__)
@@ -385,6 +391,11 @@ class EpisodeWriter:
         self._connections: dict[str, Connection] = {}
         self._frame_topics = {device_topic(d, TCP_POSE) for d in meta.devices}
         self._validity_topics = {device_topic(d, VALIDITY) for d in meta.devices}
+        self._track_topics = self._frame_topics | self._validity_topics | {
+            device_topic(d, GRIPPER) for d in meta.devices}
+        self.track: list[RawMessage] = []
+        """The pose, gripper and validity messages written (small): the replay trajectory
+        is built from them without reading the bag back."""
         self._frame_stamps: set[int] = set()
         self._verdicts: dict[tuple[str, int], Verdict] = {}
         self.messages = 0
@@ -407,6 +418,8 @@ class EpisodeWriter:
         self._writer.write(conn, stamp_ns, data)
         self.messages += 1
         self.last_ns = max(self.last_ns, stamp_ns)
+        if topic in self._track_topics:
+            self.track.append(RawMessage(topic, msgtype, stamp_ns, bytes(data)))
         try:
             if topic in self._frame_topics:
                 self.frames += 1

@@ -107,6 +107,7 @@ class FeasibilityChecker:
         """Forget the warm start (a new episode, a moved robot base)."""
         self._last_q: FloatArray | None = None
         self._last_stamp_ns: int | None = None
+        self._attempt: FloatArray | None = None
         self._failures = 0
 
     @property
@@ -166,21 +167,24 @@ class FeasibilityChecker:
         return KinematicCheck(CheckResult(level, tuple(reasons), metrics), tuple(q.tolist()))
 
     def _solve(self, goal: FloatArray) -> IkResult:
-        """Warm start from the last solution; when that fails, retry from the seed.
+        """Warm start from the last solution (or attempt); when that fails, retry from the seed.
 
         While a pose stays unreachable the costly cold retry runs on the first failing frame
         and then every ``cold_retry_every`` frames, so a stream that stays out of reach does
         not cost ``cold_iterations`` per frame.
         """
         c = self.config
-        if self._last_q is None:
+        retry = self._failures % c.cold_retry_every == 0
+        warm = self._last_q if self._last_q is not None else self._attempt
+        if warm is None or (self._last_q is None and retry):
             result = solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
         else:
-            result = solve_ik(self.model, goal, self._last_q, c.ik)
-            if not self._reached(result) and self._failures % c.cold_retry_every == 0:
+            result = solve_ik(self.model, goal, warm, c.ik)
+            if not self._reached(result) and retry:
                 cold = solve_ik(self.model, goal, self._seed, c.ik, c.cold_iterations)
                 result = cold if _score(cold) < _score(result) else result
         self._failures = 0 if self._reached(result) else self._failures + 1
+        self._attempt = result.q
         return result
 
     def _reached(self, ik: IkResult) -> bool:

@@ -25,6 +25,7 @@ class RobotModel:
     position. Poses and Jacobians are expressed in the base frame; the Jacobian is the
     6×n ``[linear; angular]`` velocity of the tip origin with base-frame axes.
     ``tip_offset`` (4×4) is appended to the tip frame, e.g. to move the TCP along the flange.
+    One pinocchio Data is reused by every call: use a model from one thread at a time.
     """
 
     def __init__(self, urdf_path: str | Path, base_frame: str = 'base_link',

@@ -23,10 +23,14 @@ class NormalizerError(ValueError):
 class StatsLike(Protocol):
     """What :meth:`Normalizer.from_stats` reads (the dataset's ``SampleStats``)."""
 
-    low_dim_mean: Any
-    low_dim_std: Any
-    action_min: Any
-    action_max: Any
+    @property
+    def low_dim_mean(self) -> Any: ...
+    @property
+    def low_dim_std(self) -> Any: ...
+    @property
+    def action_min(self) -> Any: ...
+    @property
+    def action_max(self) -> Any: ...
 
 
 def _vec(name: str, value: Any, size: int | None = None) -> FloatArray:

@@ -33,7 +33,7 @@ from robopocket_ros.sim.scoring import EpisodeScore, score_episode
 from robopocket_ros.sim.world import SceneState, SimConfig, World
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Segment:
     """Consecutive expert-controlled states of one episode."""
 

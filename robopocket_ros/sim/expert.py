@@ -54,7 +54,7 @@ class ExpertConfig:
     closed_width: float = 0.0
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ExpertPlan:
     """A 10 Hz plan: TCP poses (N, 4, 4) in the scene's frame and width commands (N,)."""
 

@@ -56,7 +56,7 @@ def encode_sim_state(scene: SceneState) -> npt.NDArray[np.float32]:
     return out.astype(np.float32)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SimStateView:
     """A decoded ``sim_state`` vector: positions in the TCP frame and the discrete state."""
 

@@ -107,6 +107,9 @@ class DemoResult:
     """Expert-controlled control steps."""
     ack: EpisodeAck
     score: EpisodeScore
+    first_seq: int
+    last_seq: int
+    """The frames sent inside the episode (``seq`` range, inclusive)."""
 
 
 @dataclass(frozen=True)
@@ -221,7 +224,9 @@ class SimPhone:
             await self._send(interpolate_scene(before, after, k / n))
         return after
 
-    async def _hold(self, steps: int) -> None:
+    async def hold(self, steps: int = 1) -> None:
+        """Stream the scene standing still for ``steps`` control steps (e.g. while the
+        server's nodes discover this phone's topics)."""
         for _ in range(steps):
             await self._advance(self.world.state.tcp, self.world.state.width)
 
@@ -259,20 +264,22 @@ class SimPhone:
         """The expert solves the layout of ``seed`` inside a ``demo`` episode."""
         cfg = self.config
         self._reset(seed)
-        await self._hold(cfg.settle_steps)
+        await self.hold(cfg.settle_steps)
         episode = await self.client.start_episode('demo', task=cfg.task, scene=cfg.scene)
+        first_seq = self.client.seq + 1
         start = self.world.state.step
         while not self.world.state.solved and self.world.state.step - start < cfg.max_steps:
             await self._expert_step()
         steps = self.world.state.step - start
-        await self._hold(cfg.settle_steps)
+        await self.hold(cfg.settle_steps)
         await self.client.stop_episode(episode, 'demo')
         ack = await self._wait_ack(episode)
         if ack is None:
             raise SimError(f'{cfg.device}: no acknowledgement of demo {episode} within '
                            f'{cfg.timeout_s} s: is the dataset writer running?')
         return DemoResult(seed=seed, episode=episode, steps=steps, ack=ack,
-                          score=score_episode(self.world.record, self.world.state))
+                          score=score_episode(self.world.record, self.world.state),
+                          first_seq=first_seq, last_seq=self.client.seq)
 
     def _foresight_poses(self, foresight: Foresight) -> tuple[FloatArray, FloatArray]:
         poses = arkit_to_world(matrix_from_pose7(np.asarray(foresight.poses, dtype=np.float64)))
@@ -292,7 +299,7 @@ class SimPhone:
         self._reset(seed)
         while not self.client.foresight.empty():
             self.client.foresight.get_nowait()
-        await self._hold(cfg.settle_steps)
+        await self.hold(cfg.settle_steps)
         await self.client.intervene()           # ask for a first plan
         operator = InterventionOperator(cfg.rule)
         following: tuple[Foresight, int] | None = None
@@ -343,11 +350,11 @@ class SimPhone:
                 if loop.time() - waiting_since > cfg.timeout_s:
                     raise SimError(f'{cfg.device}: no foresight within {cfg.timeout_s} s: is '
                                    'the inference node running with a model loaded?')
-                await self._hold(1)
+                await self.hold(1)
         if episode is not None:
             await self.client.stop_episode(episode, 'correction')
             corrections.append((episode, episode_steps))
-        await self._hold(cfg.settle_steps)
+        await self.hold(cfg.settle_steps)
         done = [Correction(episode=e, steps=n, ack=await self._wait_ack(e))
                 for e, n in corrections]
         return PIResult(seed=seed, score=score_episode(self.world.record, self.world.state),

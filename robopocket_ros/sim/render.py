@@ -44,7 +44,7 @@ def _default_mount() -> FloatArray:
     return pose
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CameraMount:
     """Pose of the camera's optical frame (x right, y down, z forward) in the TCP frame.
 

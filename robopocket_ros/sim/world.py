@@ -33,8 +33,10 @@ GRIP_THRESHOLD = 0.0625
 CONTROL_DT = 0.1
 """Seconds per control step: the policy's ``action_dt`` (10 Hz)."""
 
-TOP_DOWN: FloatArray = np.diag([1.0, -1.0, -1.0])
-"""TCP rotation of a top-down grasp at yaw 0: z (approach) down, x along world x."""
+TOP_DOWN: FloatArray = np.diag([-1.0, 1.0, -1.0])
+"""TCP rotation of a top-down grasp at yaw 0: z (approach) down, y along world y, x along
+-x. It is the TCP orientation of the default robot (Rizon 4, base facing +x) at its home
+pose, which keeps the wrist joint far from its limits over the whole table."""
 
 
 class SimError(ValueError):
@@ -114,7 +116,7 @@ class SimConfig:
 
     difficulty: Difficulty = field(default_factory=Difficulty)
     geometry: TaskGeometry = field(default_factory=TaskGeometry)
-    robot_base: tuple[float, float, float] = (-0.55, 0.0, 0.0)
+    robot_base: tuple[float, float, float] = (-0.6, 0.0, 0.0)
     """Position of the robot base in world (upright, facing +x): where IK is solved."""
 
     def robot_base_pose(self) -> FloatArray:
@@ -133,7 +135,7 @@ def top_down_pose(position: npt.ArrayLike, yaw: float = 0.0) -> FloatArray:
     return pose
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Layout:
     """Where a task starts: block and box centres on the table (x, y) and the TCP pose."""
 
@@ -170,9 +172,11 @@ def sample_layout(seed: int, config: SimConfig | None = None) -> Layout:
                    'increase Difficulty.spread or shrink TaskGeometry.box_size')
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class SceneState:
     """A snapshot of the world: what rendering, extras, the expert and scoring read.
+
+    Compared by identity (it holds arrays).
 
     ``in_box[i]`` is the box block i lies in (-1: none); ``held`` the held block (-1: none).
     ``width`` is the measured gripper width (a held block stops the fingers at its size).

@@ -1,0 +1,94 @@
+"""``robopocket eval``: score a policy checkpoint on simulated block sorting (paper scoring)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+HELP = 'score a policy checkpoint in simulated block-sorting episodes (paper scoring)'
+HELD_OUT_SEED = 1_000_000
+"""First layout seed of the default evaluation range, far from the seeds demos use."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Options of ``robopocket eval``."""
+    parser.add_argument('--checkpoint', required=True, help='policy checkpoint file')
+    parser.add_argument('--episodes', type=int, default=50, help='episodes (layouts) to run')
+    parser.add_argument('--seed', type=int, default=HELD_OUT_SEED,
+                        help='layout seed of the first episode (then seed+1, ...)')
+    parser.add_argument('--difficulty', default='normal', choices=('easy', 'normal', 'hard'))
+    parser.add_argument('--max-steps', type=int, default=400,
+                        help='control steps (10 Hz) before an episode is cut off')
+    parser.add_argument('--device', default='auto', help="torch device: auto, cpu, cuda, ...")
+    parser.add_argument('--threads', type=int, default=1,
+                        help='torch CPU threads (1: on a busy CPU more threads are slower)')
+
+
+def run(args: argparse.Namespace) -> int:
+    """Load the checkpoint, run the episodes batched, print a table and one JSON line."""
+    import numpy as np
+    import numpy.typing as npt
+    import torch
+
+    from robopocket_ros.observation import Observation, ObservationError
+    from robopocket_ros.policy import Checkpoint, CheckpointError, DiffusionPolicy
+    from robopocket_ros.sim import (
+        BLOCK_NAMES,
+        CONTROL_DT,
+        DIFFICULTIES,
+        SimConfig,
+        SimError,
+        evaluate,
+    )
+
+    logging.basicConfig(level=logging.INFO, format='[robopocket eval] %(message)s')
+    log = logging.getLogger('robopocket.eval')
+    if args.episodes < 1 or args.max_steps < 1 or args.threads < 1:
+        log.error('--episodes, --max-steps and --threads must be at least 1')
+        return 2
+    torch.set_num_threads(args.threads)
+    try:
+        policy = DiffusionPolicy.from_checkpoint(Checkpoint.load(args.checkpoint), args.device)
+    except (OSError, CheckpointError) as exc:
+        log.error('cannot load %s: %s', args.checkpoint, exc)
+        return 2
+    cfg = policy.config
+    if abs(cfg.action_dt - CONTROL_DT) > 1e-9:
+        log.error('the policy acts every %.3f s; the simulator steps every %.3f s',
+                  cfg.action_dt, CONTROL_DT)
+        return 2
+    queries = 0
+
+    def predict(observations: list[Observation]) -> npt.NDArray[np.float32]:
+        nonlocal queries
+        queries += 1
+        return policy.predict(observations, seed=args.seed + queries)
+
+    seeds = range(args.seed, args.seed + args.episodes)
+    log.info('policy %s, %d episodes (seeds %d..%d), %s layouts', policy.version,
+             args.episodes, seeds[0], seeds[-1], args.difficulty)
+    try:
+        result = evaluate(predict, cfg.observation, seeds,
+                          SimConfig(difficulty=DIFFICULTIES[args.difficulty]),
+                          exec_horizon=cfg.exec_horizon, max_steps=args.max_steps)
+    except (ObservationError, SimError) as exc:
+        log.error('evaluation failed: %s (the simulator provides image, tcp_pose, gripper '
+                  "and the 'sim_state' extra)", exc)
+        return 2
+    block_mean = [sum(s.block_points[i] for s in result.scores) / len(result.scores)
+                  for i in range(len(BLOCK_NAMES))]
+    print(f'{"episodes":<22}{len(result.scores):>8}')
+    print(f'{"mean score (pts/9)":<22}{result.mean_score:>8.3f}')
+    print(f'{"all 9 points":<22}{result.success_rate:>8.3f}')
+    for name, points in zip(BLOCK_NAMES, block_mean, strict=True):
+        print(f'{name + " block points":<22}{points:>8.2f}')
+    print(f'{"batched queries":<22}{result.queries:>8}')
+    print(json.dumps({
+        'eval': 'block_sorting', 'checkpoint': str(args.checkpoint),
+        'model_version': policy.version, 'difficulty': args.difficulty,
+        'episodes': len(result.scores), 'first_seed': args.seed,
+        'mean_score': round(result.mean_score, 4),
+        'success_rate': round(result.success_rate, 4),
+        'points': [s.points for s in result.scores], 'queries': result.queries}))
+    return 0
