@@ -9,7 +9,7 @@ a 1 m reach, so every frame that arrives while no query is out fires one: each f
 answers the frame just sent. The bare model time (Policy.predict on a prepared observation)
 is measured in this process first, with the same torch thread count.
 
-    .venv/bin/python bench/foresight_latency.py [--samples 40] [--phones 4]
+    .venv/bin/python bench/foresight_latency.py [--samples 40] [--phones 4] [--device cuda]
 """
 
 from __future__ import annotations
@@ -74,7 +74,7 @@ def percentile(values: list[float], q: float) -> float:
     return float(np.percentile(np.asarray(values), q)) if values else float('nan')
 
 
-def default_checkpoint(path: Path) -> tuple[Checkpoint, DiffusionPolicy]:
+def default_checkpoint(path: Path, device: str) -> tuple[Checkpoint, DiffusionPolicy]:
     cfg = PolicyConfig()
     torch.manual_seed(0)
     model = DiffusionModel(cfg)
@@ -84,7 +84,7 @@ def default_checkpoint(path: Path) -> tuple[Checkpoint, DiffusionPolicy]:
     norm = Normalizer.fit(low, high, np.zeros(cfg.low_dim_size), np.ones(cfg.low_dim_size))
     ckpt = Checkpoint(cfg, norm, model.state_dict(), 'bench-default')
     ckpt.save(path, include_training=False)
-    return ckpt, DiffusionPolicy(model, norm, ckpt.version, 'cpu')
+    return ckpt, DiffusionPolicy(model, norm, ckpt.version, device)
 
 
 def bare_model(policy: DiffusionPolicy, jpeg: bytes, samples: int, phones: int
@@ -116,16 +116,60 @@ def free_port() -> int:
         return int(sock.getsockname()[1])
 
 
-def start_nodes(ckpt: Path, port: int, threads: int, log_dir: Path
-                ) -> list[subprocess.Popen[bytes]]:
+class MetaListener:
+    """Collects every device's foresight/meta over DDS (the node's own model time)."""
+
+    def __init__(self, domain_id: int, devices: list[str]) -> None:
+        import threading
+
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from std_msgs.msg import String
+
+        from nodes.qos import EVENTS
+
+        self.context = Context()
+        rclpy.init(context=self.context, domain_id=domain_id)
+        self.node = Node('foresight_bench', context=self.context)
+        self.metas: list[dict[str, object]] = []
+        for device in devices:
+            self.node.create_subscription(
+                String, f'/{device}/foresight/meta',
+                lambda m: self.metas.append(json.loads(m.data)), EVENTS)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def model_ms(self, batch: int | None = None) -> list[float]:
+        return [float(m['extra']['model_ms']) for m in self.metas  # type: ignore[index]
+                if batch is None or m['extra']['batch'] == batch]  # type: ignore[index]
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.context.try_shutdown()
+
+
+def start_nodes(ckpt: Path, port: int, threads: int, log_dir: Path, domain_id: int,
+                device: str) -> list[subprocess.Popen[bytes]]:
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randrange(1, 230))
+    env['ROS_DOMAIN_ID'] = str(domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.setdefault('ROS_LOG_DIR', str(log_dir))
     cmds = {
         'phone_bridge': ['-p', 'host:=127.0.0.1', '-p', f'port:={port}', '-p',
                          f'token:={TOKEN}'],
-        'inference': ['-p', f'checkpoint:={ckpt}', '-p', 'device:=cpu', '-p',
+        'inference': ['-p', f'checkpoint:={ckpt}', '-p', f'device:={device}', '-p',
                       'query_policy:=pose', '-p', 'reach_distance_m:=1.0', '-p',
                       f'torch_threads:={threads}', '-p', 'discovery_period_s:=0.1'],
     }
@@ -220,6 +264,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--samples', type=int, default=40, help='round trips per phone')
     parser.add_argument('--phones', type=int, default=4, help='phones in the batched run')
+    parser.add_argument('--device', choices=('cpu', 'cuda'), default='cpu')
     parser.add_argument('--threads', type=int, default=1,
                         help='torch threads, for the bare model and the node')
     args = parser.parse_args()
@@ -228,20 +273,28 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix='foresight-bench-') as tmp:
         tmp_path = Path(tmp)
         ckpt_path = tmp_path / 'default.ckpt'
-        ckpt, policy = default_checkpoint(ckpt_path)
+        ckpt, policy = default_checkpoint(ckpt_path, args.device)
         bare = bare_model(policy, jpeg, args.samples, args.phones)
         del policy
         port = free_port()
-        procs = start_nodes(ckpt_path, port, args.threads, tmp_path)
+        domain_id = random.SystemRandom().randrange(1, 230)
+        os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+        listener = MetaListener(domain_id, ['bench_1_0'] + [
+            f'bench_{args.phones}_{i}' for i in range(args.phones)])
+        procs = start_nodes(ckpt_path, port, args.threads, tmp_path, domain_id, args.device)
         try:
             one = asyncio.run(run_phones(port, jpeg, 1, args.samples))
+            node_one = listener.model_ms(batch=1)
             many = asyncio.run(run_phones(port, jpeg, args.phones, args.samples))
         finally:
             stop_nodes(procs)
+            listener.close()
     rtt1, srv1, el1, n1, lost1 = one
     rttn, _, eln, nn, lostn = many
     p50, p95 = percentile(rtt1, 50), percentile(rtt1, 95)
     overhead = p50 - bare['model_p50_ms']
+    in_node = percentile(node_one, 50)
+    system = p50 - in_node
     thr1, thrn = n1 / el1, nn / eln
     rows = [
         ('bare model, batch 1 (p50 / p95)', f"{bare['model_p50_ms']:.1f} / "
@@ -252,8 +305,12 @@ def main() -> None:
                                              f"{args.phones * bare['model_p50_ms']:.1f} ms)"),
         ('1 phone round trip (p50 / p95)', f'{p50:.1f} / {p95:.1f} ms'),
         ('1 phone server latency (p50)', f'{percentile(srv1, 50):.1f} ms'),
-        ('overhead p50 − model p50', f"{overhead:.1f} ms "
-                                     f"({100 * overhead / bare['model_p50_ms']:.0f}% of model)"),
+        ('overhead p50 − bare model p50', f"{overhead:.1f} ms "
+                                          f"({100 * overhead / bare['model_p50_ms']:.0f}% of "
+                                          'model)'),
+        ('model in the node, batch 1 (p50)', f'{in_node:.1f} ms'),
+        ('system p50 − model in the node p50', f'{system:.1f} ms '
+                                               f'({100 * system / in_node:.0f}% of model)'),
         (f'{args.phones} phones round trip (p50 / p95)',
          f'{percentile(rttn, 50):.1f} / {percentile(rttn, 95):.1f} ms'),
         ('throughput 1 phone', f'{thr1:.2f} foresights/s'),
@@ -262,17 +319,20 @@ def main() -> None:
          f'{thrn:.2f} foresights/s ({thrn / thr1:.2f}× one phone; serial would be 1.00×)'),
     ]
     width = max(len(r[0]) for r in rows)
-    print(f"ckpt {ckpt.version}: {ckpt.config.down_dims} U-Net, "
+    print(f"ckpt {ckpt.version} on {args.device}: {ckpt.config.down_dims} U-Net, "
           f"{ckpt.config.observation.image_size} px encoder, {ckpt.config.inference_steps} "
           f'DDIM steps, {args.threads} torch threads, {args.samples} samples per phone')
     for name, value in rows:
         print(f'{name:<{width}}  {value}')
     print(json.dumps({
-        'bench': 'foresight_latency', 'p50_ms': round(p50, 1), 'p95_ms': round(p95, 1),
+        'bench': 'foresight_latency', 'device': args.device, 'p50_ms': round(p50, 1),
+        'p95_ms': round(p95, 1),
         'model_ms': round(bare['model_p50_ms'], 1),
         'model_p95_ms': round(bare['model_p95_ms'], 1),
         'overhead_ms': round(overhead, 1),
         'overhead_ratio': round(overhead / bare['model_p50_ms'], 3),
+        'node_model_ms': round(in_node, 1), 'system_overhead_ms': round(system, 1),
+        'system_overhead_ratio': round(system / in_node, 3),
         'server_p50_ms': round(percentile(srv1, 50), 1),
         'phones': args.phones, 'multi_p50_ms': round(percentile(rttn, 50), 1),
         'multi_p95_ms': round(percentile(rttn, 95), 1),

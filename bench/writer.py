@@ -15,7 +15,7 @@
    error of each message's receive time relative to the first, against its recorded
    spacing. Goal: within 5 ms.
 
-    .venv/bin/python bench/writer.py [--frames 900] [--finalise-frames 1800]
+    .venv/bin/python bench/writer.py [--frames 900] [--finalise-frames 1800] [--repeats 5]
 
 Prints a table, then one JSON line.
 """
@@ -83,9 +83,11 @@ def frames(n: int, t0: int) -> list[list[tuple[str, str, bytes, int]]]:
     return out
 
 
-def bare_rosbags(path: Path, data: list[list[tuple[str, str, bytes, int]]]) -> float:
-    """Seconds for a bare rosbags Writer to take every message (open to last write)."""
-    start = time.perf_counter()
+def bare_rosbags(path: Path,
+                 data: list[list[tuple[str, str, bytes, int]]]) -> tuple[float, float]:
+    """(wall, CPU) seconds for a bare rosbags Writer to take every message (open to last
+    write)."""
+    start, cpu = time.perf_counter(), time.process_time()
     writer = Writer(path, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
     conns: dict[str, Any] = {}
@@ -96,15 +98,16 @@ def bare_rosbags(path: Path, data: list[list[tuple[str, str, bytes, int]]]) -> f
                 conn = conns[name] = writer.add_connection(device_topic(DEV, name), msgtype,
                                                            typestore=TYPESTORE)
             writer.write(conn, stamp, raw)
-    took = time.perf_counter() - start
+    took = time.perf_counter() - start, time.process_time() - cpu
     writer.close()
+    shutil.rmtree(path)
     return took
 
 
-def episode_writer(root: DataRoot, episode_id: str,
-                   data: list[list[tuple[str, str, bytes, int]]]) -> tuple[float, float]:
-    """(seconds to record, seconds to finish) through the episode writer."""
-    start = time.perf_counter()
+def episode_writer(root: DataRoot, episode_id: str, data: list[list[tuple[str, str, bytes, int]]],
+                   ) -> tuple[float, float, float]:
+    """(wall and CPU seconds to record, seconds to finish) through the episode writer."""
+    start, cpu = time.perf_counter(), time.process_time()
     writer = root.begin(EpisodeMeta(episode_id=episode_id, device=DEV,
                                     start_ns=data[0][0][3]))
     for i, frame in enumerate(data):
@@ -112,10 +115,10 @@ def episode_writer(root: DataRoot, episode_id: str,
             writer.write(device_topic(DEV, name), msgtype, raw, stamp)
         if i % 30 == 29:
             writer.flush(sync=False)
-    recorded = time.perf_counter() - start
+    recorded, recorded_cpu = time.perf_counter() - start, time.process_time() - cpu
     stop = time.perf_counter()
     writer.finish('complete', data[-1][0][3])
-    return recorded, time.perf_counter() - stop
+    return recorded, recorded_cpu, time.perf_counter() - stop
 
 
 def recorder_finalise(root: DataRoot, data: list[list[tuple[str, str, bytes, int]]]) -> float:
@@ -266,6 +269,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument('--frames', type=int, default=900)
     parser.add_argument('--finalise-frames', type=int, default=1800)
+    parser.add_argument('--repeats', type=int, default=5)
     args = parser.parse_args()
     tmp = Path(tempfile.mkdtemp(prefix='bench-writer-'))
     try:
@@ -273,14 +277,18 @@ def main() -> None:
         root = DataRoot(tmp / 'data')
         root.acquire()
         bare_runs, ours = [], []
-        for i in range(3):  # interleaved, best of 3: the machine is shared
+        for i in range(args.repeats):  # interleaved, either first, best of N: shared machine
+            if i % 2:
+                ours.append(episode_writer(root, f'ours{i}', data))
             bare_runs.append(bare_rosbags(tmp / f'bare{i}', data))
-            ours.append(episode_writer(root, f'ours{i}', data))
-        bare_s = min(bare_runs)
-        ours_s = min(r for r, _ in ours)
-        bare_fps, ours_fps = args.frames / bare_s, args.frames / ours_s
+            if not i % 2:
+                ours.append(episode_writer(root, f'ours{i}', data))
+        bare_fps = args.frames / min(w for w, _ in bare_runs)
+        ours_fps = args.frames / min(w for w, _, _ in ours)
+        bare_cpu_fps = args.frames / min(c for _, c in bare_runs)
+        ours_cpu_fps = args.frames / min(c for _, c, _ in ours)
         long = frames(args.finalise_frames, 1_800_000_000_000_000_000)
-        _, finish_s = episode_writer(root, 'long', long)
+        _, _, finish_s = episode_writer(root, 'long', long)
         saved_s = recorder_finalise(root, long)
         size_mb = sum(p.stat().st_size for p in (root.episodes_dir / 'long').iterdir()) / 1e6
         root.release()
@@ -292,7 +300,10 @@ def main() -> None:
     print(f'{"measure":58s} {"value":>10s}')
     print(f'{"bare rosbags Writer, frames/s (80 KB JPEG + pose + gripper)":58s} {bare_fps:10.0f}')
     print(f'{"EpisodeWriter (flush each 30 frames), frames/s":58s} {ours_fps:10.0f}')
-    print(f'{"  ratio to bare rosbags":58s} {ours_fps / bare_fps:10.2f}')
+    print(f'{"  ratio to bare rosbags (wall)":58s} {ours_fps / bare_fps:10.2f}')
+    print(f'{"bare rosbags Writer, frames per CPU second":58s} {bare_cpu_fps:10.0f}')
+    print(f'{"EpisodeWriter, frames per CPU second":58s} {ours_cpu_fps:10.0f}')
+    print(f'{"  ratio to bare rosbags (CPU)":58s} {ours_cpu_fps / bare_cpu_fps:10.2f}')
     print(f'{"dataset_writer node over DDS, end to end, frames/s":58s} {node_fps:10.0f}')
     print(f'{f"finish() of a {args.finalise_frames}-frame episode ({size_mb:.0f} MB), s":58s} '
           f'{finish_s:10.3f}')
@@ -302,6 +313,9 @@ def main() -> None:
     print(json.dumps({
         'bench': 'dataset_writer', 'bare_rosbags_fps': round(bare_fps, 1),
         'episode_writer_fps': round(ours_fps, 1), 'ratio': round(ours_fps / bare_fps, 3),
+        'bare_rosbags_cpu_fps': round(bare_cpu_fps, 1),
+        'episode_writer_cpu_fps': round(ours_cpu_fps, 1),
+        'cpu_ratio': round(ours_cpu_fps / bare_cpu_fps, 3),
         'node_end_to_end_fps': round(node_fps, 1), 'finalise_frames': args.finalise_frames,
         'finalise_mb': round(size_mb, 1), 'finish_s': round(finish_s, 3),
         'saved_with_replay_s': round(saved_s, 3), 'replay_err_p50_ms': round(p50, 2),

@@ -7,4 +7,6 @@ dataset_writer:
     stop_grace_s: 0.3
     flush_period_s: 1.0
     replay_dt: 0.1
+    max_episode_s: 1800.0
+    min_free_mb: 1000
     max_queue: 20000

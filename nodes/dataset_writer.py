@@ -75,6 +75,10 @@ class DatasetWriterConfig:
                                   range=(0.1, 60.0))
     replay_dt: float = param(0.1, 'Period of the replay trajectory sent to the phone after a '
                              'save (s)', range=(0.01, 1.0))
+    max_episode_s: float = param(1800.0, 'An episode with no stop after this long is saved '
+                                 'incomplete (s)', range=(1.0, 86400.0))
+    min_free_mb: int = param(1000, 'Starts are refused below this much free disk; a recording '
+                             'is saved incomplete below half of it (MB)', range=(0, 10_000_000))
     max_queue: int = param(20000, 'Messages waiting for the disk thread before new ones are '
                            'dropped (and counted in the log)', range=(100, 10_000_000))
 
@@ -125,7 +129,8 @@ class DatasetWriterNode(Node):
         self.recovery = self.root.acquire()
         self.recorder = Recorder(
             self.root, preroll_ns=int(cfg.preroll_s * 1e9), grace_ns=int(cfg.stop_grace_s * 1e9),
-            flush_ns=int(cfg.flush_period_s * 1e9), replay_dt=cfg.replay_dt)
+            flush_ns=int(cfg.flush_period_s * 1e9), replay_dt=cfg.replay_dt,
+            max_episode_ns=int(cfg.max_episode_s * 1e9), min_free_bytes=cfg.min_free_mb * 10**6)
         self._queue: queue.Queue[tuple[Incoming, bool] | tuple[()] | None] = queue.Queue(
             cfg.max_queue)
         self._dropped = 0

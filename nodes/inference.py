@@ -236,7 +236,8 @@ class _Device:
         request, traj = result.request, result.trajectory
         plan = None if traj is None else Plan(request.query, request.frame.stamp_ns, traj)
         with self._node.lock:
-            current = self.session.finish_query(request.query, plan)
+            current = self.session.finish_query(request.query, plan,
+                                                request.trigger)  # type: ignore[arg-type]
         if not current or traj is None:
             return
         meta = ForesightMeta(

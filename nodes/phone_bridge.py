@@ -8,6 +8,7 @@ is thread-safe); what other nodes publish for a device goes back to its phone.
 from __future__ import annotations
 
 import json
+import logging
 import threading
 import time
 from dataclasses import dataclass
@@ -172,6 +173,24 @@ class _Device:
         self._relay('replay', lambda: replay_message(json.loads(msg.data)))
 
 
+class _RosLogHandler(logging.Handler):
+    """Forwards the server's Python log records to the node's ROS logger."""
+
+    def __init__(self, node: Node) -> None:
+        super().__init__()
+        self._node = node
+
+    def emit(self, record: logging.LogRecord) -> None:
+        logger = self._node.get_logger()
+        text = self.format(record)
+        if record.levelno >= logging.ERROR:
+            logger.error(text)
+        elif record.levelno >= logging.WARNING:
+            logger.warning(text)
+        else:
+            logger.info(text)
+
+
 class PhoneBridgeNode(Node):
     """Serves phones over WebSocket and publishes their topics under /<device>/."""
 
@@ -193,10 +212,17 @@ class PhoneBridgeNode(Node):
             ping_timeout_s=cfg.ping_timeout_s, max_frames_per_s=cfg.max_frames_per_s,
             max_messages_per_s=cfg.max_messages_per_s, feedback_rate_hz=cfg.feedback_rate_hz,
             pred_horizon=cfg.pred_horizon, exec_horizon=cfg.exec_horizon,
-            action_dt=cfg.action_dt), self)
+            action_dt=cfg.action_dt), self, self._python_logger())
         self.create_subscription(String, topics.MODEL_VERSION, self._on_model_version, LATCHED)
         self.server.start()
         self.get_logger().info(f'serving phones at {self.server.url}')
+
+    def _python_logger(self) -> logging.Logger:
+        log = logging.getLogger(f'robopocket_ros.bridge.{self.get_name()}.{id(self)}')
+        log.propagate = False
+        log.setLevel(logging.INFO)
+        log.addHandler(_RosLogHandler(self))
+        return log
 
     def destroy_node(self) -> None:
         """Close every phone session, then the node."""

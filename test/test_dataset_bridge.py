@@ -102,3 +102,34 @@ def test_three_takes_one_discarded_give_two_bags_that_read_back(
         assert root.index_path.read_text() == written
     finally:
         root.release()
+
+
+def test_phone_vanishing_mid_episode_keeps_it_marked_incomplete(
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    data = tmp_path / 'data'
+    port = free_port()
+    writer = writer_node(ros_context, data)
+    executor.add_node(writer)
+    try:
+        with running_bridge(ros_context, executor, port):
+            async def go() -> str:
+                p = phone(port, device=DEV)
+                await p.connect()
+                await asyncio.to_thread(wait_until, lambda: writer.ready_for(
+                    DEV, (topics.EPISODE, topics.TCP_POSE, topics.GRIPPER)), 20.0,
+                    'writer subscribed')
+                episode = await p.start_episode(task='sort')
+                await asyncio.wait_for(p.episode_ack.get(), 10)
+                for i in range(5):
+                    await p.send_frame((0.01 * i, 0, 0, 0, 0, 0, 1), gripper_width=0.01)
+                    await asyncio.sleep(0.01)
+                p.abort()  # the TCP connection drops: no stop, no close handshake
+                return episode
+
+            episode = asyncio.run(go())
+            wait_until(lambda: DataRoot(data).load_index() != [], 15, 'the episode saved')
+    finally:
+        writer.destroy_node()
+    (meta,) = DataRoot(data).load_index()
+    assert (meta.client_episode, meta.status, meta.frames, meta.reason) == (
+        episode, 'incomplete', 5, 'disconnected')

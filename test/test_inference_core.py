@@ -285,3 +285,12 @@ def test_negative_predicted_widths_are_clipped_at_zero() -> None:
     traj = foresight_trajectory(frame, actions, goal_config())
     assert traj.widths.min() == 0.0
     assert traj.widths[-1] == pytest.approx(0.02)
+
+
+def test_a_failed_query_re_arms_its_trigger_for_the_next_frame() -> None:
+    session = DeviceSession('d', QueryRules(query_outside_episodes=False))
+    session.on_episode(EpisodeEvent('start', 'e', 'd', 1))
+    assert session.on_frame(_frame(0), 8, 0.1) == 'start'
+    query = session.start_query()
+    assert session.finish_query(query, None, 'start') is True
+    assert session.on_frame(_frame(1), 8, 0.1) == 'start'

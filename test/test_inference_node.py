@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 import json
 import threading
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path as FsPath
@@ -17,33 +18,38 @@ from bridge_rig import Collector, phone, running_bridge
 from conftest import free_port, wait_until
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from policy_helpers import tiny_image_config, tiny_image_normalizer, tiny_model
+from policy_helpers import goal_config, tiny_image_config, tiny_image_normalizer, tiny_model
 from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from sensor_msgs.msg import CompressedImage, JointState
-from std_msgs.msg import Header, String, UInt8MultiArray
+from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
+from std_msgs.msg import Float32MultiArray, Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
+from msg_adapters.camera import camera_info_to_msg
 from msg_adapters.events import event_to_msg
+from msg_adapters.extras import extras_to_msg
 from msg_adapters.gripper import gripper_to_msg
-from msg_adapters.image import compressed_to_msg
+from msg_adapters.image import compressed_from_msg, compressed_to_msg
 from msg_adapters.model import checkpoint_to_msg
 from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
 from msg_adapters.time import from_time_msg
 from msg_adapters.trajectory import foresight_meta_from_msg
 from nodes.inference import InferenceNode
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB
+from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
+from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
-from robopocket_ros.observation import encode_jpeg
-from robopocket_ros.policy import Checkpoint
+from robopocket_ros.observation import decode_jpeg, encode_jpeg
+from robopocket_ros.policy import Checkpoint, Normalizer
 from robopocket_ros.trajectory import ForesightMeta
 
 DEVICE = 'pocket_left'
 S = 1_000_000_000
 FRAME_DT = 50_000_000  # 20 Hz frames: 16 frames per exec horizon of 0.8 s
+CAMERA_MODEL = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0,
+                           (0.1, 0.01, 0.0, 0.0))
 JPEG = encode_jpeg(np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8))
 
 
@@ -158,8 +164,6 @@ def inference_node(context: Context, executor: Executor, **params: Any
 def _stream_until(fake: FakePhoneTopics, predicate: Any, what: str, timeout: float = 20.0,
                   x: float = 0.0) -> None:
     """Publish frames every 20 ms of wall time until ``predicate()``."""
-    import time
-
     deadline = time.monotonic() + timeout
     while not predicate():
         if time.monotonic() > deadline:
@@ -314,3 +318,54 @@ def test_phone_frames_through_the_bridge_get_foresight_in_arkit_world_with_model
         pytest.xfail('the bridge relays frame_seq as inference counts frames; mapping '
                      'ForesightMeta.stamp_ns back to the phone seq is the bridge side of '
                      'docs/topics.md and not done yet')
+
+
+def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(
+        ros_context: Context, executor: Executor, tmp_path: FsPath) -> None:
+    cfg = goal_config()
+    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
+                          np.zeros(3), np.ones(3))
+    path = tmp_path / 'goal.ckpt'
+    Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), 'goal-v1').save(path)
+    fake = FakePhoneTopics(ros_context, executor)
+    goal_pub = fake.node.create_publisher(Float32MultiArray, f'/{DEVICE}/extras/goal',
+                                          STREAM_PUB)
+    with inference_node(ros_context, executor, checkpoint=str(path)) as node, \
+            spinning(executor):
+        goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01]))
+        wait_until(lambda: node.server.version == 'goal-v1' and DEVICE in node.devices
+                   and 'goal' in node.devices[DEVICE].extras, 20.0, 'model and extras topic')
+
+        def pose_only() -> None:
+            fake.stamp += FRAME_DT
+            goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01]))
+            fake.pose_pub.publish(pose_stamped_to_msg(np.eye(4), fake.stamp, 'world'))
+            fake.grip_pub.publish(gripper_to_msg(0.04, fake.stamp))
+
+        deadline = time.monotonic() + 20.0
+        while not fake.metas and time.monotonic() < deadline:
+            pose_only()
+            time.sleep(0.02)
+    assert fake.metas, 'no foresight for image-free frames'
+    assert fake.metas[0].model_version == 'goal-v1'
+    assert node.devices[DEVICE].session.assembler.need_image is False
+
+
+def test_overlay_is_published_when_enabled_and_the_camera_is_known(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    info_pub = fake.node.create_publisher(CameraInfo, f'/{DEVICE}/camera/camera_info', LATCHED)
+    overlays: list[CompressedImage] = []
+    fake.node.create_subscription(CompressedImage, f'/{DEVICE}/camera/foresight_overlay',
+                                  overlays.append, STREAM_SUB)
+    info_pub.publish(camera_info_to_msg(CAMERA_MODEL, 0, f'{DEVICE}/camera_optical'))
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        publish_overlay=True) as node, spinning(executor):
+        wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
+                   'ready')
+        wait_until(lambda: node.devices[DEVICE].camera is not None, 20.0, 'camera info')
+        _stream_until(fake, lambda: overlays, 'an overlay')
+    image = decode_jpeg(compressed_from_msg(overlays[0]))
+    assert image.shape == (48, 64, 3)
+    assert overlays[0].header.frame_id == f'{DEVICE}/camera_optical'
+    assert from_time_msg(overlays[0].header.stamp) == fake.metas[0].stamp_ns

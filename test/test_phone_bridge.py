@@ -407,3 +407,21 @@ def test_bridge_with_a_certificate_serves_wss(ros_context, executor, port, tmp_p
             return welcome.session, True
         session, refused_plain = _run(go())
     assert len(session) == 32 and refused_plain
+
+
+def test_a_session_publishes_only_under_its_own_device(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    mine = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    theirs = col.watch('/pocket_right/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port) as bridge:
+        async def go() -> None:
+            async with phone(port, device='pocket_left') as p:
+                for _ in range(5):
+                    await p.send_frame(CAMERA_POSE, extras={'probe': [1.0]})
+                await asyncio.to_thread(wait_until, lambda: len(mine) == 5, 10.0, 'frames')
+        _run(go())
+        names = {name for name, _ in bridge.get_publisher_names_and_types_by_node(
+            'phone_bridge', '/')}
+    assert theirs == []
+    assert '/pocket_left/extras/probe' in names
+    assert not [n for n in names if n.startswith('/pocket_right/')]

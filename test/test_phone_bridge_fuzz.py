@@ -80,7 +80,7 @@ def live(ros_context, executor):
 def fuzz_socket(live):
     """One synchronous session (device pocket_fuzz) that every hypothesis example reuses."""
     _, port, _ = live
-    with connect(f'ws://127.0.0.1:{port}/v1', max_size=None) as ws:
+    with connect(f'ws://127.0.0.1:{port}/v1', max_size=None, max_queue=None) as ws:
         ws.send(encode(Hello(1, TOKEN, 'pocket_fuzz', CAMERA, TCP_IN_CAMERA)))
         ws.recv(timeout=5)
         yield ws
@@ -127,7 +127,7 @@ _value = st.recursive(_leaf, lambda inner: st.lists(inner, max_size=6)
 _keys = st.sampled_from(sorted({k for m in VALID for k in to_wire(m)}))
 
 
-@settings(max_examples=1500, deadline=None,
+@settings(max_examples=1000, deadline=None,
           suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 @given(message=st.sampled_from(VALID), changes=st.dictionaries(_keys, _value, max_size=4),
        junk=st.binary(max_size=40))

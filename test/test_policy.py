@@ -28,6 +28,7 @@ from robopocket_ros.policy import (
     PolicyConfig,
     PolicyConfigError,
     PolicyError,
+    resolve_device,
 )
 from robopocket_ros.policy.encoder import ResNetEncoder, build_encoder
 from robopocket_ros.policy.schedulers import DDIMSampler, DDPMNoise, make_betas
@@ -290,3 +291,13 @@ def test_learning_sanity_training_lowers_loss_and_ddim_reproduces_the_target() -
     assert err.mean() < 0.01
     assert np.percentile(err, 95) < 0.035
     assert np.abs(pred[:, :, 9] - target[:, :, 9]).max() < 0.02
+
+
+def test_device_cuda_without_a_gpu_is_refused_with_advice() -> None:
+    assert resolve_device('cpu') == torch.device('cpu')
+    with pytest.raises(PolicyError, match="device 'tpu' not in"):
+        resolve_device('tpu')
+    if not torch.cuda.is_available():
+        assert resolve_device('auto') == torch.device('cpu')
+        with pytest.raises(PolicyError, match="torch sees no CUDA GPU; use 'auto'"):
+            resolve_device('cuda')

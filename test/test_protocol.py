@@ -85,6 +85,7 @@ def _frame(**changes):
     ({'gripper_width': math.inf}, codes.MALFORMED),
     ({'gripper_width': -0.01}, codes.MALFORMED),
     ({'extras': {'Force': [1.0]}}, codes.MALFORMED),
+    ({'extras': {'../pocket_right/tcp_pose': [1.0]}}, codes.MALFORMED),
     ({'extras': {'force': [1.0, math.nan]}}, codes.MALFORMED),
     ({'extras': {'force': 'x'}}, codes.MALFORMED),
     ({'type': 'teleport'}, codes.UNKNOWN_TYPE),

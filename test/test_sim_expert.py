@@ -109,3 +109,28 @@ def test_expert_plans_nothing_when_solved() -> None:
     assert len(p) == 0
     poses, widths = p.window(world.state.tcp, world.state.width, 16)
     assert np.allclose(poses, world.state.tcp) and np.allclose(widths, world.state.width)
+
+
+def test_open_loop_plan_sets_a_wrong_block_down_and_still_solves() -> None:
+    world = World.from_seed(8)
+    x, y, z = world.state.blocks[1]
+    world.teleport(tcp=top_down_pose([x, y, z]))
+    world.step(world.state.tcp, 0.0)                # holding green while red is next
+    p = plan(world.state)
+    for pose, width in zip(p.poses, p.widths, strict=True):
+        world.step(pose, float(width))
+    assert world.state.solved
+    assert score_episode(world.record, world.state).sorted_order == (0, 1, 2)
+
+
+def test_a_block_is_put_beside_a_wrong_block_lying_in_its_box() -> None:
+    world = World.from_seed(9)
+    x, y, z = world.state.blocks[2]
+    world.teleport(tcp=top_down_pose([x, y, z]))
+    world.step(world.state.tcp, 0.0)
+    bx, by, _ = world.state.boxes[0]
+    world.teleport(tcp=top_down_pose([bx, by, 0.07]))
+    world.step(world.state.tcp, 0.085)              # blue dropped in the middle of red's box
+    expert_rollout(world)
+    assert world.state.solved
+    assert np.linalg.norm(world.state.blocks[0, :2] - [bx, by]) > 0.03

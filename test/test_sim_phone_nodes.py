@@ -10,8 +10,11 @@ import pytest
 from bridge_rig import TOKEN, running_bridge
 from conftest import free_port
 from dataset_helpers import bag_dirs
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
+from rosbags.rosbag2 import Reader
 from writer_rig import writer_node
 
 from robopocket_ros import topics
@@ -58,14 +61,26 @@ def test_simulated_demo_is_saved_as_a_bag_true_to_the_simulated_world(
     assert base is not None
     assert base == pytest.approx(SimConfig().robot_base_pose(), abs=1e-9)
     states = [phone.state_of(seq) for seq in range(demo.first_seq, demo.last_seq + 1)]
-    images = [f for f in frames if f.jpeg is not None]
-    assert len(images) >= len(frames) // 2 - 1
-    assert decode_jpeg(images[0].jpeg).shape == (480, 640, 3)
-    # The bag's frames are the world's states, frame by frame (images on every other one).
-    with_pose = [f for f in frames]
-    assert len(with_pose) == len(states)
-    for frame, state in zip(with_pose, states, strict=True):
+    with Reader(data / 'episodes' / name) as bag:
+        counts = {c.topic: c.msgcount for c in bag.connections}
+    n = len(states)
+    assert counts[f'/{DEV}/tcp_pose'] == counts[f'/{DEV}/extras/sim_state'] == n
+    assert abs(counts[f'/{DEV}/camera/image/compressed'] - n / 2) <= 1   # image_every=2
+    assert frames[-1].jpeg is not None
+    assert decode_jpeg(frames[-1].jpeg).shape == (480, 640, 3)
+    # The bag's frames are the world's states, frame by frame.
+    assert len(frames) == len(states)
+    for frame, state in zip(frames, states, strict=True):
         assert state is not None
         assert frame.tcp_pose == pytest.approx(state.tcp, abs=1e-6)
         assert frame.gripper_width == pytest.approx(state.width, abs=1e-6)
-        assert np.allclose(frame.extras['sim_state'], encode_sim_state(state), atol=1e-6)
+    # Extras messages carry no stamp (std_msgs/Float32MultiArray), so they are compared in
+    # their recorded order rather than through the reader's frame alignment.
+    with (data / 'episodes' / name / f'{name}.mcap').open('rb') as handle:
+        mcap = make_reader(handle, decoder_factories=[DecoderFactory()])
+        recorded = [np.asarray(m.data, dtype=np.float32) for _, _, _, m in
+                    mcap.iter_decoded_messages(topics=[f'/{DEV}/extras/sim_state'])]
+    assert len(recorded) == len(states)
+    for values, state in zip(recorded, states, strict=True):
+        assert state is not None
+        assert np.allclose(values, encode_sim_state(state), atol=1e-6)

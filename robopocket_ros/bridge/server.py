@@ -445,6 +445,9 @@ class PhoneBridgeServer:
                 task=active.task, scene=active.scene, user=info.user, rig=info.rig,
                 arm=info.arm, model_version=self.model_version, reason='disconnected'))
         self._sink.session_ended(info, reason)
+        if session.dropped_out:
+            self._log.warning('phone %s did not read fast enough: %d messages to it were '
+                              'dropped', info.device, session.dropped_out)
         self._log.info('phone %s gone (close code %s)', info.device, code)
 
     async def _write(self, session: _Session) -> None:

@@ -18,6 +18,7 @@ DDS does not order messages across topics:
 from __future__ import annotations
 
 import logging
+import shutil
 from collections import deque
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -77,6 +78,7 @@ class _Recording:
     writer: EpisodeWriter
     start: EpisodeEvent
     start_pub: int
+    started_ns: int
     last_flush_ns: int
     stop: EpisodeEvent | None = None
     stop_pub: int = 0
@@ -102,12 +104,15 @@ class Recorder:
 
     def __init__(self, root: DataRoot, *, preroll_ns: int = 1_000_000_000,
                  grace_ns: int = 300_000_000, flush_ns: int = 1_000_000_000,
-                 replay_dt: float = 0.1) -> None:
+                 replay_dt: float = 0.1, max_episode_ns: int = 1800 * 1_000_000_000,
+                 min_free_bytes: int = 1_000_000_000) -> None:
         self.root = root
         self.preroll_ns = preroll_ns
         self.grace_ns = grace_ns
         self.flush_ns = flush_ns
         self.replay_dt = replay_dt
+        self.max_episode_ns = max_episode_ns
+        self.min_free_bytes = min_free_bytes
         self._devices: dict[str, _DeviceState] = {}
 
     def recording(self, device: str) -> bool:
@@ -172,9 +177,16 @@ class Recorder:
                 continue
             if rec.stop is not None and now_ns >= rec.deadline_ns:
                 out += self._finish(state)
+            elif rec.stop is None and now_ns - rec.started_ns > self.max_episode_ns:
+                out += self._finish(state, f'no stop within max_episode_s '
+                                           f'({self.max_episode_ns / 1e9:.0f} s)')
             elif now_ns - rec.last_flush_ns >= self.flush_ns:
                 rec.writer.flush(sync=False)
                 rec.last_flush_ns = now_ns
+                free = self._free_bytes()
+                if free < self.min_free_bytes // 2:
+                    out += self._finish(state, f'the disk is nearly full ({free / 1e6:.0f} MB '
+                                               f'free in {self.root.root})')
         return out
 
     def close(self, reason: str) -> list[Outcome]:
@@ -193,6 +205,13 @@ class Recorder:
         if state.rec is not None:
             out += self._finish(state, f'episode {event.episode} started before this one '
                                        'stopped')
+        free = self._free_bytes()
+        if free < self.min_free_bytes:
+            LOG.error('%s: episode %s refused: %.0f MB free in %s', event.device, event.episode,
+                      free / 1e6, self.root.root)
+            return [*out, _ack(event, 'rejected',
+                               reason=f'only {free / 1e6:.0f} MB free on the dataset disk '
+                                      f'(need {self.min_free_bytes / 1e6:.0f} MB)')]
         try:
             meta = EpisodeMeta(
                 episode_id=self._new_id(event), device=event.device, start_ns=event.stamp_ns,
@@ -204,7 +223,7 @@ class Recorder:
         except (DatasetError, OSError) as exc:
             LOG.error('%s: cannot start episode %s: %s', event.device, event.episode, exc)
             return [*out, _ack(event, 'rejected', reason=f'cannot record: {exc}')]
-        state.rec = _Recording(writer, event, msg.pub_ns, now_ns)
+        state.rec = _Recording(writer, event, msg.pub_ns, now_ns, now_ns)
         kept = [m for m in state.preroll if m.pub_ns >= msg.pub_ns]
         state.preroll.clear()
         for latched in state.latched.values():
@@ -216,6 +235,9 @@ class Recorder:
         LOG.info('%s: recording episode %s as %s', event.device, event.episode,
                  meta.episode_id)
         return [*out, _ack(event, 'recording')]
+
+    def _free_bytes(self) -> int:
+        return shutil.disk_usage(self.root.root).free
 
     def _new_id(self, event: EpisodeEvent) -> str:
         base = make_episode_id(event.device, event.stamp_ns, event.episode)

@@ -15,6 +15,7 @@ when the spec needs an image and none has been recorded yet at its tick.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,7 @@ from robopocket_ros.observation import (
 )
 
 F32 = npt.NDArray[np.float32]
+LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -175,6 +177,9 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
             with EpisodeReader(episode) as reader:
                 frames = reader.frames(device, images=spec.image_size is not None)
                 reference = reader.robot_base(device) if use_robot_base else None
+                if use_robot_base and reference is None:
+                    LOG.warning('episode %s recorded no robot_base: its TCP poses stay in '
+                                'world', reader.meta.episode_id)
                 self._note_extras(reader.meta.episode_id, frames)
                 try:
                     part = episode_samples(frames, spec, reference, pred_horizon,

@@ -257,7 +257,12 @@ class DataRoot:
         write_atomic(self.index_path, ''.join(line + '\n' for line in lines))
 
     def _add_to_index(self, meta: EpisodeMeta) -> None:
-        metas = [m for m in self.ensure_index() if m.episode_id != meta.episode_id]
+        """Append a just-committed episode; rebuild from the bags only if the index was off."""
+        on_disk = {p.name for p in self._episode_dirs()}
+        metas = _parse_index(self.index_path) if self.index_path.is_file() else []
+        metas = [m for m in metas if m.episode_id != meta.episode_id]
+        if {m.episode_id for m in metas} | {meta.episode_id} != on_disk:
+            metas = [m for m in self.rebuild_index() if m.episode_id != meta.episode_id]
         self._write_index([*metas, meta])
 
     def begin(self, meta: EpisodeMeta) -> EpisodeWriter:

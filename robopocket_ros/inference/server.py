@@ -29,6 +29,8 @@ from robopocket_ros.policy.policy import DiffusionPolicy, PolicyError
 from robopocket_ros.trajectory import Trajectory
 
 LOG = logging.getLogger(__name__)
+FAILURE_LOG_PERIOD_S = 5.0
+"""The same failure of one device's queries is logged at most this often."""
 
 
 @dataclass(frozen=True)
@@ -104,6 +106,7 @@ class InferenceServer:
         self._loads: queue.Queue[tuple[bytes, str] | None] = queue.Queue()
         self._stop = False
         self.batches = 0
+        self._failures: dict[str, tuple[str, float]] = {}
         self._worker = threading.Thread(target=self._work, name='inference-worker', daemon=True)
         self._loader = threading.Thread(target=self._load_loop, name='inference-loader',
                                         daemon=True)
@@ -242,7 +245,11 @@ class InferenceServer:
                 (time.monotonic() - request.received_s) * 1e3))
 
     def _fail(self, request: QueryRequest, policy: DiffusionPolicy, error: str) -> None:
-        LOG.warning('query %d of %s failed: %s', request.query, request.device, error)
+        now = time.monotonic()
+        last = self._failures.get(request.device)
+        if last is None or last[0] != error or now - last[1] > FAILURE_LOG_PERIOD_S:
+            LOG.warning('query %d of %s failed: %s', request.query, request.device, error)
+            self._failures[request.device] = (error, now)
         self._on_result(QueryResult(request, policy.version, None, None,
                                     policy.config.exec_horizon, 0.0, 0,
                                     (time.monotonic() - request.received_s) * 1e3, error))

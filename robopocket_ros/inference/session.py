@@ -208,12 +208,16 @@ class DeviceSession:
         self.armed = None
         return query
 
-    def finish_query(self, query: int, plan: Plan | None) -> bool:
+    def finish_query(self, query: int, plan: Plan | None, trigger: Trigger = 'start'
+                     ) -> bool:
         """A query's answer (``plan``, or None if it failed) came back; False if a newer
-        query superseded it (its answer is not shown)."""
+        query superseded it (its answer is not shown). A failed query re-arms its
+        ``trigger``, so the next frame tries again (e.g. once an extras stream arrives)."""
         if query != self.in_flight:
             return False
         self.in_flight = None
         if plan is not None:
             self.plan = plan
+        elif self.armed is None:
+            self.armed = trigger
         return True

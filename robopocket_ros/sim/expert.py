@@ -151,12 +151,13 @@ def _free_spot(scene: SceneState, blocks: FloatArray, block: int,
 
 def _drop_point(box: int, block: int, scene: SceneState, blocks: FloatArray,
                 geometry: TaskGeometry) -> FloatArray:
-    """Where in a box to put a block: the spot farthest from blocks already lying there."""
+    """Where in a box to put a block: the spot farthest from other blocks lying in it."""
     centre = scene.boxes[box, :2]
     reach = geometry.box_inner_half - geometry.block_size / 2 - 0.003
     spots = centre + np.array([[0, 0], [reach, reach], [-reach, reach], [-reach, -reach],
                                [reach, -reach]])
-    others = [blocks[i, :2] for i in range(N_BLOCKS) if i != block and scene.in_box[i] == box]
+    inside = np.abs(blocks[:, :2] - centre).max(axis=1) < geometry.box_size / 2
+    others = [blocks[i, :2] for i in range(N_BLOCKS) if i != block and inside[i]]
     if not others:
         return np.asarray(centre, dtype=np.float64)
     clearance = np.min(np.linalg.norm(spots[:, None] - np.asarray(others)[None], axis=-1), 1)
@@ -190,7 +191,7 @@ def plan(scene: SceneState, geometry: TaskGeometry | None = None,
             pending.remove(held)
         else:
             place(spot, table_z + geo.block_size / 2 + 0.01 - offset[2], offset)
-            blocks[held, :2] = spot
+            blocks[held] = [spot[0], spot[1], table_z + geo.block_size / 2]
     elif scene.closed:
         b.gripper(cfg.open_width)
     for block in pending:

@@ -1,0 +1,138 @@
+"""Recorder: which messages belong to an episode, by publish stamp, without DDS."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from dataset_helpers import frame_messages, pose_at, robot_base_message, validity_message
+from rclpy.serialization import serialize_message
+from std_msgs.msg import String
+
+from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.dataset.recorder import Ack, Incoming, Recorder, Saved
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.topics import split_device_topic
+
+DEV = 'pocket_left'
+MS = 1_000_000
+T0 = 1_700_000_000_000_000_000
+
+
+@pytest.fixture
+def root(tmp_path: Path) -> Iterator[DataRoot]:
+    data = DataRoot(tmp_path / 'data')
+    data.acquire()
+    yield data
+    data.release()
+
+
+def incoming(topic: str, msgtype: str, data: bytes, pub_ns: int) -> Incoming:
+    parts = split_device_topic(topic)
+    assert parts is not None
+    return Incoming(parts[0], parts[1], topic, msgtype, data, pub_ns)
+
+
+def frame(i: int, pub_ns: int) -> list[Incoming]:
+    """Frame ``i`` (pose x = i cm) published at ``pub_ns``."""
+    return [incoming(t, m, d, pub_ns) for t, m, d, _ in
+            frame_messages(DEV, T0 + i * 33 * MS, pose_at(0.01 * i), 0.001 * i)]
+
+
+def event(action: str, pub_ns: int, episode: str = 'e1') -> tuple[EpisodeEvent, Incoming]:
+    ev = EpisodeEvent(action=action, episode=episode, device=DEV, stamp_ns=pub_ns)  # type: ignore[arg-type]
+    return ev, incoming(f'/{DEV}/episode', 'std_msgs/msg/String',
+                        serialize_message(String(data=ev.to_json())), pub_ns)
+
+
+def feed(rec: Recorder, msgs: list[Incoming], now: int) -> list[object]:
+    out: list[object] = []
+    for m in msgs:
+        out += rec.message(m, now)
+    return out
+
+
+def saved_xs(outcomes: list[object]) -> list[float]:
+    (saved,) = [o for o in outcomes if isinstance(o, Saved)]
+    with EpisodeReader(saved.record) as reader:
+        return [round(float(f.tcp_pose[0, 3]), 6) for f in reader.frames()]
+
+
+def test_messages_published_after_start_but_taken_before_it_are_recorded(
+        root: DataRoot) -> None:
+    rec = Recorder(root, grace_ns=100 * MS)
+    feed(rec, frame(0, T0 - 5 * MS), 0)          # before the start: not part of it
+    feed(rec, frame(1, T0 + 5 * MS), 0)          # after the start, taken first
+    rec.event(*event('start', T0), 0)
+    feed(rec, frame(2, T0 + 40 * MS), 0)
+    rec.event(*event('stop', T0 + 50 * MS), 0)
+    out = rec.poll(100 * MS)
+    assert saved_xs(out) == [0.01, 0.02]
+
+
+def test_after_stop_earlier_messages_and_late_verdicts_are_kept_later_ones_are_not(
+        root: DataRoot) -> None:
+    rec = Recorder(root, grace_ns=100 * MS)
+    rec.event(*event('start', T0), 0)
+    feed(rec, frame(0, T0 + 1 * MS), 0)
+    rec.event(*event('stop', T0 + 50 * MS), 0)
+    feed(rec, frame(1, T0 + 40 * MS), 60 * MS)   # published before the stop: kept
+    feed(rec, frame(2, T0 + 60 * MS), 70 * MS)   # published after the stop: not
+    t, m, d, _ = validity_message(DEV, [(0, T0, False)], 0)
+    rec.message(incoming(t, m, d, T0 + 80 * MS), 80 * MS)
+    assert rec.poll(150 * MS) == []              # the grace was extended to 160 ms
+    out = rec.poll(160 * MS)
+    assert saved_xs(out) == [0.0, 0.01]
+    (ack,) = [o for o in out if isinstance(o, Ack)]
+    assert (ack.payload['frames'], ack.payload['invalid_frames']) == (2, 1)
+
+
+def test_latched_state_is_written_at_the_start_of_each_episode(root: DataRoot) -> None:
+    rec = Recorder(root, grace_ns=0)
+    t, m, d, _ = robot_base_message(DEV, pose_at(0.5), 0)
+    rec.message(incoming(t, m, d, T0 - 10 * 10**9), 0)
+    saved = []
+    for n, name in enumerate(('e1', 'e2')):
+        start = T0 + n * 10**9
+        rec.event(*event('start', start, name), 0)
+        feed(rec, frame(0, start + MS), 0)
+        rec.event(*event('stop', start + 2 * MS, name), 0)
+        saved += [o for o in rec.poll(1) if isinstance(o, Saved)]
+    for s in saved:
+        with EpisodeReader(s.record) as reader:
+            base = reader.robot_base()
+            assert base is not None and base[0, 3] == pytest.approx(0.5)
+
+
+def test_an_episode_without_a_stop_is_saved_incomplete_after_max_episode_s(
+        root: DataRoot) -> None:
+    rec = Recorder(root, max_episode_ns=10 * 10**9)
+    rec.event(*event('start', T0), 0)
+    feed(rec, frame(0, T0 + MS), 0)
+    assert rec.poll(10 * 10**9) == []
+    out = rec.poll(10 * 10**9 + 1)
+    (saved,) = [o for o in out if isinstance(o, Saved)]
+    assert (saved.record.meta.status, saved.record.meta.reason) == (
+        'incomplete', 'no stop within max_episode_s (10 s)')
+    assert not rec.recording(DEV)
+
+
+def test_a_start_is_refused_when_the_disk_is_too_full(root: DataRoot) -> None:
+    rec = Recorder(root, min_free_bytes=10**18)  # more than any disk has
+    (ack,) = rec.event(*event('start', T0), 0)
+    assert isinstance(ack, Ack) and ack.payload['status'] == 'rejected'
+    assert ack.payload['reason'].startswith('only ')
+    assert not rec.recording(DEV)
+    assert list(root.incoming.iterdir()) == []
+
+
+def test_a_start_while_recording_saves_the_open_episode_incomplete(root: DataRoot) -> None:
+    rec = Recorder(root)
+    rec.event(*event('start', T0, 'e1'), 0)
+    feed(rec, frame(0, T0 + MS), 0)
+    out = rec.event(*event('start', T0 + 10 * MS, 'e2'), 0)
+    (saved,) = [o for o in out if isinstance(o, Saved)]
+    assert (saved.record.meta.client_episode, saved.record.meta.status) == ('e1', 'incomplete')
+    assert saved.record.meta.reason == 'episode e2 started before this one stopped'
+    assert [o.payload['status'] for o in out if isinstance(o, Ack)] == ['saved', 'recording']
