@@ -40,6 +40,8 @@ from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer, SessionInfo
 from robopocket_ros.bridge.relay import (
     FeedbackThrottle,
     ForesightPairer,
+    FrameIndex,
+    RelayError,
     episode_ack_message,
     feedback_message,
     foresight_message,
@@ -48,8 +50,10 @@ from robopocket_ros.bridge.relay import (
 from robopocket_ros.bridge.server import generate_token
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
-from robopocket_ros.protocol import Model
+from robopocket_ros.protocol import Foresight, Model
+from robopocket_ros.trajectory import ForesightMeta, Trajectory
 
+NODE_NAME = 'phone_bridge'
 WORLD = 'world'
 
 
@@ -109,6 +113,7 @@ class _Device:
         self.optical_frame = f'{device}/camera_optical'
         self.throttle = FeedbackThrottle(feedback_rate_hz)
         self.pairer = ForesightPairer()
+        self.frames = FrameIndex()
         self.relays: list[Subscription] = [
             node.create_subscription(Path, topics.device_topic(device, topics.FORESIGHT_PATH),
                                      self._on_path, EVENTS),
@@ -146,14 +151,17 @@ class _Device:
         def build() -> Any:
             dt = self._node.action_dt if len(msg.poses) == 1 else None
             pair = self.pairer.add_path(trajectory_from_path(msg, [0.0] * len(msg.poses), dt))
-            return None if pair is None else foresight_message(*pair)
+            return None if pair is None else self._foresight(*pair)
         self._relay('foresight path', build)
 
     def _on_meta(self, msg: String) -> None:
         def build() -> Any:
             pair = self.pairer.add_meta(foresight_meta_from_msg(msg))
-            return None if pair is None else foresight_message(*pair)
+            return None if pair is None else self._foresight(*pair)
         self._relay('foresight meta', build)
+
+    def _foresight(self, path: Trajectory, meta: ForesightMeta) -> Foresight:
+        return foresight_message(path, meta, self.frames.seq_of(meta.stamp_ns))
 
     def _on_validity(self, msg: DiagnosticArray) -> None:
         try:
@@ -163,8 +171,15 @@ class _Device:
             return
         now = time.time_ns()
         for verdict in verdicts:
-            if verdict.device == self.device and self.throttle.admit(verdict.valid, now):
-                self._node.server.send(self.device, feedback_message(verdict))
+            if verdict.device != self.device:
+                continue
+            try:
+                seq = self.frames.seq_of(verdict.stamp_ns)
+            except RelayError as exc:
+                self._node.get_logger().warning(f'{self.device}: feedback not relayed: {exc}')
+                continue
+            if self.throttle.admit(verdict.valid, now):
+                self._node.server.send(self.device, feedback_message(verdict, seq))
 
     def _on_ack(self, msg: String) -> None:
         self._relay('episode_ack', lambda: episode_ack_message(json.loads(msg.data)))
@@ -195,7 +210,7 @@ class PhoneBridgeNode(Node):
     """Serves phones over WebSocket and publishes their topics under /<device>/."""
 
     def __init__(self, **node_kwargs: Any) -> None:
-        super().__init__('phone_bridge', **node_kwargs)
+        super().__init__(NODE_NAME, **node_kwargs)
         self.config = declare_config(self, PhoneBridgeConfig)
         cfg = self.config
         token = cfg.token
@@ -260,17 +275,19 @@ class PhoneBridgeNode(Node):
                                                    dev.optical_frame))
 
     def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
-        """Publish one frame: image, TCP pose, gripper, tracking, extras."""
+        """Publish one frame: extras, tracking, image, gripper, and the TCP pose last (the
+        validator and inference take a frame's other parts as in once its pose arrives)."""
         dev = self._devices[info.device]
         stamp = frame.stamp_ns
-        if frame.image is not None:
-            dev.image.publish(compressed_to_msg(frame.image, stamp, dev.optical_frame))
-        dev.tcp_pose.publish(PoseStamped(header=Header(stamp=to_time_msg(stamp), frame_id=WORLD),
-                                         pose=pose7_to_msg(frame.tcp_pose)))
-        dev.gripper.publish(gripper_to_msg(frame.gripper_width, stamp))
-        dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features))
+        dev.frames.add(stamp, frame.seq)
         for name, values in frame.extras.items():
             dev.extras_publisher(name).publish(extras_to_msg(values))
+        dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features))
+        if frame.image is not None:
+            dev.image.publish(compressed_to_msg(frame.image, stamp, dev.optical_frame))
+        dev.gripper.publish(gripper_to_msg(frame.gripper_width, stamp))
+        dev.tcp_pose.publish(PoseStamped(header=Header(stamp=to_time_msg(stamp), frame_id=WORLD),
+                                         pose=pose7_to_msg(frame.tcp_pose)))
 
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         """Publish an episode event."""

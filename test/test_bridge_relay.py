@@ -8,6 +8,7 @@ import pytest
 from robopocket_ros.bridge.relay import (
     FeedbackThrottle,
     ForesightPairer,
+    FrameIndex,
     RelayError,
     episode_ack_message,
     foresight_message,
@@ -43,13 +44,13 @@ def test_pairer_pairs_the_next_path_with_the_next_meta_in_either_order():
 
 def test_foresight_with_widths_not_matching_the_path_is_refused():
     with pytest.raises(RelayError, match='2 widths for a path of 3 poses'):
-        foresight_message(PATH, _meta([0.0, 0.0]))
+        foresight_message(PATH, _meta([0.0, 0.0]), 7)
 
 
 def test_foresight_path_outside_world_is_refused():
     other = Trajectory(PATH.poses, PATH.widths, 0.1, frame_id='robot_base')
     with pytest.raises(RelayError, match="must be in 'world'"):
-        foresight_message(other, _meta([0.0] * 3))
+        foresight_message(other, _meta([0.0] * 3), 7)
 
 
 def test_episode_ack_with_unknown_status_is_refused():
@@ -75,3 +76,18 @@ def test_phone_subcommand_is_registered():
     args = build_parser().parse_args(['phone', '--replay', 'ep', '--token', 't'])
     assert (args.command, args.replay, args.url, args.speed) == (
         'phone', 'ep', 'ws://127.0.0.1:8765/v1', 1.0)
+
+
+def test_frame_index_maps_a_published_stamp_back_to_the_phone_seq():
+    index = FrameIndex(capacity=2)
+    index.add(1_000, 41)
+    index.add(2_000, 42)
+    index.add(3_000, 43)
+    assert index.seq_of(3_000) == 43
+    assert index.seq_of(2_000) == 42
+    with pytest.raises(RelayError, match='no recent frame'):
+        index.seq_of(1_000)
+
+
+def test_foresight_carries_the_phone_frame_seq_it_is_given():
+    assert foresight_message(PATH, _meta([0.0] * 3), 42).frame_seq == 42

@@ -279,19 +279,20 @@ def test_without_a_checkpoint_it_waits_with_version_null_then_serves_the_first_m
 CAMERA_POSE = (0.1, 1.3, -0.4, 0.0, 0.0, 0.0, 1.0)
 
 
-def test_phone_frames_through_the_bridge_get_foresight_in_arkit_world_with_model_version(
+def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_sees_new_model(
         ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
     port = free_port()
     col = Collector(ros_context, executor)
     poses = col.watch(f'/{DEVICE}/tcp_pose', PoseStamped)
     paths = col.watch(f'/{DEVICE}/foresight/path', Path)
     metas = col.watch(f'/{DEVICE}/foresight/meta', String)
+    ckpt_pub = col.node.create_publisher(UInt8MultiArray, '/model/checkpoint', LATCHED)
     with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
                         query_policy='time') as node, \
             running_bridge(ros_context, executor, port):
         wait_until(lambda: node.server.version == 'v1', 20.0, 'model loaded')
 
-        async def go() -> tuple[Any, list[Any]]:
+        async def go() -> tuple[list[Any], list[Any], str | None]:
             async with phone(port) as p:
                 sent = []
                 for _ in range(400):
@@ -300,24 +301,39 @@ def test_phone_frames_through_the_bridge_get_foresight_in_arkit_world_with_model
                     if not p.foresight.empty():
                         break
                     await asyncio.sleep(0.03)
-                got = await asyncio.wait_for(p.foresight.get(), 20.0)
-                return got, sent
-        foresight, sent = asyncio.run(go())
-        wait_until(lambda: paths and metas, 10.0, 'foresight over DDS')
-    meta = foresight_meta_from_msg(metas[0])
-    assert foresight.query == meta.query == 0
-    assert foresight.model_version == 'v1'
-    assert len(foresight.poses) == 16 and len(foresight.gripper) == 16
+                got = [await asyncio.wait_for(p.foresight.get(), 20.0)]
+                await asyncio.sleep(0.3)  # let the last frame reach inference
+                await p.intervene()   # no frames follow: only the button can fire now
+                got.append(await asyncio.wait_for(p.foresight.get(), 20.0))
+                ckpt_pub.publish(checkpoint_to_msg(_checkpoint('v2', seed=1)))
+                model = await asyncio.wait_for(p.model.get(), 20.0)
+                while model.version != 'v2':
+                    model = await asyncio.wait_for(p.model.get(), 20.0)
+                await p.intervene()
+                got.append(await asyncio.wait_for(p.foresight.get(), 20.0))
+                return got, sent, p.model_version
+        foresights, sent, phone_version = asyncio.run(go())
+        wait_until(lambda: len(paths) >= 3 and len(metas) >= 3, 10.0, 'foresight over DDS')
+    first, intervened, after_swap = foresights
+    meta = [foresight_meta_from_msg(m) for m in metas]
+    assert [f.query for f in foresights] == [m.query for m in meta[:3]] == [0, 1, 2]
+    assert [f.model_version for f in foresights] == ['v1', 'v1', 'v2']
+    assert phone_version == 'v2'
+    assert [m.extra['trigger'] for m in meta[:3]] == ['start', 'intervene', 'intervene']
+    assert len(first.poses) == 16 and len(first.gripper) == 16
     world = np.stack([pose_stamped_from_msg(p)[0] for p in paths[0].poses])
-    np.testing.assert_allclose(np.stack([matrix_from_pose7(p) for p in foresight.poses]),
+    np.testing.assert_allclose(np.stack([matrix_from_pose7(p) for p in first.poses]),
                                world_to_arkit(world), atol=1e-6)
     stamps = [pose_stamped_from_msg(p)[1] for p in poses]
-    assert meta.stamp_ns == stamps[0]  # predicted from the phone's first frame
-    assert foresight.frame_seq == meta.frame_seq
-    if foresight.frame_seq != sent[0].seq:
+    assert meta[0].stamp_ns == stamps[0]  # predicted from the phone's first frame
+    assert meta[1].stamp_ns == stamps[-1]  # the button: the latest frame
+    assert first.frame_seq == meta[0].frame_seq
+    if first.frame_seq != sent[0].seq:
         pytest.xfail('the bridge relays frame_seq as inference counts frames; mapping '
                      'ForesightMeta.stamp_ns back to the phone seq is the bridge side of '
                      'docs/topics.md and not done yet')
+    assert intervened.frame_seq == sent[len(stamps) - 1].seq
+    assert after_swap.frame_seq == intervened.frame_seq
 
 
 def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(

@@ -268,44 +268,57 @@ def _publisher(bridge, msg_type, topic, qos=EVENTS):
     return bridge.create_publisher(msg_type, topic, qos)
 
 
-def test_foresight_is_relayed_in_arkit_world(ros_context, executor, port):
+def test_foresight_is_relayed_in_arkit_world_for_the_phone_frame_it_was_predicted_from(
+        ros_context, executor, port):
     world = np.stack([matrix_from_pose7([0.1 * i, 0.2, 0.3, 0.0, 0.0, 0.3826834, 0.9238795])
                       for i in range(4)])
-    path = trajectory_to_path(Trajectory(world, np.zeros(4), 0.1, 1_000_000_000))
-    meta = ForesightMeta(query=7, frame_seq=42, model_version='v3', widths=[0.01, 0.02, 0.03,
-                         0.04], dt=0.1, exec_horizon=8, server_latency_ms=95.5)
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
     with running_bridge(ros_context, executor, port) as bridge:
         pub_path = _publisher(bridge, Path, '/pocket_left/foresight/path')
         pub_meta = _publisher(bridge, String, '/pocket_left/foresight/meta')
 
         async def go():
             async with phone(port) as p:
-                await asyncio.to_thread(wait_until, lambda: pub_path.get_subscription_count()
-                                        and pub_meta.get_subscription_count(), 10.0, 'relay')
-                pub_path.publish(path)
+                frames = [await p.send_frame(CAMERA_POSE) for _ in range(3)]
+                await asyncio.to_thread(wait_until, lambda: len(poses) == 3 and
+                                        pub_path.get_subscription_count() and
+                                        pub_meta.get_subscription_count(), 10.0, 'relay')
+                stamp = from_time_msg(poses[1].header.stamp)
+                meta = ForesightMeta(query=7, frame_seq=1, model_version='v3',
+                                     widths=[0.01, 0.02, 0.03, 0.04], dt=0.1, exec_horizon=8,
+                                     server_latency_ms=95.5, stamp_ns=stamp)
+                pub_path.publish(trajectory_to_path(Trajectory(world, np.zeros(4), 0.1,
+                                                               stamp + 100_000_000)))
                 pub_meta.publish(foresight_meta_to_msg(meta))
-                return await asyncio.wait_for(p.foresight.get(), 10)
-        got = _run(go())
-    assert (got.query, got.frame_seq, got.model_version, got.exec_horizon) == (7, 42, 'v3', 8)
+                return frames[1].seq, await asyncio.wait_for(p.foresight.get(), 10)
+        seq, got = _run(go())
+    assert (got.query, got.frame_seq, got.model_version, got.exec_horizon) == (7, seq, 'v3', 8)
     assert got.gripper == (0.01, 0.02, 0.03, 0.04)
     assert got.server_latency_ms == 95.5
     np.testing.assert_allclose(matrix_from_pose7(np.array(got.poses)), world_to_arkit(world),
                                atol=1e-9)
 
 
-def test_validity_is_relayed_as_feedback_with_joints(ros_context, executor, port):
-    verdict = Verdict('pocket_left', 12, 5, False, Level.ERROR, ('unreachable',),
-                      joints=(0.1, -0.2, 0.3, 0.0, 0.5, 0.6, 0.7))
+def test_validity_is_relayed_as_feedback_on_the_phone_frame_with_joints(
+        ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
     with running_bridge(ros_context, executor, port) as bridge:
         pub = _publisher(bridge, DiagnosticArray, '/pocket_left/validity')
 
         async def go():
             async with phone(port) as p:
-                await asyncio.to_thread(wait_until, pub.get_subscription_count, 10.0, 'relay')
-                pub.publish(verdicts_to_array([verdict], 5))
-                return await asyncio.wait_for(p.feedback.get(), 10)
-        got = _run(go())
-    assert (got.seq, got.valid, got.reasons) == (12, False, ('unreachable',))
+                frames = [await p.send_frame(CAMERA_POSE) for _ in range(2)]
+                await asyncio.to_thread(wait_until, lambda: len(poses) == 2 and
+                                        pub.get_subscription_count(), 10.0, 'relay')
+                stamp = from_time_msg(poses[1].header.stamp)
+                verdict = Verdict('pocket_left', 12, stamp, False, Level.ERROR,
+                                  ('unreachable',), joints=(0.1, -0.2, 0.3, 0.0, 0.5, 0.6, 0.7))
+                pub.publish(verdicts_to_array([verdict], stamp))
+                return frames[1].seq, verdict, await asyncio.wait_for(p.feedback.get(), 10)
+        seq, verdict, got = _run(go())
+    assert (got.seq, got.valid, got.reasons) == (seq, False, ('unreachable',))
     assert got.joints == pytest.approx(verdict.joints)
 
 

@@ -108,7 +108,7 @@ class ScriptedServer:
                              widths=widths.tolist(), dt=0.1, exec_horizon=8,
                              server_latency_ms=1.5)
         assert self.server is not None
-        self.server.send(device, foresight_message(path, meta))
+        self.server.send(device, foresight_message(path, meta, frame.seq))
 
 
 @contextmanager

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import threading
+from collections import OrderedDict
 from collections.abc import Mapping
 from typing import Any
 
@@ -25,25 +27,26 @@ class RelayError(ValueError):
     """A message from another node that cannot be relayed to a phone (logged, dropped)."""
 
 
-def foresight_message(path: Trajectory, meta: ForesightMeta) -> Foresight:
-    """A ``foresight`` of a world-frame path: TCP poses back in ARKit world."""
+def foresight_message(path: Trajectory, meta: ForesightMeta, frame_seq: int) -> Foresight:
+    """A ``foresight`` of a world-frame path: TCP poses back in ARKit world, for the phone's
+    frame ``frame_seq`` (the one published at ``meta.stamp_ns``)."""
     if path.frame_id != 'world':
         raise RelayError(f"foresight path must be in 'world', got {path.frame_id!r}")
     if len(meta.widths) != len(path):
         raise RelayError(f'foresight meta has {len(meta.widths)} widths for a path of '
                          f'{len(path)} poses')
     return Foresight(
-        query=int(meta.query), frame_seq=int(meta.frame_seq), model_version=meta.model_version,
+        query=int(meta.query), frame_seq=int(frame_seq), model_version=meta.model_version,
         poses=poses_to_wire(world_to_arkit(path.poses)),
         gripper=tuple(float(w) for w in meta.widths), dt=float(meta.dt),
         exec_horizon=int(meta.exec_horizon),
         server_latency_ms=max(0.0, float(meta.server_latency_ms)))
 
 
-def feedback_message(verdict: Verdict) -> Feedback:
-    """A ``feedback`` of a validator verdict."""
+def feedback_message(verdict: Verdict, seq: int) -> Feedback:
+    """A ``feedback`` of a validator verdict on the phone's frame ``seq``."""
     joints = None if verdict.joints is None else tuple(float(j) for j in verdict.joints)
-    return Feedback(seq=verdict.seq, valid=verdict.valid, reasons=tuple(verdict.reasons),
+    return Feedback(seq=seq, valid=verdict.valid, reasons=tuple(verdict.reasons),
                     joints=joints)
 
 
@@ -79,6 +82,35 @@ def replay_message(obj: Any) -> Replay:
         raise RelayError(f'replay has {len(replay.poses)} poses, {len(replay.gripper)} '
                          f'widths and {len(replay.valid)} valid flags: they must agree')
     return replay
+
+
+class FrameIndex:
+    """The phone's ``seq`` of each recent frame, by the server stamp it was published with.
+
+    Other nodes know a frame only by its stamp (the validator's verdicts, the inference
+    node's foresight); the phone knows it by ``seq``. Thread-safe: the server thread adds,
+    the executor thread looks up.
+    """
+
+    def __init__(self, capacity: int = 1024) -> None:
+        self._seqs: OrderedDict[int, int] = OrderedDict()
+        self._capacity = capacity
+        self._lock = threading.Lock()
+
+    def add(self, stamp_ns: int, seq: int) -> None:
+        """Remember a published frame."""
+        with self._lock:
+            self._seqs[stamp_ns] = seq
+            while len(self._seqs) > self._capacity:
+                self._seqs.popitem(last=False)
+
+    def seq_of(self, stamp_ns: int) -> int:
+        """The phone seq of the frame published at ``stamp_ns``; RelayError if unknown."""
+        with self._lock:
+            seq = self._seqs.get(stamp_ns)
+        if seq is None:
+            raise RelayError(f'no recent frame was published at stamp {stamp_ns}')
+        return seq
 
 
 class FeedbackThrottle:
