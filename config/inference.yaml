@@ -23,5 +23,5 @@ inference:
     # overlay only: TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw] (hello tcp_in_camera)
     tcp_in_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
     # torch intra-op threads (0 = torch default); 1: on a CPU shared with other nodes,
-    # 2 threads were 5x slower than 1 (docs/policy.md)
+    # more threads made queries slower (docs/policy.md)
     torch_threads: 1

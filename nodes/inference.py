@@ -90,7 +90,7 @@ class InferenceConfig:
         'overlay only: the TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw], as '
         "the phone's hello tcp_in_camera")
     torch_threads: int = param(1, 'torch intra-op threads (0 = torch default); 1 because '
-                                  'a CPU shared with other nodes slows 2 threads down 5×',
+                                  'on a CPU shared with other nodes more threads were slower',
                                range=(0, 256), read_only=True)
 
 

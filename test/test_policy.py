@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import math
 from pathlib import Path
 
@@ -216,10 +217,16 @@ def test_pretrained_weights_of_another_architecture_are_rejected(tmp_path: Path)
         build_encoder(missing)
 
 
-@pytest.mark.parametrize('kind', ['timm', 'open_clip'])
-def test_a_backbone_library_that_is_not_installed_gives_an_install_hint(kind: str) -> None:
+@pytest.mark.parametrize(('kind', 'pip_name'), [('timm', 'timm'),
+                                               ('open_clip', 'open-clip-torch')])
+def test_a_backbone_library_that_is_not_installed_gives_an_install_hint(
+        kind: str, pip_name: str) -> None:
+    if importlib.util.find_spec(kind) is not None:
+        pytest.skip(f'{kind} is installed here')
     cfg = EncoderConfig(kind=kind, name='vit_small', pretrained_path='/x.pt')  # type: ignore[arg-type]
-    with pytest.raises(EncoderError, match=f'needs the {kind} package.*pip install'):
+    with pytest.raises(EncoderError, match=f"encoder kind '{kind}' needs the {pip_name} "
+                                           f'package, which is not installed: pip install '
+                                           f'{pip_name}'):
         build_encoder(cfg)
 
 

@@ -36,11 +36,13 @@ def check_episode_id(episode_id: str) -> str:
 
 
 def make_episode_id(device: str, start_ns: int, client_episode: str) -> str:
-    """A sortable, unique-looking directory name: ``<UTC start>_<device>_<client id prefix>``.
+    """A directory name that sorts by start time (to the millisecond):
+    ``<UTC start>_<device>_<client id prefix>``.
 
-    E.g. ``20261212T220301_pocket_left_3f2a9c1e`` for client episode ``3f2a9c1e-...``.
+    E.g. ``20261212T220301.042_pocket_left_3f2a9c1e`` for client episode ``3f2a9c1e-...``.
     """
-    when = time.strftime('%Y%m%dT%H%M%S', time.gmtime(start_ns // 1_000_000_000))
+    seconds, rest = divmod(start_ns, 1_000_000_000)
+    when = time.strftime('%Y%m%dT%H%M%S', time.gmtime(seconds)) + f'.{rest // 1_000_000:03d}'
     tail = re.sub(r'[^A-Za-z0-9]', '', client_episode)[:8] or 'episode'
     return check_episode_id(f'{when}_{device}_{tail}')
 

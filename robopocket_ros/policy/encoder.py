@@ -102,14 +102,14 @@ class BackboneEncoder(nn.Module):
         return out.flatten(1) if out.dim() > 2 else out  # type: ignore[no-any-return]
 
 
-def _import(library: str, kind: str) -> Any:
+def _import(library: str, what: str, pip_name: str) -> Any:
     try:
         return importlib.import_module(library)
     except ImportError as exc:
         raise EncoderError(
-            f"encoder kind {kind!r} needs the {library} package, which is not installed: "
-            f"pip install {library.replace('_', '-')} (weights still come from "
-            "encoder.pretrained_path, nothing downloads)") from exc
+            f'{what} needs the {pip_name} package, which is not installed: pip install '
+            f'{pip_name} (weights still come from encoder.pretrained_path, nothing '
+            'downloads)') from exc
 
 
 def load_state_dict_file(path: str | Path) -> dict[str, torch.Tensor]:
@@ -118,7 +118,7 @@ def load_state_dict_file(path: str | Path) -> dict[str, torch.Tensor]:
     if not p.is_file():
         raise EncoderError(f'pretrained encoder weights {p} do not exist')
     if p.suffix == '.safetensors':
-        st = _import('safetensors.torch', 'safetensors')
+        st = _import('safetensors.torch', f'reading {p.name}', 'safetensors')
         return dict(st.load_file(str(p)))
     try:
         data = torch.load(p, map_location='cpu', weights_only=True)
@@ -163,7 +163,7 @@ def build_encoder(config: EncoderConfig, load_weights: bool = True) -> nn.Module
     if not config.name:
         raise EncoderError(f'encoder kind {config.kind!r} needs encoder.name (the architecture)')
     if config.kind == 'timm':
-        timm = _import('timm', 'timm')
+        timm = _import('timm', "encoder kind 'timm'", 'timm')
         backbone = timm.create_model(config.name, pretrained=False, num_classes=0)
         if path:
             load_pretrained(backbone, path)
@@ -171,7 +171,7 @@ def build_encoder(config: EncoderConfig, load_weights: bool = True) -> nn.Module
         mean = tuple(backbone.pretrained_cfg.get('mean', IMAGENET_MEAN))
         std = tuple(backbone.pretrained_cfg.get('std', IMAGENET_STD))
         return BackboneEncoder(backbone, out_dim, mean, std)
-    open_clip = _import('open_clip', 'open_clip')
+    open_clip = _import('open_clip', "encoder kind 'open_clip'", 'open-clip-torch')
     model = open_clip.create_model(config.name, pretrained=None)
     visual = model.visual
     if path:

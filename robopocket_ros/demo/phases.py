@@ -1,0 +1,321 @@
+"""The phases of ``robopocket demo`` (docs/demo.md), each a function the CLI calls in order."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import numpy.typing as npt
+
+from robopocket_ros.dataset import DataRoot, EpisodeRecord
+from robopocket_ros.demo.plan import DemoError, DemoPlan
+from robopocket_ros.demo.system import SystemSettings
+from robopocket_ros.observation import Observation
+from robopocket_ros.policy import Checkpoint, DiffusionPolicy
+from robopocket_ros.sim import (
+    EvalResult,
+    Renderer,
+    Segment,
+    SimConfig,
+    evaluate,
+    expert_demo,
+)
+from robopocket_ros.sim.recording import record_segments
+from robopocket_ros.training import TrainResult, train_data_root
+from robopocket_ros.training.online import finetune
+
+LOG = logging.getLogger(__name__)
+TASK = 'block_sorting'
+SYNTH_DEVICE = 'sim_synth'
+
+
+# -- 1. demos synthesised straight into a data root -------------------------------------------
+
+@dataclass(frozen=True)
+class Synthesised:
+    """Demos written by :func:`synthesise_demos`."""
+
+    records: tuple[EpisodeRecord, ...]
+    expert_steps: int
+
+
+def synthesise_demos(root: Path, seeds: Sequence[int], plan: DemoPlan, prefix: str
+                     ) -> Synthesised:
+    """Expert demos of ``seeds`` written into ``root`` in the dataset writer's bag format
+    (images only for an image policy); the root must not be held by a dataset writer."""
+    config = SimConfig()
+    renderer = Renderer(geometry=config.geometry) if plan.obs == 'image' else None
+    segments: list[Segment] = [expert_demo(s, config) for s in seeds]
+    data = DataRoot(root)
+    data.acquire()
+    try:
+        records = record_segments(data, segments, device=SYNTH_DEVICE, user='sim_expert',
+                                  task=TASK, robot_base=config.robot_base_pose(),
+                                  start_ns=time.time_ns(), prefix=prefix, renderer=renderer)
+    finally:
+        data.release()
+    return Synthesised(tuple(records), sum(s.steps for s in segments))
+
+
+def demos_for_steps(plan: DemoPlan, steps: int) -> list[int]:
+    """The fewest control-demo seeds whose expert demos add up to at least ``steps``."""
+    seeds: list[int] = []
+    total = 0
+    config = SimConfig()
+    while total < steps:
+        seed = plan.control_seed(len(seeds))
+        total += expert_demo(seed, config).steps
+        seeds.append(seed)
+    return seeds
+
+
+# -- 2. base policy, 3. evaluation ------------------------------------------------------------
+
+def train_base(plan: DemoPlan, data_root: Path, out: Path, progress: bool = True
+               ) -> TrainResult:
+    """Offline IL on the demos under ``data_root`` with the prototype's recipe."""
+    import torch
+
+    torch.manual_seed(plan.seed)
+    torch.set_num_threads(plan.base_threads)
+    try:
+        return train_data_root(data_root, out, plan.policy_config(), plan.train_config(),
+                               progress=progress, kind='demo')
+    finally:
+        torch.set_num_threads(1)
+
+
+def evaluate_checkpoint(checkpoint: Checkpoint, plan: DemoPlan) -> EvalResult:
+    """Score ``checkpoint`` on the plan's held-out layouts (batched, seeded queries)."""
+    policy = DiffusionPolicy.from_checkpoint(checkpoint, 'auto')
+    queries = 0
+
+    def predict(observations: list[Observation]) -> npt.NDArray[np.float32]:
+        nonlocal queries
+        queries += 1
+        return policy.predict(observations, seed=plan.seed * 10_000 + queries)
+
+    return evaluate(predict, policy.config.observation, plan.eval_seeds(), SimConfig(),
+                    exec_horizon=policy.config.exec_horizon)
+
+
+# -- 5. phones: streamed demos and the instant-PI round ---------------------------------------
+
+@dataclass
+class PhoneRound:
+    """What the simulated phones did through the running system."""
+
+    streamed: list[dict[str, object]] = field(default_factory=list)
+    """One entry per demo recorded through the bridge (device, seed, episode, steps, ack)."""
+    episodes: list[dict[str, object]] = field(default_factory=list)
+    """One entry per PI episode (device, seed, score, expert/policy steps, corrections)."""
+    latencies_ms: list[float] = field(default_factory=list)
+    versions: list[str] = field(default_factory=list)
+    """Model versions in the order the phones first saw them."""
+    saved_corrections: int = 0
+    unsaved_corrections: int = 0
+    expert_steps: int = 0
+    """Expert-controlled steps of the corrections the writer saved."""
+    budget_reached: bool = False
+    connect_s: float = 0.0
+    streamed_s: float = 0.0
+    pi_s: float = 0.0
+    foresights: int = 0
+    unmatched_foresights: int = 0
+
+
+async def _connect(phone: object, deadline: float, check: Callable[[], None]) -> None:
+    from robopocket_ros.phone.client import PhoneClientError
+    from robopocket_ros.sim.phone import SimPhone
+
+    assert isinstance(phone, SimPhone)
+    while True:
+        check()
+        try:
+            await phone.connect()
+            return
+        except (OSError, PhoneClientError, TimeoutError) as exc:
+            if time.monotonic() > deadline:
+                raise DemoError(f'cannot connect to the phone bridge at {phone.client.url}: '
+                                f'{exc}') from exc
+        await asyncio.sleep(0.5)
+
+
+async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], None]) -> None:
+    """Stream still frames and probe with throw-away episodes until the dataset writer
+    answers one: from then on the writer has discovered this phone's topics."""
+    from robopocket_ros.protocol import EpisodeAck
+    from robopocket_ros.sim.phone import SimPhone
+
+    assert isinstance(phone, SimPhone)
+    acks: set[tuple[str, str]] = set()
+
+    def note(message: object) -> None:
+        if isinstance(message, EpisodeAck):
+            acks.add((message.episode, message.action))
+
+    phone.client.on('episode_ack', note)
+    for attempt in range(10**6):
+        check()
+        probe = f'probe-{phone.config.device}-{attempt}'
+        await phone.client.start_episode('demo', task=TASK, episode=probe)
+        await phone.hold(5)
+        await phone.client.discard_episode(probe)
+        if (probe, 'start') in acks:
+            for _ in range(30):
+                if (probe, 'discard') in acks:
+                    break
+                await phone.hold(1)
+            return
+        if time.monotonic() > deadline:
+            raise DemoError(f'{phone.config.device}: the dataset writer never acknowledged an'
+                            ' episode; see logs/dataset_writer.log and logs/phone_bridge.log')
+
+
+async def _wait_for_model(phones: Sequence[object], deadline: float,
+                          check: Callable[[], None]) -> None:
+    from robopocket_ros.sim.phone import SimPhone
+
+    while True:
+        check()
+        if all(isinstance(p, SimPhone) and p.client.model_version for p in phones):
+            return
+        if time.monotonic() > deadline:
+            raise DemoError('the inference node announced no model: see logs/trainer.log '
+                            'and logs/inference.log')
+        await asyncio.gather(*(p.hold(1) for p in phones if isinstance(p, SimPhone)))
+
+
+async def _watch(check: Callable[[], None]) -> None:
+    while True:
+        check()
+        await asyncio.sleep(1.0)
+
+
+async def _run_all(coros: Sequence[object], check: Callable[[], None]) -> list[object]:
+    """Run ``coros`` at once; stop them all if one fails or a node exits."""
+    tasks = [asyncio.ensure_future(c) for c in coros]  # type: ignore[call-overload]
+    watch = asyncio.ensure_future(_watch(check))
+    try:
+        while not all(t.done() for t in tasks):
+            done, _ = await asyncio.wait([*tasks, watch], return_when=asyncio.FIRST_COMPLETED)
+            for task in done:
+                if task.exception() is not None:
+                    raise task.exception()  # type: ignore[misc]
+        return [t.result() for t in tasks]
+    finally:
+        for task in [*tasks, watch]:
+            task.cancel()
+        await asyncio.gather(*tasks, watch, return_exceptions=True)
+
+
+async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[[], None],
+                      startup_timeout_s: float = 180.0) -> PhoneRound:
+    """Connect the phones, record the streamed demos, then run instant PI until the saved
+    corrections reach the plan's budget of expert steps."""
+    from robopocket_ros.sim.phone import DemoResult, SimPhone, SimPhoneConfig
+
+    out = PhoneRound()
+    image_every = 3 if plan.obs == 'image' else 0
+    phones = [SimPhone(settings.url, settings.token, SimPhoneConfig(
+        device=f'sim_pocket_{i + 1}', user=f'sim_user_{i + 1}', scene=f'table_{i + 1}',
+        image_every=3, timeout_s=30.0)) for i in range(plan.phones)]
+    t0 = time.monotonic()
+    deadline = t0 + startup_timeout_s
+    async with contextlib.AsyncExitStack() as stack:
+        await _run_all([_connect(p, deadline, check) for p in phones], check)
+        for phone in phones:
+            stack.push_async_callback(phone.close)
+        await _run_all([_wait_for_writer(p, deadline, check) for p in phones], check)
+        out.connect_s = time.monotonic() - t0
+        LOG.info('%d phones connected; the dataset writer hears them (%.1f s)', len(phones),
+                 out.connect_s)
+
+        t1 = time.monotonic()
+        demo_phones = phones[:plan.streamed_demos]
+        demos = await _run_all([p.record_demo(s) for p, s in
+                                zip(demo_phones, plan.streamed_seeds(), strict=True)], check)
+        for phone, demo in zip(demo_phones, demos, strict=True):
+            assert isinstance(demo, DemoResult)
+            out.streamed.append({'device': phone.config.device, 'seed': demo.seed,
+                                 'episode': demo.episode, 'steps': demo.steps,
+                                 'status': demo.ack.status, 'frames': demo.ack.frames,
+                                 'points': demo.score.points})
+        out.streamed_s = time.monotonic() - t1
+        LOG.info('%d demos streamed through the bridge (%.1f s)', len(demos), out.streamed_s)
+
+        for phone in phones:     # PI phones send images only for an image policy
+            phone.config = replace(phone.config, image_every=image_every)
+        await _wait_for_model(phones, time.monotonic() + startup_timeout_s, check)
+
+        t2 = time.monotonic()
+        next_index = 0
+
+        async def worker(phone: SimPhone) -> None:
+            nonlocal next_index
+            while out.expert_steps < plan.budget:
+                if time.monotonic() - t2 > plan.pi_timeout_s:
+                    LOG.warning('%s: PI round timed out at %d of %d expert steps',
+                                phone.config.device, out.expert_steps, plan.budget)
+                    return
+                seed = plan.pi_seed(next_index)
+                next_index += 1
+                result = await phone.run_pi_episode(seed)
+                _add(out, phone.config.device, result)
+                LOG.info('PI %s seed %d: %d/9 points, %d corrections (%d expert steps); '
+                         'budget %d/%d', phone.config.device, seed, result.score.points,
+                         len(result.corrections), result.expert_steps, out.expert_steps,
+                         plan.budget)
+
+        await _run_all([worker(p) for p in phones], check)
+        out.pi_s = time.monotonic() - t2
+        out.budget_reached = out.expert_steps >= plan.budget
+    return out
+
+
+def _add(out: PhoneRound, device: str, result: object) -> None:
+    from robopocket_ros.sim.phone import PIResult
+
+    assert isinstance(result, PIResult)
+    saved = [c for c in result.corrections if c.ack is not None and c.ack.status == 'saved']
+    out.saved_corrections += len(saved)
+    out.unsaved_corrections += len(result.corrections) - len(saved)
+    out.expert_steps += sum(c.steps for c in saved)
+    out.latencies_ms.extend(result.latencies_ms)
+    out.foresights += result.foresights
+    out.unmatched_foresights += result.unmatched_foresights
+    for version in result.model_versions:
+        if version not in out.versions:
+            out.versions.append(version)
+    out.episodes.append({
+        'device': device, 'seed': result.seed, 'points': result.score.points,
+        'corrections': len(result.corrections), 'saved': len(saved),
+        'expert_steps': sum(c.steps for c in saved), 'policy_steps': result.policy_steps,
+        'model_versions': list(result.model_versions),
+    })
+
+
+# -- 7. controls ------------------------------------------------------------------------------
+
+def finetune_arm(base: Checkpoint, demos: Sequence[EpisodeRecord],
+                 additions: Sequence[EpisodeRecord], plan: DemoPlan, name: str
+                 ) -> tuple[Checkpoint, list[float]]:
+    """Finetune ``base`` for the plan's F steps with the trainer's mixed batches."""
+    import torch
+
+    torch.manual_seed(plan.seed)
+    torch.set_num_threads(plan.base_threads)
+    try:
+        step = int((base.training or {}).get('step', 0))
+        checkpoint, losses = finetune(base, demos, additions, plan.finetune_steps,
+                                      plan.online_config(), f'{name}-s{step + plan.finetune_steps}')
+    finally:
+        torch.set_num_threads(1)
+    return checkpoint, losses[step:]
+

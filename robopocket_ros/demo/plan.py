@@ -1,0 +1,139 @@
+"""What one ``robopocket demo`` run does: sizes, seeds and the training recipes.
+
+The defaults are the simulation prototype's recipe (facts/SIM_PROTOTYPE.md): a low-dim
+diffusion policy (U-Net widths 32/64/128, clean-sample prediction, LR 1e-3 cosine, EMA)
+trained on 150 expert demos, then every arm adds the same expert effort (``budget``
+expert-controlled steps) and finetunes ``finetune_steps`` steps at a constant LR 3e-4 on
+batches that are half base demos, half new data.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Literal
+
+from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.policy import PolicyConfig
+from robopocket_ros.sim import SIM_STATE_DIM, SIM_STATE_EXTRA, SIM_STATE_SPEC
+from robopocket_ros.training import TrainConfig
+from robopocket_ros.training.online import OnlineConfig
+
+ObsKind = Literal['state', 'image']
+EVAL_SEED = 1_000_000
+"""First held-out evaluation layout (``robopocket eval``'s default range); the same for
+every arm and every ``--seed``."""
+SEED_BLOCK = 100_000
+"""Layout seeds of one ``--seed``: [2_000_000 + seed * SEED_BLOCK, ... + SEED_BLOCK)."""
+IMAGE_SPEC = ObservationSpec(image_size=96, tcp_pose=True, gripper=True, extras=())
+
+
+class DemoError(RuntimeError):
+    """The demo cannot start or a phase failed; the message says what to do."""
+
+
+@dataclass(frozen=True)
+class DemoPlan:
+    """Sizes of one run (``quick()`` and ``default()`` are the two CLI presets)."""
+
+    seed: int = 0
+    obs: ObsKind = 'state'
+    base_demos: int = 150
+    """Expert demos synthesised straight into the data root (no images for 'state')."""
+    streamed_demos: int = 4
+    """Expert demos recorded through the running system by simulated phones (with images)."""
+    base_steps: int = 3000
+    eval_episodes: int = 50
+    budget: int = 2200
+    """Expert effort B every arm adds: expert-controlled control steps."""
+    finetune_steps: int = 1100
+    """F: finetuning steps of every arm (the trainer stops at base step + F)."""
+    sync_every: int = 100
+    phones: int = 4
+    finetune_lr: float = 3e-4
+    finetune_batch: int = 64
+    base_threads: int = 2
+    """Torch threads for the in-process base training (nothing else runs then)."""
+    pi_timeout_s: float = 600.0
+    """Give up collecting corrections after this long (the report says so)."""
+    trainer_timeout_s: float = 600.0
+    """How long to wait for the trainer to reach its last step after the PI round."""
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.seed < 10:
+            raise DemoError(f'--seed must be in 0..9 (layout seeds stay below the evaluation '
+                            f'range {EVAL_SEED}), got {self.seed}')
+        if self.obs not in ('state', 'image'):
+            raise DemoError(f"--obs must be 'state' or 'image', got {self.obs!r}")
+        for name in ('base_demos', 'base_steps', 'eval_episodes', 'budget', 'finetune_steps',
+                     'sync_every', 'phones'):
+            if getattr(self, name) < 1:
+                raise DemoError(f'{name} must be at least 1, got {getattr(self, name)}')
+        if self.streamed_demos < 0 or self.streamed_demos > self.phones:
+            raise DemoError(f'streamed_demos must be in 0..phones ({self.phones}), got '
+                            f'{self.streamed_demos}')
+
+    @classmethod
+    def default(cls, **changes: Any) -> DemoPlan:
+        """The full run (≤ 15 minutes on the 2-core CPU; docs/demo.md)."""
+        return replace(cls(), **changes)
+
+    @classmethod
+    def quick(cls, **changes: Any) -> DemoPlan:
+        """The smoke run (≤ 3 minutes): every phase, tiny sizes, scores near 0."""
+        return replace(cls(base_demos=30, streamed_demos=2, base_steps=300, eval_episodes=10,
+                           budget=200, finetune_steps=100, sync_every=20, phones=3,
+                           pi_timeout_s=120.0, trainer_timeout_s=180.0), **changes)
+
+    # -- seeds --------------------------------------------------------------------------------
+
+    def _seeds(self, offset: int, count: int) -> list[int]:
+        start = 2_000_000 + self.seed * SEED_BLOCK + offset
+        return list(range(start, start + count))
+
+    def base_seeds(self) -> list[int]:
+        """Layouts of the synthesised base demos."""
+        return self._seeds(0, self.base_demos)
+
+    def streamed_seeds(self) -> list[int]:
+        """Layouts of the demos recorded through the system."""
+        return self._seeds(20_000, self.streamed_demos)
+
+    def pi_seed(self, index: int) -> int:
+        """Layout of the ``index``-th instant-PI episode."""
+        return self._seeds(40_000 + index, 1)[0]
+
+    def control_seed(self, index: int) -> int:
+        """Layout of the ``index``-th extra demo of the demos control."""
+        return self._seeds(60_000 + index, 1)[0]
+
+    def eval_seeds(self) -> list[int]:
+        """Held-out evaluation layouts (disjoint from every seed above)."""
+        return list(range(EVAL_SEED, EVAL_SEED + self.eval_episodes))
+
+    # -- recipes ------------------------------------------------------------------------------
+
+    def spec(self) -> ObservationSpec:
+        """What the policy observes."""
+        return SIM_STATE_SPEC if self.obs == 'state' else IMAGE_SPEC
+
+    def policy_config(self) -> PolicyConfig:
+        """The prototype's policy: small U-Net, clean-sample prediction."""
+        extras = {SIM_STATE_EXTRA: SIM_STATE_DIM} if self.obs == 'state' else {}
+        return PolicyConfig(observation=self.spec(), extras_dims=extras,
+                            down_dims=(32, 64, 128), prediction_type='sample')
+
+    def train_config(self) -> TrainConfig:
+        """Base IL: LR 1e-3 cosine, batch 64, EMA."""
+        return TrainConfig(steps=self.base_steps, batch_size=64, lr=1e-3, encoder_lr=1e-4,
+                           schedule='cosine', warmup_steps=min(500, self.base_steps // 10),
+                           ema=True, checkpoint_every=0, seed=self.seed)
+
+    def online_config(self) -> OnlineConfig:
+        """Finetuning of every arm: constant LR 3e-4, half demos / half new data."""
+        return OnlineConfig(batch_size=self.finetune_batch, online_fraction=0.5,
+                            lr=self.finetune_lr, encoder_lr=self.finetune_lr / 10,
+                            sync_every=self.sync_every, seed=self.seed, device='cpu')
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (for the report)."""
+        return asdict(self)
