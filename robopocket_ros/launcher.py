@@ -60,15 +60,25 @@ class Supervisor:
     def start(self) -> None:
         """Start every node in its own process group (so Ctrl-C reaches us first)."""
         for spec in self._specs:
-            out = None
-            if self._log_dir is not None:
-                self._log_dir.mkdir(parents=True, exist_ok=True)
-                out = open(self._log_dir / f'{spec.name}.log', 'wb')
-            self.processes[spec.name] = subprocess.Popen(
-                spec.argv(), env=self._env, stdout=out, stderr=subprocess.STDOUT if out else None,
-                start_new_session=True,
-            )
-            LOG.info('started %s (pid %d)', spec.name, self.processes[spec.name].pid)
+            self._launch(spec)
+
+    def _launch(self, spec: NodeSpec) -> None:
+        out = None
+        if self._log_dir is not None:
+            self._log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self._log_dir / f'{spec.name}.log', 'ab')
+        self.processes[spec.name] = subprocess.Popen(
+            spec.argv(), env=self._env, stdout=out, stderr=subprocess.STDOUT if out else None,
+            start_new_session=True,
+        )
+        LOG.info('started %s (pid %d)', spec.name, self.processes[spec.name].pid)
+
+    def restart(self, name: str) -> None:
+        """Start a node again after it exited (or was killed); the others keep running."""
+        proc = self.processes[name]
+        if proc.poll() is None:
+            raise RuntimeError(f'{name} is still running (pid {proc.pid})')
+        self._launch(next(s for s in self._specs if s.name == name))
 
     def first_exit(self) -> tuple[str, int] | None:
         """A node that has exited, with its return code, or None while all run."""

@@ -327,11 +327,8 @@ def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_s
     stamps = [pose_stamped_from_msg(p)[1] for p in poses]
     assert meta[0].stamp_ns == stamps[0]  # predicted from the phone's first frame
     assert meta[1].stamp_ns == stamps[-1]  # the button: the latest frame
-    assert first.frame_seq == meta[0].frame_seq
-    if first.frame_seq != sent[0].seq:
-        pytest.xfail('the bridge relays frame_seq as inference counts frames; mapping '
-                     'ForesightMeta.stamp_ns back to the phone seq is the bridge side of '
-                     'docs/topics.md and not done yet')
+    assert (meta[0].frame_seq, meta[1].frame_seq) == (0, len(stamps) - 1)  # node's count
+    assert first.frame_seq == sent[0].seq  # the bridge maps stamp_ns back to the phone seq
     assert intervened.frame_seq == sent[len(stamps) - 1].seq
     assert after_swap.frame_seq == intervened.frame_seq
 

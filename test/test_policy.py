@@ -277,8 +277,10 @@ def test_trainer_uses_the_paper_optimizer_and_two_learning_rates() -> None:
 
 
 def test_learning_sanity_training_lowers_loss_and_ddim_reproduces_the_target() -> None:
-    """Tolerance: mean waypoint position error < 1 cm and 95th percentile < 3.5 cm, for
-    targets up to 17 cm away; gripper widths within 2 cm (they span 0.02–0.06 m)."""
+    """Tolerance (targets up to 17 cm away): over the 8 executed waypoints, mean position
+    error < 1 cm and 95th percentile < 2.5 cm; over all 16 (the later ones are masked out of
+    most training windows), mean < 2 cm; gripper widths within 2 cm (they span 0.02–0.06 m).
+    Measured here: 0.50 / 1.41 cm, 0.94 cm, 0.76 cm."""
     data = GoalDataset(512, seed=0)
     steps = 500
     trainer = Trainer(tiny_model(goal_config(prediction_type='sample')), data.normalizer(),
@@ -295,8 +297,9 @@ def test_learning_sanity_training_lowers_loss_and_ddim_reproduces_the_target() -
     pred = trainer.policy('sanity').predict([Observation(None, g) for g in goals], seed=0)
     target = target_actions(goals)
     err = np.linalg.norm(pred[:, :, :3] - target[:, :, :3], axis=-1)
-    assert err.mean() < 0.01
-    assert np.percentile(err, 95) < 0.035
+    assert err[:, :8].mean() < 0.01
+    assert np.percentile(err[:, :8], 95) < 0.025
+    assert err.mean() < 0.02
     assert np.abs(pred[:, :, 9] - target[:, :, 9]).max() < 0.02
 
 

@@ -1,40 +1,50 @@
-"""``robopocket demo``: the whole RoboPocket loop on one machine."""
+"""``robopocket demo``: the whole RoboPocket loop on one machine, with simulated phones."""
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import logging
 
-HELP = 'run the RoboPocket system on this machine (Ctrl-C stops it)'
+HELP = ('the whole RoboPocket loop on this machine with simulated phones: base demos, base '
+        'policy, instant PI through the real nodes, controls, report (docs/demo.md)')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``robopocket demo``."""
-    parser.add_argument('--quick', action='store_true', help='a short smoke run')
-    parser.add_argument('--out', default='robopocket_demo', help='output directory')
+    parser.add_argument('--quick', action='store_true',
+                        help='a ≤ 3 minute smoke run of every phase (tiny sizes, scores ≈ 0)')
+    parser.add_argument('--out', default='robopocket_demo',
+                        help='output directory (must not hold an earlier run\'s data)')
+    parser.add_argument('--seed', type=int, default=0,
+                        help='0..9: changes the demo and PI layouts and the torch seeds')
+    parser.add_argument('--obs', default='state', choices=('state', 'image'),
+                        help="policy input: 'state' (sim extras + TCP pose + gripper; CPU "
+                             "minutes) or 'image' (camera + TCP pose + gripper; needs a GPU)")
+    parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def run(args: argparse.Namespace) -> int:
-    """Start every node that this installation has and supervise them until Ctrl-C."""
-    from robopocket_ros.launcher import ALL_NODES, Supervisor, default_spec
+    """Run the demo; print the report and one final JSON line. Ctrl-C stops every node."""
+    from pathlib import Path
+
+    from robopocket_ros.demo import DemoError, DemoPlan, run_demo
+    from robopocket_ros.demo.report import summary_line, table
+    from robopocket_ros.sim import SimError
+    from robopocket_ros.training import TrainingError
 
     logging.basicConfig(level=logging.INFO, format='[robopocket demo] %(message)s')
-    names = [n for n in ALL_NODES if importlib.util.find_spec(f'nodes.{n}') is not None]
-    supervisor = Supervisor([default_spec(n) for n in names])
-    supervisor.start()
-    logging.info('running %s; Ctrl-C stops', ', '.join(names) or 'no nodes yet')
+    log = logging.getLogger('robopocket.demo')
     try:
-        if names:
-            name, code = supervisor.wait()
-            logging.error('%s exited with code %d', name, code)
-            return code or 1
-        import time
-
-        while True:
-            time.sleep(1.0)
+        preset = DemoPlan.quick if args.quick else DemoPlan.default
+        plan = preset(seed=args.seed, obs=args.obs)
+        doc = run_demo(plan, Path(args.out).expanduser().resolve(),
+                       progress=not args.no_progress)
+    except (DemoError, SimError, TrainingError) as exc:
+        log.error('%s', exc)
+        return 1
     except KeyboardInterrupt:
-        logging.info('Ctrl-C: stopping')
-        return 0
-    finally:
-        supervisor.stop()
+        log.info('Ctrl-C: every node was stopped; what was recorded stays in %s', args.out)
+        return 130
+    print(table(doc))
+    print(summary_line(doc))
+    return 0

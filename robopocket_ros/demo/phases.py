@@ -313,8 +313,9 @@ def finetune_arm(base: Checkpoint, demos: Sequence[EpisodeRecord],
     torch.set_num_threads(plan.base_threads)
     try:
         step = int((base.training or {}).get('step', 0))
+        version = f'{name}-s{step + plan.finetune_steps}'
         checkpoint, losses = finetune(base, demos, additions, plan.finetune_steps,
-                                      plan.online_config(), f'{name}-s{step + plan.finetune_steps}')
+                                      plan.online_config(), version)
     finally:
         torch.set_num_threads(1)
     return checkpoint, losses[step:]
