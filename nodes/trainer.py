@@ -84,7 +84,7 @@ class TrainerNode(Node):
             max_steps=cfg.max_steps)
         self._data_root = data_root
         self.finetuner: OnlineFinetuner | None = None
-        self._waiting = OnlineStatus(state='waiting_for_base_checkpoint')
+        self._waiting = OnlineStatus(state='starting')
         self.create_subscription(String, topics.DATASET_EPISODES, self._on_episode, EVENTS)
         self.create_timer(1.0, self._publish_status)
         self._stop = threading.Event()
@@ -99,6 +99,7 @@ class TrainerNode(Node):
             self.get_logger().warning('no base_checkpoint set: nothing to finetune; set it to '
                                       'the output of `robopocket train`')
         while not (self._resumable() or (self._base is not None and self._base.is_file())):
+            self._waiting = OnlineStatus(state='waiting_for_base_checkpoint')
             if self._stop.wait(self._online.rescan_s):
                 return
         try:

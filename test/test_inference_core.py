@@ -35,7 +35,7 @@ from robopocket_ros.inference import (
     foresight_trajectory,
 )
 from robopocket_ros.observation import TimedFrame, decode_jpeg, encode_jpeg
-from robopocket_ros.policy import Checkpoint
+from robopocket_ros.policy import Checkpoint, Normalizer
 from robopocket_ros.trajectory import Trajectory
 
 S = 1_000_000_000
@@ -186,8 +186,7 @@ def test_queries_waiting_together_go_through_one_batched_forward_pass() -> None:
 
 def test_a_rejected_checkpoint_is_reported_and_the_old_model_keeps_serving() -> None:
     cfg = goal_config()
-    norm = tiny_image_normalizer()
-    norm = norm.fit(-np.ones(10), np.ones(10), np.zeros(3), np.ones(3))
+    norm = Normalizer.fit(-np.ones(10), np.ones(10), np.zeros(3), np.ones(3))
     good = Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), 'v1').to_bytes()
     bad = bytearray(Checkpoint(cfg, norm, tiny_model(cfg, 1).state_dict(), 'v2').to_bytes())
     bad[-50] ^= 0x10
@@ -294,3 +293,19 @@ def test_a_failed_query_re_arms_its_trigger_for_the_next_frame() -> None:
     query = session.start_query()
     assert session.finish_query(query, None, 'start') is True
     assert session.on_frame(_frame(1), 8, 0.1) == 'start'
+
+
+def test_of_several_checkpoints_waiting_only_the_newest_is_loaded() -> None:
+    cfg = goal_config()
+    norm = Normalizer.fit(-np.ones(10), np.ones(10), np.zeros(3), np.ones(3))
+    events: list[ModelEvent] = []
+    server = InferenceServer(lambda r: None, events.append, 'cpu')
+    for version in ('v1', 'v2', 'v3'):
+        server.load(Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), version).to_bytes(),
+                    version)
+    server.start()
+    try:
+        wait_until(lambda: events, 30.0, 'a swap')
+    finally:
+        server.stop()
+    assert events == [ModelEvent('v3', None)]

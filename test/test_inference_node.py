@@ -201,12 +201,14 @@ def test_frames_in_give_foresight_of_16_world_waypoints_for_the_first_frame_of_a
 def test_intervene_triggers_a_new_query_from_the_latest_frame_at_once(
         ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
     fake = FakePhoneTopics(ros_context, executor)
+    # pose rule with a 0 m reach: the horizon never fires, only the button can
     with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
-                        query_policy='time') as node, spinning(executor):
+                        query_policy='pose', reach_distance_m=0.0) as node, \
+            spinning(executor):
         wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
                    'ready')
         _stream_until(fake, lambda: fake.metas, 'first foresight')
-        last = fake.frame()  # 8 frames short of the time rule: no horizon query
+        last = fake.frame()
         wait_until(lambda: node.devices[DEVICE].session.latest.stamp_ns == last, 10.0,
                    'frame seen')
         fake.intervene()
@@ -287,8 +289,8 @@ def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_s
     paths = col.watch(f'/{DEVICE}/foresight/path', Path)
     metas = col.watch(f'/{DEVICE}/foresight/meta', String)
     ckpt_pub = col.node.create_publisher(UInt8MultiArray, '/model/checkpoint', LATCHED)
-    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
-                        query_policy='time') as node, \
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1), query_policy='pose',
+                        reach_distance_m=0.0) as node, \
             running_bridge(ros_context, executor, port):
         wait_until(lambda: node.server.version == 'v1', 20.0, 'model loaded')
 

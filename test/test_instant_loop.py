@@ -176,7 +176,7 @@ def test_correction_reaches_foresight_and_trainer_resumes_after_sigkill(
             watch.statuses.clear()
             published_before = len(watch.versions)
             await asyncio.to_thread(_wait_for, lambda: any(
-                s.get('state') == 'training' for s in watch.statuses), 120)
+                s['resumed'] for s in watch.statuses), 120)
             return {'new': new, 'after_pickup': after_pickup, 'published': published,
                     'saved': saved, 'served': served,
                     'resumed': list(watch.statuses),
@@ -199,8 +199,10 @@ def test_correction_reaches_foresight_and_trainer_resumes_after_sigkill(
     saved_step = saved.training['step']
     assert saved.version in published or saved_step == _step(published[-1]) + SYNC_EVERY
     assert saved_step >= _step(published[-1])
-    assert result['republished'][0] == saved.version
-    assert min(s['step'] for s in result['resumed']) >= saved_step
+    resumed = [s for s in result['resumed'] if s['resumed']]
+    assert {s['started_from'] for s in resumed} == {saved.version}
+    assert min(s['step'] for s in resumed) >= saved_step
+    assert all(_step(v) >= saved_step for v in result['republished'])
 
 
 def _wait_for(predicate: Any, timeout_s: float) -> None:

@@ -157,13 +157,19 @@ class InferenceServer:
             self._lock.notify_all()
 
     def load(self, data: bytes, source: str) -> None:
-        """Validate and build a checkpoint in the background; swap it in when ready."""
+        """Validate and build a checkpoint in the background; swap it in when ready (of
+        several waiting, only the newest is loaded)."""
         self._loads.put((data, source))
 
     # -- threads -----------------------------------------------------------------------------
     def _load_loop(self) -> None:
         while True:
             item = self._loads.get()
+            while item is not None and not self._loads.empty():
+                newer = self._loads.get()   # only the newest waiting checkpoint matters
+                if newer is not None:
+                    LOG.info('skipping checkpoint from %s: a newer one is waiting', item[1])
+                item = newer
             if item is None:
                 return
             data, source = item

@@ -83,6 +83,10 @@ class OnlineStatus:
     version: str | None = None
     published: int = 0
     scans: int = 0
+    started_from: str | None = None
+    """The version this process started from: the base, or its own last saved model."""
+    resumed: bool = False
+    """Whether it resumed from its own saved state (after a restart)."""
     """Dataset index scans so far (an idle trainer adds one per ``rescan_s``)."""
     demos: int = 0
     corrections: int = 0
@@ -229,6 +233,8 @@ class OnlineFinetuner:
         self.demos = self.batches.demos
         self.corrections = self.batches.online
         self.status.version = start.version
+        self.status.started_from = start.version
+        self.status.resumed = resumed
         self.status.step = self.trainer.step_count
         if resumed:
             LOG.info('resumed online finetuning at step %d, version %s',
