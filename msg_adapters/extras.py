@@ -1,38 +1,45 @@
-"""Extras vectors (further sensors on the handheld, sim scene state) ↔ Float32MultiArray."""
+"""Extras vectors (further sensors on the handheld, sim scene state) ↔ sensor_msgs/JointState.
+
+An extras stream ``<name>`` of N values travels as a JointState whose header carries the
+phone frame's stamp, with joints ``<name>.0`` … ``<name>.<N-1>`` and the values as
+``position`` (velocity and effort empty). The header is why it is not Float32MultiArray:
+consumers must match an extras vector to its frame by stamp, exactly like the gripper.
+"""
 
 from __future__ import annotations
 
-import array
-
 import numpy as np
 import numpy.typing as npt
-from std_msgs.msg import Float32MultiArray, MultiArrayDimension, MultiArrayLayout
+from sensor_msgs.msg import JointState
 
 from msg_adapters import AdapterError
+from msg_adapters.gripper import joints_from_msg, joints_to_msg
 
 
-def extras_to_msg(values: npt.ArrayLike) -> Float32MultiArray:
-    """A Float32MultiArray of a 1-D vector of finite values (one dimension, label ``values``)."""
+def extras_names(name: str, size: int) -> list[str]:
+    """The joint names of an extras stream ``name`` of ``size`` values: ``name.0`` …"""
+    return [f'{name}.{i}' for i in range(size)]
+
+
+def extras_to_msg(values: npt.ArrayLike, stamp_ns: int, name: str) -> JointState:
+    """A JointState stamped ``stamp_ns`` of a 1-D vector of finite extras values."""
+    if not name:
+        raise AdapterError('extras stream name must not be empty')
     v = np.asarray(values, dtype=np.float32)
     if v.ndim != 1:
         raise AdapterError(f'extras must be a flat list of numbers, got shape {v.shape}')
     if not np.all(np.isfinite(v)):
         raise AdapterError(f'extras values must be finite, got {v.tolist()}')
-    layout = MultiArrayLayout(
-        dim=[MultiArrayDimension(label='values', size=v.size, stride=v.size)], data_offset=0)
-    buf = array.array('f')
-    buf.frombytes(v.tobytes())
-    return Float32MultiArray(layout=layout, data=buf)
+    return joints_to_msg(extras_names(name, v.size), v.astype(np.float64), stamp_ns)
 
 
-def extras_from_msg(msg: Float32MultiArray) -> npt.NDArray[np.float32]:
-    """The values of a Float32MultiArray as a flat float32 array (from ``data_offset`` on)."""
-    offset = int(msg.layout.data_offset)
-    if offset > len(msg.data):
-        raise AdapterError(
-            f'extras data_offset {offset} is past the end of {len(msg.data)} values'
-        )
-    values = np.array(msg.data[offset:], dtype=np.float32)
+def extras_from_msg(msg: JointState) -> tuple[npt.NDArray[np.float32], int]:
+    """``(values as float32, stamp_ns)`` of an extras JointState (values in ``position``)."""
+    try:
+        _, positions, stamp_ns = joints_from_msg(msg)
+    except AdapterError as exc:
+        raise AdapterError(f'bad extras message: {exc}') from exc
+    values = positions.astype(np.float32)
     if not np.all(np.isfinite(values)):
-        raise AdapterError(f'extras values must be finite, got {values.tolist()}')
-    return values
+        raise AdapterError(f'extras values must be finite as float32, got {positions.tolist()}')
+    return values, stamp_ns

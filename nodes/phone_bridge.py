@@ -21,7 +21,7 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
-from std_msgs.msg import Float32MultiArray, Header, String
+from std_msgs.msg import Header, String
 
 from msg_adapters.camera import camera_info_to_msg
 from msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
@@ -132,7 +132,7 @@ class _Device:
         pub = self.extras.get(name)
         if pub is None:
             pub = self._node.create_publisher(
-                Float32MultiArray, topics.extras_topic(self.device, name), STREAM_PUB)
+                JointState, topics.extras_topic(self.device, name), STREAM_PUB)
             self.extras[name] = pub
         return pub
 
@@ -281,7 +281,7 @@ class PhoneBridgeNode(Node):
         stamp = frame.stamp_ns
         dev.frames.add(stamp, frame.seq)
         for name, values in frame.extras.items():
-            dev.extras_publisher(name).publish(extras_to_msg(values))
+            dev.extras_publisher(name).publish(extras_to_msg(values, stamp, name))
         dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features))
         if frame.image is not None:
             dev.image.publish(compressed_to_msg(frame.image, stamp, dev.optical_frame))

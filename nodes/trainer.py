@@ -16,6 +16,7 @@ from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
 from msg_adapters.events import json_from_msg, json_to_msg
+from msg_adapters.model import checkpoint_to_msg
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED
 from nodes.runner import run_node
@@ -123,8 +124,7 @@ class TrainerNode(Node):
             self.finetuner.notify(episode_id)
 
     def _publish_checkpoint(self, checkpoint: Checkpoint) -> None:
-        msg = UInt8MultiArray()
-        msg.data = checkpoint.to_bytes(include_training=False)
+        msg = checkpoint_to_msg(checkpoint.to_bytes(include_training=False))
         self._checkpoint_pub.publish(msg)
         self.get_logger().info(f'published model {checkpoint.version} '
                                f'({len(msg.data) / 1e6:.1f} MB)')

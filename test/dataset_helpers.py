@@ -31,7 +31,7 @@ from robopocket_ros.verdict import Level, Verdict
 POSE_T = 'geometry_msgs/msg/PoseStamped'
 GRIPPER_T = 'sensor_msgs/msg/JointState'
 IMAGE_T = 'sensor_msgs/msg/CompressedImage'
-EXTRAS_T = 'std_msgs/msg/Float32MultiArray'
+EXTRAS_T = 'sensor_msgs/msg/JointState'
 VALIDITY_T = 'diagnostic_msgs/msg/DiagnosticArray'
 
 Message = tuple[str, str, bytes, int]
@@ -69,7 +69,7 @@ def frame_messages(
                 serialize_message(gripper_to_msg(width, stamp_ns)), log))
     for name, values in (extras or {}).items():
         out.append((extras_topic(device, name), EXTRAS_T,
-                    serialize_message(extras_to_msg(values)), log + 1000))
+                    serialize_message(extras_to_msg(values, stamp_ns, name)), log + 1000))
     return out
 
 

@@ -21,7 +21,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
-from std_msgs.msg import Float32MultiArray, String
+from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
@@ -124,9 +124,8 @@ CASES: dict[str, Case] = {
                      lambda m: _assert_equal(verdicts_from_array(m), VERDICTS), EVENTS, EVENTS),
     'tracking': Case(DiagnosticStatus, lambda: tracking_to_status('pocket', 'normal', 312),
                      lambda m: _assert_equal(tracking_from_status(m), ('normal', 312))),
-    'extras': Case(Float32MultiArray, lambda: extras_to_msg([1.5, -2.25, 3.0]),
-                   lambda m: np.testing.assert_array_equal(extras_from_msg(m),
-                                                           [1.5, -2.25, 3.0])),
+    'extras': Case(JointState, lambda: extras_to_msg([1.5, -2.25, 3.0], STAMP, 'force'),
+                   lambda m: _assert_extras(extras_from_msg(m))),
     'episode_event': Case(String, lambda: event_to_msg(EVENT),
                           lambda m: _assert_equal(event_from_msg(m), EVENT), EVENTS, EVENTS),
     'json': Case(String, lambda: json_to_msg({'episode': 'e-1', 'status': 'saved'}),
@@ -138,6 +137,13 @@ CASES: dict[str, Case] = {
 
 def _assert_equal(actual: object, expected: object) -> None:
     assert actual == expected
+
+
+def _assert_extras(got: tuple[np.ndarray, int]) -> None:
+    values, stamp = got
+    assert stamp == STAMP
+    assert values.dtype == np.float32
+    np.testing.assert_array_equal(values, [1.5, -2.25, 3.0])
 
 
 def _assert_pose(decoded: tuple[np.ndarray, int, str]) -> None:

@@ -1,4 +1,4 @@
-"""msg_adapters.extras (Float32MultiArray) and msg_adapters.events (JSON in String)."""
+"""msg_adapters.extras (stamped JointState) and msg_adapters.events (JSON in String)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from std_msgs.msg import Float32MultiArray, String
+from sensor_msgs.msg import JointState
+from std_msgs.msg import String
 
 from msg_adapters import AdapterError
 from msg_adapters.events import event_from_msg, event_to_msg, json_from_msg, json_to_msg
@@ -32,19 +33,24 @@ json_values = st.recursive(
 
 
 @SETTINGS
-@given(st.lists(float32s, max_size=32))
-def test_extras_round_trip(values: list[float]) -> None:
-    msg = extras_to_msg(values)
-    assert msg.layout.dim[0].size == len(values)
-    back = extras_from_msg(msg)
+@given(st.lists(float32s, max_size=32), st.integers(0, 2**62))
+def test_extras_round_trip(values: list[float], stamp_ns: int) -> None:
+    msg = extras_to_msg(values, stamp_ns, 'sim_state')
+    assert list(msg.name) == [f'sim_state.{i}' for i in range(len(values))]
+    assert list(msg.velocity) == [] and list(msg.effort) == []
+    assert msg.header.frame_id == ''
+    back, stamp = extras_from_msg(msg)
+    assert stamp == stamp_ns
     assert back.dtype == np.float32
     np.testing.assert_array_equal(back, np.asarray(values, dtype=np.float32))
 
 
-def test_extras_data_offset_is_honoured() -> None:
-    msg = Float32MultiArray(data=[9.0, 1.0, 2.0])
-    msg.layout.data_offset = 1
-    np.testing.assert_array_equal(extras_from_msg(msg), [1.0, 2.0])
+def test_extras_message_is_stamped_joint_state() -> None:
+    msg = extras_to_msg([0.5, -1.0], 1_700_000_000_250_000_000, 'force')
+    assert isinstance(msg, JointState)
+    assert (msg.header.stamp.sec, msg.header.stamp.nanosec) == (1_700_000_000, 250_000_000)
+    assert list(msg.name) == ['force.0', 'force.1']
+    assert list(msg.position) == [0.5, -1.0]
 
 
 @pytest.mark.parametrize(('values', 'match'), [
@@ -53,12 +59,30 @@ def test_extras_data_offset_is_honoured() -> None:
 ])
 def test_bad_extras_rejected(values: list[object], match: str) -> None:
     with pytest.raises(AdapterError, match=match):
-        extras_to_msg(values)
+        extras_to_msg(values, 1, 'force')
+
+
+def test_empty_extras_name_rejected() -> None:
+    with pytest.raises(AdapterError, match='name must not be empty'):
+        extras_to_msg([1.0], 1, '')
 
 
 def test_non_finite_extras_message_rejected() -> None:
+    msg = JointState(name=['force.0'], position=[float('inf')])
     with pytest.raises(AdapterError, match='finite'):
-        extras_from_msg(Float32MultiArray(data=[float('inf')]))
+        extras_from_msg(msg)
+
+
+def test_extras_names_positions_mismatch_rejected() -> None:
+    msg = JointState(name=['force.0', 'force.1'], position=[1.0])
+    with pytest.raises(AdapterError, match='bad extras message: JointState has 2 names but 1'):
+        extras_from_msg(msg)
+
+
+def test_extras_overflowing_float32_rejected() -> None:
+    msg = JointState(name=['force.0'], position=[1e300])
+    with pytest.raises(AdapterError, match='finite as float32'):
+        extras_from_msg(msg)
 
 
 @SETTINGS

@@ -95,7 +95,7 @@ def test_writer_records_stops_and_drops_discarded_takes(ros_context: Context,
     assert [round(f.tcp_pose[0, 3], 6) for f in frames] == [round(0.01 * i, 6)
                                                              for i in range(20)]
     assert [f.valid for f in frames] == [i not in (3, 4) for i in range(20)]
-    # extras (unstamped) are attached to their own frame: they carry (x, width) of it
+    # extras are attached to their own frame by stamp: they carry (x, width) of it
     assert [f.extras['force'].tolist() for f in frames] == [
         [float(np.float32(0.01 * i)), float(np.float32(0.001 * i))] for i in range(20)]
     replay = bridge.replays[0]
@@ -210,7 +210,7 @@ def test_recorded_type_hashes_are_those_of_the_ros_types(ros_context: Context) -
     types = sorted({'sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/CameraInfo',
                     'geometry_msgs/msg/PoseStamped', 'sensor_msgs/msg/JointState',
                     'diagnostic_msgs/msg/DiagnosticStatus', 'std_msgs/msg/Header',
-                    'std_msgs/msg/String', 'std_msgs/msg/Float32MultiArray',
+                    'std_msgs/msg/String',
                     'diagnostic_msgs/msg/DiagnosticArray', 'nav_msgs/msg/Path',
                     'visualization_msgs/msg/MarkerArray'})
     node = Node('hashes', context=ros_context)

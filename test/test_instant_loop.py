@@ -26,6 +26,7 @@ from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
 from msg_adapters.events import json_from_msg
+from msg_adapters.model import checkpoint_from_msg
 from nodes.qos import EVENTS, LATCHED
 from robopocket_ros import topics
 from robopocket_ros.camera import CameraModel
@@ -63,7 +64,7 @@ class StatusWatch:
             EVENTS)
         self.node.create_subscription(
             UInt8MultiArray, topics.MODEL_CHECKPOINT,
-            lambda m: self.versions.append(Checkpoint.from_bytes(bytes(m.data)).version),
+            lambda m: self.versions.append(Checkpoint.from_bytes(checkpoint_from_msg(m)).version),
             LATCHED)
         executor.add_node(self.node)
         self._stop = threading.Event()

@@ -14,7 +14,7 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
-from std_msgs.msg import Float32MultiArray, Header, String
+from std_msgs.msg import Header, String
 
 from msg_adapters.diagnostics import verdicts_to_array
 from msg_adapters.pose import pose_stamped_from_msg
@@ -53,7 +53,7 @@ def test_frame_publishes_tcp_pose_in_world_image_gripper_tracking_and_extras(
     images = col.watch('/pocket_left/camera/image/compressed', CompressedImage)
     grippers = col.watch('/pocket_left/gripper', JointState)
     tracking = col.watch('/pocket_left/tracking', DiagnosticStatus)
-    forces = col.watch('/pocket_left/extras/force', Float32MultiArray)
+    forces = col.watch('/pocket_left/extras/force', JointState)
     infos = col.watch('/pocket_left/camera/camera_info', CameraInfo, latched=True)
     with running_bridge(ros_context, executor, port):
         async def go() -> int:
@@ -76,7 +76,9 @@ def test_frame_publishes_tcp_pose_in_world_image_gripper_tracking_and_extras(
     assert from_time_msg(images[0].header.stamp) == pose_stamp
     assert grippers[0].position[0] == pytest.approx(0.042)
     assert tracking[0].message == 'limited_relocalizing'
-    assert list(forces[0].data) == [1.5, -2.0, 0.25]
+    assert list(forces[0].position) == [1.5, -2.0, 0.25]
+    assert list(forces[0].name) == ['force.0', 'force.1', 'force.2']
+    assert from_time_msg(forces[0].header.stamp) == pose_stamp
     assert infos[0].distortion_model == 'equidistant'
     assert infos[0].width == 640
 

@@ -15,6 +15,7 @@ from std_msgs.msg import String, UInt8MultiArray
 from test_online_training import SPEC, START
 
 from msg_adapters.events import json_from_msg, json_to_msg
+from msg_adapters.model import checkpoint_from_msg
 from nodes.qos import EVENTS, LATCHED
 from nodes.trainer import TrainerNode
 from robopocket_ros import topics
@@ -51,7 +52,7 @@ def test_announced_correction_is_trained_on_and_new_weights_are_published(
     statuses: list[dict[str, object]] = []
     probe.create_subscription(
         UInt8MultiArray, topics.MODEL_CHECKPOINT,
-        lambda m: versions.append(Checkpoint.from_bytes(bytes(m.data)).version), LATCHED)
+        lambda m: versions.append(Checkpoint.from_bytes(checkpoint_from_msg(m)).version), LATCHED)
     probe.create_subscription(String, topics.TRAINER_STATUS,
                               lambda m: statuses.append(json_from_msg(m)), EVENTS)
     announce = probe.create_publisher(String, topics.DATASET_EPISODES, EVENTS)

@@ -17,7 +17,7 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
-from std_msgs.msg import Float32MultiArray, String
+from std_msgs.msg import String
 
 from msg_adapters.camera import camera_info_to_msg
 from msg_adapters.diagnostics import tracking_to_status, verdicts_to_array
@@ -81,7 +81,7 @@ class FakeBridge:
         self.episode = n.create_publisher(String, t(topics.EPISODE), EVENTS)
         self.robot_base = n.create_publisher(PoseStamped, t(topics.ROBOT_BASE), LATCHED)
         self.validity = n.create_publisher(DiagnosticArray, t(topics.VALIDITY), EVENTS)
-        self.extras = {name: n.create_publisher(Float32MultiArray,
+        self.extras = {name: n.create_publisher(JointState,
                                                 topics.extras_topic(device, name), STREAM_PUB)
                        for name in extras}
         self.acks: list[dict[str, Any]] = []
@@ -126,8 +126,8 @@ class FakeBridge:
         self.tcp_pose.publish(pose_stamped_to_msg(pose, stamp_ns, 'world'))
         self.gripper.publish(gripper_to_msg(width, stamp_ns))
         self.tracking.publish(tracking_to_status(self.device, 'normal', 120))
-        for pub in self.extras.values():
-            pub.publish(extras_to_msg(np.array([x, width], dtype=np.float32)))
+        for name, pub in self.extras.items():
+            pub.publish(extras_to_msg(np.array([x, width], dtype=np.float32), stamp_ns, name))
 
     def verdicts(self, items: list[tuple[int, int, bool]], stamp_ns: int) -> None:
         """Validator verdicts ``(seq, stamp, valid)``."""

@@ -30,6 +30,8 @@ from robopocket_ros.topics import (
 from robopocket_ros.verdict import Verdict
 
 GRIPPER_JOINT = 'gripper_width'
+EXTRAS_TYPE = 'sensor_msgs/msg/JointState'
+"""The message type of every ``extras/<name>`` stream (stamped; see docs/topics.md)."""
 
 
 def _pose7(pose: Any) -> list[float]:
@@ -143,9 +145,10 @@ def align_frames(messages: Iterable[RawMessage], device: str,
                  images: bool = True) -> list[TimedFrame]:
     """A device's time-aligned frames from its recorded messages, one per ``tcp_pose``.
 
-    Gripper and image are the latest at or before the pose stamp (the bridge stamps a
-    phone frame's messages alike, so they normally match exactly); unstamped extras are
-    attached to the pose nearest in log time and then held. ``valid`` is the validator's
+    Gripper, image and each extras stream are the latest at or before the pose stamp, by
+    header stamp (the bridge stamps a phone frame's messages alike, so they normally match
+    exactly; log time never decides which frame a message belongs to). ``valid`` is the
+    validator's
     verdict for the stamp, True where none was recorded. Frames before the first gripper
     message are left out. Messages of other topics are ignored.
     """
@@ -153,7 +156,7 @@ def align_frames(messages: Iterable[RawMessage], device: str,
     pose_topic, grip_topic = device_topic(dev, TCP_POSE), device_topic(dev, GRIPPER)
     image_topic, validity_topic = device_topic(dev, IMAGE), device_topic(dev, VALIDITY)
     extras_root = device_topic(dev, EXTRAS_PREFIX)
-    pose_rows: list[tuple[int, int, list[float]]] = []
+    pose_rows: list[tuple[int, list[float]]] = []
     grips: list[tuple[int, float]] = []
     jpegs: list[tuple[int, bytes]] = []
     extras_raw: dict[str, list[tuple[int, npt.NDArray[np.float32]]]] = {}
@@ -163,7 +166,7 @@ def align_frames(messages: Iterable[RawMessage], device: str,
             continue
         msg = deserialize(raw.data, raw.msgtype)
         if raw.topic == pose_topic:
-            pose_rows.append((_stamp(msg.header), raw.log_ns, _pose7(msg.pose)))
+            pose_rows.append((_stamp(msg.header), _pose7(msg.pose)))
         elif raw.topic == grip_topic:
             names = list(msg.name)
             if GRIPPER_JOINT in names:
@@ -177,24 +180,26 @@ def align_frames(messages: Iterable[RawMessage], device: str,
                     verdicts[v.stamp_ns] = v
         else:
             name = raw.topic[len(extras_root):]
-            values = np.asarray(msg.data, dtype=np.float32)[int(msg.layout.data_offset):]
-            extras_raw.setdefault(name, []).append((raw.log_ns, values))
+            extras_raw.setdefault(name, []).append(_extras_sample(raw, msg))
     pose_rows.sort(key=lambda p: p[0])
-    matrices = matrix_from_pose7(np.array([r[2] for r in pose_rows], dtype=np.float64)
+    matrices = matrix_from_pose7(np.array([r[1] for r in pose_rows], dtype=np.float64)
                                  .reshape(len(pose_rows), 7))
-    poses = [(stamp, log, matrices[i]) for i, (stamp, log, _) in enumerate(pose_rows)]
+    poses = [(stamp, matrices[i]) for i, (stamp, _) in enumerate(pose_rows)]
     grips.sort(key=lambda g: g[0])
     jpegs.sort(key=lambda j: j[0])
     pose_stamps = [p[0] for p in poses]
     ticks = pose_stamps
     grip_at = hold_indices([g[0] for g in grips], ticks)
     jpeg_at = hold_indices([j[0] for j in jpegs], ticks)
-    extras_at = {name: _extras_hold(poses, samples) for name, samples in extras_raw.items()}
+    for samples in extras_raw.values():
+        samples.sort(key=lambda e: e[0])
+    extras_at = {name: hold_indices([e[0] for e in samples], ticks)
+                 for name, samples in extras_raw.items()}
     frames = []
-    for i, (stamp, _, pose) in enumerate(poses):
+    for i, (stamp, pose) in enumerate(poses):
         if grip_at[i] < 0:
             continue
-        extras = {name: samples[at[i]] for name, (at, samples) in extras_at.items()
+        extras = {name: extras_raw[name][at[i]][1] for name, at in extras_at.items()
                   if at[i] >= 0}
         verdict = verdicts.get(stamp)
         frames.append(TimedFrame(
@@ -206,26 +211,17 @@ def align_frames(messages: Iterable[RawMessage], device: str,
     return frames
 
 
-def _extras_hold(
-    poses: Sequence[tuple[int, int, npt.NDArray[np.float64]]],
-    samples: Sequence[tuple[int, npt.NDArray[np.float32]]],
-) -> tuple[list[int], list[npt.NDArray[np.float32]]]:
-    """Per pose, the index of the extras sample attached at or before it (by log time)."""
-    if not poses:
-        return [], []
-    logs = sorted((p[1], i) for i, p in enumerate(poses))
-    log_times = [t for t, _ in logs]
-    owner = []
-    for log_ns, _ in samples:
-        k = bisect.bisect_left(log_times, log_ns)
-        near = [j for j in (k - 1, k) if 0 <= j < len(logs)]
-        best = min(near, key=lambda j: abs(log_times[j] - log_ns))
-        owner.append(poses[logs[best][1]][0])
-    order = sorted(range(len(samples)), key=lambda s: owner[s])
-    stamps = [owner[s] for s in order]
-    at = hold_indices(stamps, [p[0] for p in poses])
-    values = [samples[s][1] for s in order]
-    return at, values
+def _extras_sample(raw: RawMessage, msg: Any) -> tuple[int, npt.NDArray[np.float32]]:
+    """``(header stamp, values)`` of a recorded extras message (a stamped JointState)."""
+    if raw.msgtype != EXTRAS_TYPE:
+        raise DatasetError(
+            f'{raw.topic} is recorded as {raw.msgtype}, not {EXTRAS_TYPE}: extras without '
+            f'a header cannot be matched to their frames (see docs/dataset.md, "Extras")')
+    values = np.asarray(msg.position, dtype=np.float64)
+    if values.shape != (len(msg.name),):
+        raise DatasetError(f'{raw.topic} at {raw.log_ns} ns has {len(msg.name)} names but '
+                           f'{values.size} positions')
+    return _stamp(msg.header), values.astype(np.float32)
 
 
 def replay_trajectory(episode_id: str, frames: Sequence[TimedFrame],

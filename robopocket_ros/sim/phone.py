@@ -110,6 +110,8 @@ class DemoResult:
     first_seq: int
     last_seq: int
     """The frames sent inside the episode (``seq`` range, inclusive)."""
+    stop_sent_ns: int = 0
+    """When the phone sent ``stop`` (its clock)."""
 
 
 @dataclass(frozen=True)
@@ -260,26 +262,29 @@ class SimPhone:
     def _reset(self, seed: int) -> None:
         self.world = World.from_seed(seed, self.config.sim)
 
-    async def record_demo(self, seed: int) -> DemoResult:
-        """The expert solves the layout of ``seed`` inside a ``demo`` episode."""
+    async def record_demo(self, seed: int, kind: str = 'demo') -> DemoResult:
+        """The expert solves the layout of ``seed`` (for at most ``max_steps``) inside an
+        episode of ``kind`` (``demo``; ``correction`` records the expert as a correction)."""
         cfg = self.config
         self._reset(seed)
         await self.hold(cfg.settle_steps)
-        episode = await self.client.start_episode('demo', task=cfg.task, scene=cfg.scene)
+        episode = await self.client.start_episode(kind, task=cfg.task, scene=cfg.scene)
         first_seq = self.client.seq + 1
         start = self.world.state.step
         while not self.world.state.solved and self.world.state.step - start < cfg.max_steps:
             await self._expert_step()
         steps = self.world.state.step - start
         await self.hold(cfg.settle_steps)
-        await self.client.stop_episode(episode, 'demo')
+        stop_sent_ns = self.client.now_ns()
+        await self.client.stop_episode(episode, kind)
         ack = await self._wait_ack(episode)
         if ack is None:
             raise SimError(f'{cfg.device}: no acknowledgement of demo {episode} within '
                            f'{cfg.timeout_s} s: is the dataset writer running?')
         return DemoResult(seed=seed, episode=episode, steps=steps, ack=ack,
                           score=score_episode(self.world.record, self.world.state),
-                          first_seq=first_seq, last_seq=self.client.seq)
+                          first_seq=first_seq, last_seq=self.client.seq,
+                          stop_sent_ns=stop_sent_ns)
 
     def _foresight_poses(self, foresight: Foresight) -> tuple[FloatArray, FloatArray]:
         poses = arkit_to_world(matrix_from_pose7(np.asarray(foresight.poses, dtype=np.float64)))

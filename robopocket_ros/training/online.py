@@ -96,6 +96,9 @@ class OnlineStatus:
     """Samples per correction episode in the last batch."""
     drawn: dict[str, int] = field(default_factory=dict)
     """Samples drawn so far from each correction episode."""
+    picked_up: dict[str, int] = field(default_factory=dict)
+    """The step at which each correction episode joined the pool: every model published
+    at a later step has trained on it."""
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
@@ -279,6 +282,8 @@ class OnlineFinetuner:
                 known.add(episode_id)
                 continue
             added += 1
+            if pool is self.corrections:
+                self.status.picked_up[episode_id] = self.trainer.step_count
             LOG.info('picked up %s %s: %d samples', record.meta.kind, episode_id, samples)
         self.status.demos = len(self.demos.episode_ids)
         self.status.corrections = len(self.corrections.episode_ids)
@@ -308,6 +313,7 @@ class OnlineFinetuner:
         write_atomic(self.state_dir / STATE_FILE, json.dumps({
             'version': checkpoint.version, 'step': self.trainer.step_count,
             'episodes': self.demos.episode_ids + self.corrections.episode_ids,
+            'picked_up': self.status.picked_up,
             'saved_ns': time.time_ns(),
         }, indent=1))
         self.model = checkpoint
