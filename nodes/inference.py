@@ -25,7 +25,7 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
-from std_msgs.msg import Float32MultiArray, Header, String, UInt8MultiArray
+from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.camera import camera_info_from_msg
@@ -99,7 +99,8 @@ class _Device:
 
     def __init__(self, node: InferenceNode, device: str) -> None:
         self.device = device
-        self.session = DeviceSession(device, node.rules, FrameAssembler(node.need_image))
+        self.session = DeviceSession(device, node.rules, FrameAssembler(node.need_image,
+                                                                      node.need_extras))
         self.camera: CameraModel | None = None
         self.extras: dict[str, Subscription] = {}
         self._node = node
@@ -136,7 +137,7 @@ class _Device:
         if name in self.extras:
             return
         self.extras[name] = self._node.create_subscription(
-            Float32MultiArray, topics.extras_topic(self.device, name),
+            JointState, topics.extras_topic(self.device, name),
             functools.partial(self._on_extras, name), STREAM_SUB)
 
     def _warn(self, what: str, exc: Exception) -> None:
@@ -172,14 +173,14 @@ class _Device:
         with self._node.lock:
             self._frame(self.session.assembler.add_image(stamp, jpeg))
 
-    def _on_extras(self, name: str, msg: Float32MultiArray) -> None:
+    def _on_extras(self, name: str, msg: JointState) -> None:
         try:
-            values = extras_from_msg(msg)
+            values, stamp = extras_from_msg(msg)
         except ValueError as exc:
             self._warn(f'extras {name}', exc)
             return
         with self._node.lock:
-            self.session.assembler.add_extras(name, values)
+            self._frame(self.session.assembler.add_extras(name, stamp, values))
 
     def _on_robot_base(self, msg: PoseStamped) -> None:
         try:
@@ -279,6 +280,7 @@ class InferenceNode(Node):
         self.tcp_in_camera = matrix_from_pose7(cfg.tcp_in_camera)
         self.lock = threading.Lock()
         self.need_image = True
+        self.need_extras: tuple[str, ...] = ()
         self.devices: dict[str, _Device] = {}
         self.version_pub = self.create_publisher(String, topics.MODEL_VERSION, LATCHED)
         self._publish_version(ModelEvent(None, None))
@@ -337,8 +339,10 @@ class InferenceNode(Node):
             cfg = self.server.config
             with self.lock:
                 self.need_image = cfg is None or cfg.observation.image_size is not None
+                self.need_extras = () if cfg is None else tuple(cfg.observation.extras)
                 for dev in self.devices.values():
                     dev.session.assembler.need_image = self.need_image
+                    dev.session.assembler.need_extras = self.need_extras
         self._publish_version(event)
 
     def _publish_version(self, event: ModelEvent) -> None:

@@ -37,6 +37,7 @@ from robopocket_ros.tracking import TrackingConfig
 from robopocket_ros.validation import BAD_POSE, DeviceValidator
 from robopocket_ros.verdict import Verdict
 
+NODE_NAME = 'validator'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 WORLD_FRAME = 'world'
 WRONG_FRAME = 'wrong_frame'
@@ -208,7 +209,7 @@ class ValidatorNode(Node):
     """Checks every device's frames and publishes verdicts and IK joint states."""
 
     def __init__(self, **kwargs: object) -> None:
-        super().__init__('validator', **kwargs)  # type: ignore[arg-type]
+        super().__init__(NODE_NAME, **kwargs)  # type: ignore[arg-type]
         self.config = declare_config(self, ValidatorConfig)
         self.model = load_model(self.config)
         device_validator('probe', self.model, self.config)  # fail fast on a bad config

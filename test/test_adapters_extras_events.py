@@ -33,7 +33,7 @@ json_values = st.recursive(
 
 
 @SETTINGS
-@given(st.lists(float32s, max_size=32), st.integers(0, 2**62))
+@given(st.lists(float32s, max_size=32), st.integers(0, (2**31 - 1) * 10**9))
 def test_extras_round_trip(values: list[float], stamp_ns: int) -> None:
     msg = extras_to_msg(values, stamp_ns, 'sim_state')
     assert list(msg.name) == [f'sim_state.{i}' for i in range(len(values))]

@@ -179,6 +179,16 @@ def test_remap_stamps_rewrites_nested_stamps() -> None:
         (12, 500_000_000), (13, 500_000_000)]
 
 
+def test_remap_stamps_rewrites_the_stamp_of_an_extras_message() -> None:
+    from msg_adapters.extras import extras_from_msg, extras_to_msg
+
+    msg = remap_stamps(extras_to_msg([0.5, 2.0], 10 * 10**9, 'force'),
+                       lambda ns: ns + 1_500_000_000)
+    values, stamp = extras_from_msg(msg)
+    assert stamp == 11_500_000_000
+    assert values.tolist() == [0.5, 2.0]
+
+
 def test_offline_pi_a_replayed_session_is_checked_by_the_validator(
         ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
     from diagnostic_msgs.msg import DiagnosticArray

@@ -255,6 +255,49 @@ def test_frames_align_gripper_image_extras_and_validity(root: DataRoot) -> None:
     assert base is not None and base[:3, 3] == pytest.approx([0.4, 0.1, 0.3])
 
 
+def test_extras_are_attached_by_stamp_not_by_log_time(root: DataRoot) -> None:
+    period = 33_333_333
+    msgs = []
+    for i in range(4):
+        stamp = T0 + i * period
+        # under load the extras of frame i are logged after the pose of frame i + 1
+        msgs += frame_messages(DEV, stamp, pose_at(0.01 * i), 0.01, None, None)
+        msgs += [(topic, msgtype, data, stamp + period + 1_000_000) for topic, msgtype, data, _
+                 in frame_messages(DEV, stamp, pose_at(0.0), 0.0, None, {'force': [float(i)]})
+                 if topic.endswith('/extras/force')]
+    record = write_episode(root, make_meta('ep1', start_ns=T0), msgs)
+    with EpisodeReader(record) as reader:
+        frames = reader.frames()
+    assert [f.extras['force'].tolist() for f in frames] == [[0.0], [1.0], [2.0], [3.0]]
+
+
+def test_unstamped_float32_array_extras_are_refused_with_the_topic(root: DataRoot) -> None:
+    from std_msgs.msg import Float32MultiArray
+
+    msgs = frame_messages(DEV, T0, pose_at(0.0), 0.01)
+    msgs.append((f'/{DEV}/extras/force', 'std_msgs/msg/Float32MultiArray',
+                 serialize_message(Float32MultiArray(data=[1.0])), T0))
+    record = write_episode(root, make_meta('ep1', start_ns=T0), msgs)
+    with EpisodeReader(record) as reader, pytest.raises(
+            DatasetError, match=r'/pocket_left/extras/force is recorded as std_msgs/msg/'
+                                r'Float32MultiArray, not sensor_msgs/msg/JointState'):
+        reader.frames()
+
+
+def test_extras_with_names_and_positions_of_different_lengths_are_refused(
+        root: DataRoot) -> None:
+    from sensor_msgs.msg import JointState
+
+    msgs = frame_messages(DEV, T0, pose_at(0.0), 0.01)
+    bad = JointState(name=['force.0', 'force.1'], position=[1.0])
+    msgs.append((f'/{DEV}/extras/force', 'sensor_msgs/msg/JointState',
+                 serialize_message(bad), T0))
+    record = write_episode(root, make_meta('ep1', start_ns=T0), msgs)
+    with EpisodeReader(record) as reader, pytest.raises(DatasetError,
+                                                        match='has 2 names but 1 positions'):
+        reader.frames()
+
+
 def test_core_verdict_parsing_agrees_with_msg_adapters() -> None:
     verdicts = [Verdict(DEV, 7, T0, False, Level.ERROR, ('unreachable', 'jump')),
                 Verdict(DEV, 8, T0 + 1, True, Level.WARN, ('limited',)),

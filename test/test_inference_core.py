@@ -34,7 +34,7 @@ from robopocket_ros.inference import (
     QueryRules,
     foresight_trajectory,
 )
-from robopocket_ros.observation import TimedFrame, decode_jpeg, encode_jpeg
+from robopocket_ros.observation import TimedFrame, build_observation, decode_jpeg, encode_jpeg
 from robopocket_ros.policy import Checkpoint, Normalizer
 from robopocket_ros.trajectory import Trajectory
 
@@ -58,7 +58,7 @@ def _plan(x_end: float, stamp_ns: int = 0) -> Plan:
 
 def test_assembler_joins_pose_gripper_and_image_of_one_stamp_into_a_frame() -> None:
     asm = FrameAssembler(need_image=True)
-    asm.add_extras('force', np.array([1.0], np.float32))
+    assert asm.add_extras('force', 10, np.array([1.0], np.float32)) is None
     assert asm.add_pose(10, _pose(1.0)) is None
     assert asm.add_gripper(10, 0.03) is None
     assert asm.add_gripper(20, 0.04) is None
@@ -71,6 +71,33 @@ def test_assembler_joins_pose_gripper_and_image_of_one_stamp_into_a_frame() -> N
     asm.add_pose(20, _pose())
     second = asm.add_image(20, b'j2')
     assert second is not None and second.seq == 1
+    assert second.extras == {}   # frame 10's extras belong to frame 10 only
+
+
+def test_assembler_waits_for_every_needed_extras_stream_of_the_frame_stamp() -> None:
+    asm = FrameAssembler(need_image=False, need_extras=('force', 'goal'))
+    asm.add_extras('force', 10, np.array([1.0], np.float32))
+    asm.add_extras('goal', 20, np.array([9.0], np.float32))   # the next frame's goal
+    asm.add_gripper(10, 0.03)
+    assert asm.add_pose(10, _pose()) is None                  # frame 10 lacks its goal
+    frame = asm.add_extras('goal', 10, np.array([2.0], np.float32))
+    assert frame is not None and frame.stamp_ns == 10
+    assert {k: v.tolist() for k, v in frame.extras.items()} == {'force': [1.0], 'goal': [2.0]}
+    asm.add_extras('force', 20, np.array([3.0], np.float32))
+    asm.add_gripper(20, 0.04)
+    second = asm.add_pose(20, _pose())
+    assert second is not None
+    assert {k: v.tolist() for k, v in second.extras.items()} == {'force': [3.0], 'goal': [9.0]}
+
+
+def test_assembler_keeps_a_bounded_number_of_incomplete_stamps() -> None:
+    asm = FrameAssembler(need_image=False, need_extras=('force',), max_pending=2)
+    for stamp in (10, 20, 30):
+        asm.add_gripper(stamp, 0.01)
+        assert asm.add_pose(stamp, _pose()) is None
+    assert asm.add_extras('force', 10, np.array([1.0], np.float32)) is None  # 10 evicted
+    frame = asm.add_extras('force', 20, np.array([2.0], np.float32))
+    assert frame is not None and frame.stamp_ns == 20
 
 
 def test_assembler_without_image_completes_on_pose_and_gripper() -> None:
@@ -182,6 +209,33 @@ def test_queries_waiting_together_go_through_one_batched_forward_pass() -> None:
         ('a', 0, 3), ('b', 0, 3), ('c', 1, 3)]
     assert all(r.model_version == 'v1' and r.trajectory is not None for r in results)
     assert events == [ModelEvent('v1', None)]
+
+
+def test_listeners_get_every_result_with_the_observation_the_policy_was_given() -> None:
+    cfg = tiny_image_config()
+    data = Checkpoint(cfg, tiny_image_normalizer(), tiny_model(cfg).state_dict(),
+                      'v1').to_bytes()
+    owner: list[QueryResult] = []
+    heard: list[QueryResult] = []
+    server = InferenceServer(owner.append, lambda e: None, 'cpu')
+    server.add_listener(heard.append)
+    frame = _image_frame(S, 2)
+    base = _pose(0.3)
+    server.submit(QueryRequest('a', 0, 'start', frame, base))
+    server.submit(QueryRequest('b', 0, 'start', _frame(S)))          # no image: fails
+    server.load(data, 'test')
+    server.start()
+    try:
+        wait_until(lambda: len(heard) == 2, 30.0, 'two results heard')
+    finally:
+        server.stop()
+    assert heard == owner
+    good, bad = sorted(heard, key=lambda r: r.request.device)
+    want = build_observation(cfg.observation, frame, base)
+    assert good.observation is not None and good.observation.image is not None
+    np.testing.assert_array_equal(good.observation.image, want.image)
+    np.testing.assert_array_equal(good.observation.low_dim, want.low_dim)
+    assert bad.trajectory is None and bad.observation is None
 
 
 def test_a_rejected_checkpoint_is_reported_and_the_old_model_keeps_serving() -> None:

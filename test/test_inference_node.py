@@ -24,7 +24,7 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
-from std_msgs.msg import Float32MultiArray, Header, String, UInt8MultiArray
+from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.camera import camera_info_to_msg
@@ -343,17 +343,17 @@ def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(
     path = tmp_path / 'goal.ckpt'
     Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), 'goal-v1').save(path)
     fake = FakePhoneTopics(ros_context, executor)
-    goal_pub = fake.node.create_publisher(Float32MultiArray, f'/{DEVICE}/extras/goal',
+    goal_pub = fake.node.create_publisher(JointState, f'/{DEVICE}/extras/goal',
                                           STREAM_PUB)
     with inference_node(ros_context, executor, checkpoint=str(path)) as node, \
             spinning(executor):
-        goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01]))
+        goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01], fake.stamp, 'goal'))
         wait_until(lambda: node.server.version == 'goal-v1' and DEVICE in node.devices
                    and 'goal' in node.devices[DEVICE].extras, 20.0, 'model and extras topic')
 
         def pose_only() -> None:
             fake.stamp += FRAME_DT
-            goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01]))
+            goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01], fake.stamp, 'goal'))
             fake.pose_pub.publish(pose_stamped_to_msg(np.eye(4), fake.stamp, 'world'))
             fake.grip_pub.publish(gripper_to_msg(0.04, fake.stamp))
 
@@ -364,6 +364,7 @@ def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(
     assert fake.metas, 'no foresight for image-free frames'
     assert fake.metas[0].model_version == 'goal-v1'
     assert node.devices[DEVICE].session.assembler.need_image is False
+    assert node.devices[DEVICE].session.assembler.need_extras == ('goal',)
 
 
 def test_overlay_is_published_when_enabled_and_the_camera_is_known(

@@ -10,8 +10,6 @@ import pytest
 from bridge_rig import TOKEN, running_bridge
 from conftest import free_port
 from dataset_helpers import bag_dirs
-from mcap.reader import make_reader
-from mcap_ros2.decoder import DecoderFactory
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rosbags.rosbag2 import Reader
@@ -74,13 +72,8 @@ def test_simulated_demo_is_saved_as_a_bag_true_to_the_simulated_world(
         assert state is not None
         assert frame.tcp_pose == pytest.approx(state.tcp, abs=1e-6)
         assert frame.gripper_width == pytest.approx(state.width, abs=1e-6)
-    # Extras messages carry no stamp (std_msgs/Float32MultiArray), so they are compared in
-    # their recorded order rather than through the reader's frame alignment.
-    with (data / 'episodes' / name / f'{name}.mcap').open('rb') as handle:
-        mcap = make_reader(handle, decoder_factories=[DecoderFactory()])
-        recorded = [np.asarray(m.data, dtype=np.float32) for _, _, _, m in
-                    mcap.iter_decoded_messages(topics=[f'/{DEV}/extras/sim_state'])]
-    assert len(recorded) == len(states)
-    for values, state in zip(recorded, states, strict=True):
+    # Extras are stamped like the pose, so the reader attaches each to its own frame.
+    for frame, state in zip(frames, states, strict=True):
         assert state is not None
-        assert np.allclose(values, encode_sim_state(state), atol=1e-6)
+        np.testing.assert_allclose(frame.extras['sim_state'], encode_sim_state(state),
+                                   atol=1e-6)

@@ -39,3 +39,30 @@ def test_recorded_expert_demo_gives_the_expert_actions_as_labels(tmp_path: Path)
     assert bool(first['action_mask'].all())
     assert len(dataset) == len(states) - 1
     assert dataset.action_mask.sum(axis=1)[-3:].tolist() == [3, 2, 1]
+
+
+def test_recorded_extras_are_the_stamped_joint_states_the_bridge_publishes(
+        tmp_path: Path) -> None:
+    from rclpy.serialization import deserialize_message
+    from sensor_msgs.msg import JointState
+
+    from msg_adapters.extras import extras_from_msg, extras_to_msg
+    from robopocket_ros.topics import extras_topic
+
+    root = DataRoot(tmp_path)
+    root.acquire()
+    segment = expert_demo(3)
+    [record] = record_segments(root, [segment], device='sim_a', user='expert', task='sort',
+                               robot_base=SimConfig().robot_base_pose(), start_ns=START,
+                               prefix='demo')
+    topic = extras_topic('sim_a', SIM_STATE_EXTRA)
+    with EpisodeReader(record) as reader:
+        assert reader.topics()[topic] == ('sensor_msgs/msg/JointState', len(segment.states))
+        recorded = [deserialize_message(m.data, JointState) for m in reader.messages([topic])]
+    for k, (msg, state) in enumerate(zip(recorded, segment.states, strict=True)):
+        want = extras_to_msg(encode_sim_state(state), START + k * 100_000_000,
+                             SIM_STATE_EXTRA)
+        assert msg == want
+        values, stamp = extras_from_msg(msg)
+        assert stamp == START + k * 100_000_000
+        np.testing.assert_array_equal(values, encode_sim_state(state))

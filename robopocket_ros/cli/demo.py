@@ -32,7 +32,8 @@ def run(args: argparse.Namespace) -> int:
     from robopocket_ros.sim import SimError
     from robopocket_ros.training import TrainingError
 
-    logging.basicConfig(level=logging.INFO, format='[robopocket demo] %(message)s')
+    logging.basicConfig(level=logging.INFO, format='%(asctime)s [robopocket demo] %(message)s',
+                        datefmt='%H:%M:%S')
     log = logging.getLogger('robopocket.demo')
     try:
         preset = DemoPlan.quick if args.quick else DemoPlan.default

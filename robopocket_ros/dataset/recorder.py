@@ -154,13 +154,6 @@ class Recorder:
             return [_ack(event, 'rejected',
                          reason=f'episode {event.episode} is not recording (recording: '
                                 f'{current})')]
-        if event.action == 'discard':
-            frames = rec.writer.frames
-            rec.writer.abort()
-            state.rec = None
-            LOG.info('%s: discarded episode %s (%d frames)', event.device, event.episode,
-                     frames)
-            return [_ack(event, 'discarded', frames=frames)]
         if rec.stop is not None:
             return [_ack(event, 'rejected', reason=f'episode {event.episode} is already '
                                                    f'stopping ({rec.stop.action})')]
@@ -260,10 +253,17 @@ class Recorder:
         return []
 
     def _finish(self, state: _DeviceState, reason: str = '') -> list[Outcome]:
+        """End the episode after its stop grace: a discard drops it (the grace only lets its
+        last frames arrive, so the ack counts them), anything else is saved."""
         rec = state.rec
         assert rec is not None
         state.rec = None
         stop = rec.stop or rec.start
+        if rec.stop is not None and rec.stop.action == 'discard':
+            frames = rec.writer.frames
+            rec.writer.abort()
+            LOG.info('%s: discarded episode %s (%d frames)', stop.device, stop.episode, frames)
+            return [_ack(stop, 'discarded', frames=frames)]
         status = 'complete' if rec.stop is not None and rec.stop.action == 'stop' and \
             not reason else 'incomplete'
         why = reason or (rec.stop.reason if rec.stop is not None else '')

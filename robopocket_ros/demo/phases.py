@@ -239,8 +239,21 @@ async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[
 
         t1 = time.monotonic()
         demo_phones = phones[:plan.streamed_demos]
-        demos = await _run_all([p.record_demo(s) for p, s in
-                                zip(demo_phones, plan.streamed_seeds(), strict=True)], check)
+        recording = asyncio.Event()
+
+        async def record(phone: SimPhone, seed: int) -> DemoResult:
+            try:
+                return await phone.record_demo(seed)
+            finally:
+                recording.set()
+
+        async def idle(phone: SimPhone) -> None:
+            while not recording.is_set():      # the others keep streaming still frames
+                await phone.hold(1)
+
+        demos = (await _run_all([*(record(p, s) for p, s in zip(
+            demo_phones, plan.streamed_seeds(), strict=True)),
+            *(idle(p) for p in phones[plan.streamed_demos:])], check))[:len(demo_phones)]
         for phone, demo in zip(demo_phones, demos, strict=True):
             assert isinstance(demo, DemoResult)
             out.streamed.append({'device': phone.config.device, 'seed': demo.seed,
@@ -251,22 +264,35 @@ async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[
         LOG.info('%d demos streamed through the bridge (%.1f s)', len(demos), out.streamed_s)
 
         for phone in phones:     # PI phones send images only for an image policy
-            phone.config = replace(phone.config, image_every=image_every)
+            phone.config = replace(phone.config, image_every=image_every,
+                               max_steps=plan.pi_max_steps)
         await _wait_for_model(phones, time.monotonic() + startup_timeout_s, check)
 
         t2 = time.monotonic()
         next_index = 0
+        in_flight = 0
+
+        def expected_steps() -> float:
+            """Expert steps the running episodes will likely add (mean of finished ones)."""
+            if not out.episodes:
+                return 0.0
+            mean = out.expert_steps / len(out.episodes)
+            return in_flight * mean
 
         async def worker(phone: SimPhone) -> None:
-            nonlocal next_index
-            while out.expert_steps < plan.budget:
+            nonlocal next_index, in_flight
+            while out.expert_steps + expected_steps() < plan.budget:
                 if time.monotonic() - t2 > plan.pi_timeout_s:
                     LOG.warning('%s: PI round timed out at %d of %d expert steps',
                                 phone.config.device, out.expert_steps, plan.budget)
                     return
                 seed = plan.pi_seed(next_index)
                 next_index += 1
-                result = await phone.run_pi_episode(seed)
+                in_flight += 1
+                try:
+                    result = await phone.run_pi_episode(seed)
+                finally:
+                    in_flight -= 1
                 _add(out, phone.config.device, result)
                 LOG.info('PI %s seed %d: %d/9 points, %d corrections (%d expert steps); '
                          'budget %d/%d', phone.config.device, seed, result.score.points,

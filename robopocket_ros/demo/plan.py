@@ -48,7 +48,9 @@ class DemoPlan:
     finetune_steps: int = 1100
     """F: finetuning steps of every arm (the trainer stops at base step + F)."""
     sync_every: int = 100
-    phones: int = 4
+    phones: int = 6
+    pi_max_steps: int = 400
+    """Control steps (10 Hz, real time) before a PI episode is cut off."""
     finetune_lr: float = 3e-4
     finetune_batch: int = 64
     base_threads: int = 2
@@ -65,7 +67,7 @@ class DemoPlan:
         if self.obs not in ('state', 'image'):
             raise DemoError(f"--obs must be 'state' or 'image', got {self.obs!r}")
         for name in ('base_demos', 'base_steps', 'eval_episodes', 'budget', 'finetune_steps',
-                     'sync_every', 'phones'):
+                     'sync_every', 'phones', 'pi_max_steps'):
             if getattr(self, name) < 1:
                 raise DemoError(f'{name} must be at least 1, got {getattr(self, name)}')
         if self.streamed_demos < 0 or self.streamed_demos > self.phones:
@@ -82,7 +84,8 @@ class DemoPlan:
         """The smoke run (≤ 3 minutes): every phase, tiny sizes, scores near 0."""
         return replace(cls(base_demos=30, streamed_demos=2, base_steps=300, eval_episodes=10,
                            budget=200, finetune_steps=100, sync_every=20, phones=3,
-                           pi_timeout_s=120.0, trainer_timeout_s=180.0), **changes)
+                           pi_max_steps=200, pi_timeout_s=120.0, trainer_timeout_s=180.0),
+                       **changes)
 
     # -- seeds --------------------------------------------------------------------------------
 

@@ -133,6 +133,10 @@ def table(report: Mapping[str, Any]) -> str:
     return '\n'.join(lines)
 
 
+def _round(value: float | None) -> float | None:
+    return None if value is None else round(value, 1)
+
+
 def summary_line(report: Mapping[str, Any]) -> str:
     """The final JSON line of figures."""
     arms = report['arms']
@@ -146,7 +150,7 @@ def summary_line(report: Mapping[str, Any]) -> str:
         'corrections_saved': report['pi']['corrections_saved'],
         'correction_bags': report['data']['correction_bags'],
         'model_versions_seen': len(report['model_versions']),
-        'latency_p50_ms': report['latency_ms']['p50'],
-        'latency_p95_ms': report['latency_ms']['p95'],
+        'latency_p50_ms': _round(report['latency_ms']['p50']),
+        'latency_p95_ms': _round(report['latency_ms']['p95']),
         'wall_s': round(report['timings_s']['total'], 1),
     })

@@ -58,6 +58,8 @@ class QueryResult:
     batch_size: int
     latency_ms: float
     error: str = ''
+    observation: Observation | None = None
+    """What the policy was given (None if the frame gave no observation)."""
 
 
 @dataclass(frozen=True)
@@ -107,6 +109,7 @@ class InferenceServer:
         self._stop = False
         self.batches = 0
         self._failures: dict[str, tuple[str, float]] = {}
+        self._listeners: list[Callable[[QueryResult], None]] = []
         self._worker = threading.Thread(target=self._work, name='inference-worker', daemon=True)
         self._loader = threading.Thread(target=self._load_loop, name='inference-loader',
                                         daemon=True)
@@ -148,6 +151,16 @@ class InferenceServer:
         """The config of the model serving next (None before the first)."""
         nxt = self._next_policy or self._policy
         return None if nxt is None else nxt.config
+
+    def add_listener(self, callback: Callable[[QueryResult], None]) -> None:
+        """Also hand every result (with its observation) to ``callback``, on the worker
+        thread after the owner's own callback: for logs, monitors and the parity test."""
+        self._listeners.append(callback)
+
+    def _emit(self, result: QueryResult) -> None:
+        self._on_result(result)
+        for listener in self._listeners:
+            listener(result)
 
     # -- input -------------------------------------------------------------------------------
     def submit(self, request: QueryRequest) -> None:
@@ -228,34 +241,36 @@ class InferenceServer:
                 good.append((request, build_observation(cfg.observation, request.frame,
                                                         request.robot_base)))
             except (ObservationError, ValueError) as exc:
-                self._fail(request, policy, f'bad observation: {exc}')
+                self._fail(request, policy, f'bad observation: {exc}', None)
         if not good:
             return
         start = time.perf_counter()
         try:
             actions = policy.predict([obs for _, obs in good])
         except (PolicyError, RuntimeError, torch.cuda.OutOfMemoryError) as exc:
-            for request, _ in good:
-                self._fail(request, policy, f'inference failed: {exc}')
+            for request, obs in good:
+                self._fail(request, policy, f'inference failed: {exc}', obs)
             return
         model_ms = (time.perf_counter() - start) * 1e3
         self.batches += 1
-        for (request, _), act in zip(good, actions, strict=True):
+        for (request, obs), act in zip(good, actions, strict=True):
             try:
                 traj = foresight_trajectory(request.frame, act, cfg)
             except ValueError as exc:
-                self._fail(request, policy, f'prediction cannot be decoded: {exc}')
+                self._fail(request, policy, f'prediction cannot be decoded: {exc}', obs)
                 continue
-            self._on_result(QueryResult(
+            self._emit(QueryResult(
                 request, policy.version, traj, act, cfg.exec_horizon, model_ms, len(good),
-                (time.monotonic() - request.received_s) * 1e3))
+                (time.monotonic() - request.received_s) * 1e3, observation=obs))
 
-    def _fail(self, request: QueryRequest, policy: DiffusionPolicy, error: str) -> None:
+    def _fail(self, request: QueryRequest, policy: DiffusionPolicy, error: str,
+              observation: Observation | None) -> None:
         now = time.monotonic()
         last = self._failures.get(request.device)
         if last is None or last[0] != error or now - last[1] > FAILURE_LOG_PERIOD_S:
             LOG.warning('query %d of %s failed: %s', request.query, request.device, error)
             self._failures[request.device] = (error, now)
-        self._on_result(QueryResult(request, policy.version, None, None,
-                                    policy.config.exec_horizon, 0.0, 0,
-                                    (time.monotonic() - request.received_s) * 1e3, error))
+        self._emit(QueryResult(request, policy.version, None, None,
+                               policy.config.exec_horizon, 0.0, 0,
+                               (time.monotonic() - request.received_s) * 1e3, error,
+                               observation))

@@ -1,6 +1,7 @@
 """Per-device state of the inference server: frame assembly and the query rules.
 
-A phone frame reaches ROS as several messages with one stamp (tcp_pose, gripper, image);
+A phone frame reaches ROS as several messages with one stamp (tcp_pose, gripper, image,
+extras);
 :class:`FrameAssembler` joins them back into a :class:`TimedFrame`. :class:`DeviceSession`
 holds a device's latest frame, robot base, episode state and current plan, and decides when
 a frame fires a query (docs/policy.md, "Query rules"):
@@ -17,8 +18,7 @@ a frame fires a query (docs/policy.md, "Query rules"):
 
 from __future__ import annotations
 
-from collections import OrderedDict
-from collections.abc import Mapping
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -39,22 +39,27 @@ class _Parts:
     pose: npt.NDArray[np.float64] | None = None
     width: float | None = None
     jpeg: bytes | None = None
+    extras: dict[str, npt.NDArray[np.float32]] = field(default_factory=dict)
 
 
 class FrameAssembler:
-    """Joins tcp_pose, gripper and image messages of one stamp into a frame.
+    """Joins the tcp_pose, gripper, image and extras messages of one stamp into a frame.
 
-    A frame is complete when its pose and gripper (and image, if ``need_image``) with the
-    same stamp have arrived; extras carry no stamp and are taken as the latest received.
-    Stamps older than the last completed frame are dropped; at most ``max_pending`` stamps
-    wait for their missing parts (best-effort subscriptions can lose a part).
+    A frame is complete when its pose and gripper, its image (if ``need_image``) and every
+    extras stream in ``need_extras`` with the same stamp have arrived; the frame carries
+    every extras stream that arrived for its stamp by then. Stamps older than the last
+    completed frame are dropped; at most ``max_pending`` stamps wait for their missing parts,
+    the oldest giving way to a newer one (best-effort subscriptions can lose a part).
     """
 
-    def __init__(self, need_image: bool = True, max_pending: int = 8) -> None:
+    def __init__(self, need_image: bool = True, need_extras: Sequence[str] = (),
+                 max_pending: int = 8) -> None:
+        if max_pending < 1:
+            raise ValueError(f'max_pending must be at least 1, got {max_pending}')
         self.need_image = need_image
+        self.need_extras: tuple[str, ...] = tuple(need_extras)
         self.max_pending = max_pending
-        self._pending: OrderedDict[int, _Parts] = OrderedDict()
-        self._extras: dict[str, npt.NDArray[np.float32]] = {}
+        self._pending: dict[int, _Parts] = {}
         self.last_stamp_ns = -1
         self.frames = 0
 
@@ -63,9 +68,12 @@ class FrameAssembler:
             return None
         parts = self._pending.get(stamp_ns)
         if parts is None:
+            if len(self._pending) >= self.max_pending:
+                oldest = min(self._pending)
+                if stamp_ns < oldest:       # older than every stamp still waiting: drop it
+                    return None
+                del self._pending[oldest]
             parts = self._pending[stamp_ns] = _Parts()
-            while len(self._pending) > self.max_pending:
-                self._pending.popitem(last=False)
         return parts
 
     def add_pose(self, stamp_ns: int, pose: npt.NDArray[np.float64]) -> TimedFrame | None:
@@ -89,14 +97,13 @@ class FrameAssembler:
             parts.jpeg = jpeg
         return self._complete(stamp_ns)
 
-    def add_extras(self, name: str, values: npt.NDArray[np.float32]) -> None:
-        """The latest values of one extras stream."""
-        self._extras[name] = values
-
-    @property
-    def extras(self) -> Mapping[str, npt.NDArray[np.float32]]:
-        """The latest value of every extras stream."""
-        return self._extras
+    def add_extras(self, name: str, stamp_ns: int, values: npt.NDArray[np.float32]
+                   ) -> TimedFrame | None:
+        """The values of extras stream ``name`` for the frame of ``stamp_ns`` arrived."""
+        parts = self._parts(stamp_ns)
+        if parts is not None:
+            parts.extras[name] = values
+        return self._complete(stamp_ns)
 
     def _complete(self, stamp_ns: int) -> TimedFrame | None:
         parts = self._pending.get(stamp_ns)
@@ -104,11 +111,13 @@ class FrameAssembler:
             return None
         if self.need_image and parts.jpeg is None:
             return None
+        if any(name not in parts.extras for name in self.need_extras):
+            return None
         for old in [s for s in self._pending if s <= stamp_ns]:
             del self._pending[old]
         self.last_stamp_ns = stamp_ns
         frame = TimedFrame(stamp_ns=stamp_ns, tcp_pose=parts.pose, gripper_width=parts.width,
-                           jpeg=parts.jpeg, extras=dict(self._extras), seq=self.frames)
+                           jpeg=parts.jpeg, extras=dict(parts.extras), seq=self.frames)
         self.frames += 1
         return frame
 

@@ -37,7 +37,6 @@ Message = tuple[str, str, bytes, int]
 _T = TYPESTORE.types
 POSE_STAMPED = 'geometry_msgs/msg/PoseStamped'
 JOINT_STATE = 'sensor_msgs/msg/JointState'
-FLOAT32_ARRAY = 'std_msgs/msg/Float32MultiArray'
 COMPRESSED_IMAGE = 'sensor_msgs/msg/CompressedImage'
 STEP_NS = round(CONTROL_DT * 1e9)
 
@@ -57,19 +56,21 @@ def _pose_stamped(pose: npt.NDArray[np.float64], stamp_ns: int) -> bytes:
     return bytes(TYPESTORE.serialize_cdr(msg, POSE_STAMPED))
 
 
-def _gripper(width: float, stamp_ns: int) -> bytes:
+def _joint_state(names: list[str], positions: npt.ArrayLike, stamp_ns: int) -> bytes:
     empty = np.zeros(0, np.float64)
-    msg = _T[JOINT_STATE](header=_header(stamp_ns, ''), name=['gripper_width'],
-                          position=np.array([width], np.float64), velocity=empty, effort=empty)
+    msg = _T[JOINT_STATE](header=_header(stamp_ns, ''), name=names,
+                          position=np.asarray(positions, np.float64), velocity=empty,
+                          effort=empty)
     return bytes(TYPESTORE.serialize_cdr(msg, JOINT_STATE))
 
 
-def _extras(values: npt.NDArray[np.float32]) -> bytes:
-    dim = _T['std_msgs/msg/MultiArrayDimension'](label='values', size=values.size,
-                                                 stride=values.size)
-    msg = _T[FLOAT32_ARRAY](layout=_T['std_msgs/msg/MultiArrayLayout'](dim=[dim], data_offset=0),
-                            data=np.asarray(values, np.float32))
-    return bytes(TYPESTORE.serialize_cdr(msg, FLOAT32_ARRAY))
+def _gripper(width: float, stamp_ns: int) -> bytes:
+    return _joint_state(['gripper_width'], [width], stamp_ns)
+
+
+def _extras(name: str, values: npt.NDArray[np.float32], stamp_ns: int) -> bytes:
+    """A stamped extras JointState, as msg_adapters.extras builds it (``name.i`` joints)."""
+    return _joint_state([f'{name}.{i}' for i in range(values.size)], values, stamp_ns)
 
 
 def _image(jpeg: bytes, stamp_ns: int, device: str) -> bytes:
@@ -95,8 +96,8 @@ def segment_messages(segment: Segment, device: str, start_ns: int,
         yield device_topic(device, GRIPPER), JOINT_STATE, _gripper(frame.gripper_width,
                                                                    stamp), stamp
         for name, values in frame.extras.items():
-            yield device_topic(device, EXTRAS_PREFIX + name), FLOAT32_ARRAY, _extras(
-                values), stamp
+            yield device_topic(device, EXTRAS_PREFIX + name), JOINT_STATE, _extras(
+                name, values, stamp), stamp
 
 
 def record_segments(root: DataRoot, segments: Sequence[Segment], *, device: str,

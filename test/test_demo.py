@@ -1,0 +1,137 @@
+"""``robopocket demo --quick`` end to end: real node processes, simulated phones, report."""
+
+from __future__ import annotations
+
+import json
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from robopocket_ros.dataset import DataRoot
+from robopocket_ros.demo import DemoPlan
+from robopocket_ros.demo.phases import evaluate_checkpoint
+from robopocket_ros.policy import Checkpoint
+
+PNG = b'\x89PNG\r\n\x1a\n'
+CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'demo']
+
+
+@pytest.fixture(scope='module')
+def ros_env_module() -> dict[str, str]:
+    """conftest's ros_env for the whole module (one demo run serves every test here)."""
+    env = dict(os.environ)
+    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randrange(1, 230))
+    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    return env
+
+
+@pytest.fixture(scope='module')
+def quick_run(tmp_path_factory: pytest.TempPathFactory, ros_env_module: dict[str, str]
+              ) -> tuple[Path, dict[str, object], dict[str, object], str]:
+    out = tmp_path_factory.mktemp('demo') / 'out'
+    proc = subprocess.run(
+        [*CLI, '--quick', '--no-progress', '--out', str(out)], env=ros_env_module,
+        capture_output=True, text=True, timeout=540)
+    log = proc.stdout + proc.stderr
+    assert proc.returncode == 0, log[-6000:]
+    report = json.loads((out / 'report.json').read_text(encoding='utf8'))
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    return out, report, summary, log
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_reports_a_score_in_range_for_every_arm(quick_run: tuple) -> None:
+    _, report, summary, _ = quick_run
+    for arm in ('base', 'instant_pi', 'demos', 'finetune_only'):
+        assert 0.0 <= report['arms'][arm]['score'] <= 1.0
+        assert len(report['arms'][arm]['points']) == DemoPlan.quick().eval_episodes
+    assert summary['instant_pi_score'] == report['arms']['instant_pi']['score']
+    assert summary['base_score'] == report['arms']['base']['score']
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_scores_are_the_saved_checkpoints_scores(quick_run: tuple) -> None:
+    import torch
+
+    out, report, _, _ = quick_run
+    plan = DemoPlan.quick()
+    torch.set_num_threads(plan.base_threads)
+    for arm, name in (('base', 'base.ckpt'), ('instant_pi', 'instant_pi.ckpt')):
+        checkpoint = Checkpoint.load(out / name)
+        assert checkpoint.version == report['arms'][arm]['version']
+        points = [s.points for s in evaluate_checkpoint(checkpoint, plan).scores]
+        assert points == report['arms'][arm]['points']
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_counts_every_correction_bag_the_writer_saved(quick_run: tuple) -> None:
+    out, report, _, _ = quick_run
+    bags = DataRoot(out / 'data').episodes(kind='correction')
+    assert bags and all(b.meta.device.startswith('sim_pocket_') for b in bags)
+    assert report['pi']['corrections_saved'] == len(bags) == report['data']['correction_bags']
+    assert report['pi']['corrections_unsaved'] == 0
+    assert report['pi']['expert_steps'] == sum(e['expert_steps']
+                                               for e in report['pi']['per_episode'])
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_streams_some_demos_through_the_system_and_synthesises_the_rest(
+        quick_run: tuple) -> None:
+    out, report, _, _ = quick_run
+    plan = DemoPlan.quick()
+    demos = DataRoot(out / 'data').episodes(kind='demo', status='complete')
+    streamed = [d for d in demos if d.meta.device.startswith('sim_pocket_')]
+    assert len(streamed) == report['data']['streamed_demos'] == plan.streamed_demos
+    assert len(demos) - len(streamed) == report['data']['synthesised_demos'] == plan.base_demos
+    assert all(s['status'] == 'saved' and s['points'] == 9 for s in report['data']['streamed'])
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_phones_saw_the_trainer_publish_new_models(quick_run: tuple) -> None:
+    _, report, _, _ = quick_run
+    plan = DemoPlan.quick()
+    versions = report['model_versions']
+    assert len(versions) > 1
+    assert versions[0] == report['arms']['base']['version']
+    assert report['trainer']['step'] == plan.base_steps + plan.finetune_steps
+    assert report['arms']['instant_pi']['finetune_steps'] == plan.finetune_steps
+    assert report['latency_ms']['count'] > 0
+    assert 0 < report['latency_ms']['p50'] <= report['latency_ms']['p95']
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_gives_the_demos_control_at_least_the_pi_expert_effort(
+        quick_run: tuple) -> None:
+    _, report, _, _ = quick_run
+    arms = report['arms']
+    assert arms['demos']['expert_steps'] >= max(arms['instant_pi']['expert_steps'],
+                                                 DemoPlan.quick().budget)
+    assert arms['finetune_only']['expert_steps'] == 0
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_writes_its_plots_and_stops_every_node(quick_run: tuple) -> None:
+    out, report, _, _ = quick_run
+    names = {Path(p).name for p in report['plots']}
+    assert names == {'base.loss.png', 'losses.png', 'latency.png', 'scores.png'}
+    for path in report['plots']:
+        assert Path(path).read_bytes()[:8] == PNG
+    assert set(report['trainer']['exit_codes']) == {
+        'phone_bridge', 'validator', 'inference', 'trainer', 'dataset_writer'}
+    for name in report['trainer']['exit_codes']:
+        assert (out / 'logs' / f'{name}.log').is_file()
+
+
+def test_demo_refuses_an_output_directory_with_earlier_data(tmp_path: Path,
+                                                            ros_env: dict[str, str]) -> None:
+    (tmp_path / 'data' / 'episodes').mkdir(parents=True)
+    proc = subprocess.run(
+        [*CLI, '--quick', '--out', str(tmp_path)], env=ros_env, capture_output=True,
+        text=True, timeout=120)
+    assert proc.returncode == 1
+    assert 'already holds data from an earlier run' in proc.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ['data']
