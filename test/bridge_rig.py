@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+from conftest import spinning
 from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.node import Node
@@ -50,20 +51,10 @@ def running_bridge(context: Context, executor: Executor, port: int,
     params = {'host': '127.0.0.1', 'port': port, 'token': TOKEN, **overrides}
     node = PhoneBridgeNode(context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in params.items()])
-    executor.add_node(node)
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.02)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
     try:
-        yield node
+        with spinning(executor, node):
+            yield node
     finally:
-        stop.set()
-        thread.join(5)
         node.destroy_node()
 
 

@@ -6,8 +6,10 @@ import os
 import random
 import socket
 import tempfile
+import threading
 import time
 from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import pytest
 
@@ -17,6 +19,7 @@ os.environ.setdefault('ROS_LOG_DIR', tempfile.mkdtemp(prefix='robopocket-roslog-
 import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
+from rclpy.node import Node
 
 _RNG = random.SystemRandom()
 
@@ -92,3 +95,23 @@ def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
         sock.bind(('127.0.0.1', 0))
         return int(sock.getsockname()[1])
+
+
+@contextmanager
+def spinning(executor: Executor, *nodes: Node) -> Iterator[None]:
+    """Spin ``executor`` (with ``nodes`` added) in a background thread for the block."""
+    for node in nodes:
+        executor.add_node(node)
+    stop = threading.Event()
+
+    def spin() -> None:
+        while not stop.is_set():
+            executor.spin_once(timeout_sec=0.02)
+
+    thread = threading.Thread(target=spin, daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(5)

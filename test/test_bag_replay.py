@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 from builtin_interfaces.msg import Time
-from conftest import wait_until
+from conftest import spinning, wait_until
 from dataset_helpers import (
     line_episode,
     make_meta,
@@ -27,7 +27,6 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
-from writer_rig import spinning
 
 from nodes.bag_replay import BagReplayNode, remap_stamps
 from nodes.dataset_writer import message_class

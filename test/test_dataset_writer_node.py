@@ -10,13 +10,13 @@ import time
 from pathlib import Path
 
 import numpy as np
-from conftest import wait_until
+from conftest import spinning, wait_until
 from dataset_helpers import bag_dirs
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rosbags.interfaces import QosDurability, QosReliability
 from rosbags.rosbag2 import Reader
-from writer_rig import FakeBridge, spinning, writer_node
+from writer_rig import FakeBridge, writer_node
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 

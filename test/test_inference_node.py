@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import torch
 from bridge_rig import Collector, phone, running_bridge
-from conftest import free_port, wait_until
+from conftest import free_port, spinning, wait_until
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
 from policy_helpers import goal_config, tiny_image_config, tiny_image_normalizer, tiny_model
@@ -128,23 +128,6 @@ class FakePhoneTopics:
 
     def publish_checkpoint(self, data: bytes) -> None:
         self.ckpt_pub.publish(checkpoint_to_msg(data))
-
-
-@contextmanager
-def spinning(executor: Executor) -> Iterator[None]:
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.02)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        stop.set()
-        thread.join(5)
 
 
 @contextmanager

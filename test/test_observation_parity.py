@@ -20,13 +20,13 @@ from typing import Any
 import numpy as np
 import torch
 from bridge_rig import TOKEN, running_bridge
-from conftest import free_port, wait_until
+from conftest import free_port, spinning, wait_until
 from dataset_helpers import bag_dirs
 from policy_helpers import tiny_image_config, tiny_model
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
-from writer_rig import spinning, writer_node
+from writer_rig import writer_node
 
 from nodes.bag_replay import BagReplayNode
 from nodes.inference import InferenceNode

@@ -1,11 +1,8 @@
-"""Test rig for the dataset writer: the node spinning in a thread, a stand-in bridge."""
+"""Test rig for the dataset writer: the node, a stand-in bridge."""
 
 from __future__ import annotations
 
 import json
-import threading
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -13,7 +10,6 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
 from rclpy.context import Context
-from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
@@ -36,26 +32,6 @@ from robopocket_ros.verdict import Level, Verdict
 
 CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))
 JPEG = b'\xff\xd8\xff\xe0' + bytes(range(256)) * 4 + b'\xff\xd9'
-
-
-@contextmanager
-def spinning(executor: Executor, *nodes: Node) -> Iterator[None]:
-    """Spin ``executor`` (with ``nodes`` added) in a background thread."""
-    for node in nodes:
-        executor.add_node(node)
-    stop = threading.Event()
-
-    def spin() -> None:
-        while not stop.is_set():
-            executor.spin_once(timeout_sec=0.02)
-
-    thread = threading.Thread(target=spin, daemon=True)
-    thread.start()
-    try:
-        yield
-    finally:
-        stop.set()
-        thread.join(5)
 
 
 def writer_node(context: Context, data_root: Path, **overrides: Any) -> DatasetWriterNode:
