@@ -121,3 +121,16 @@ def bag_dirs(root: Path) -> list[str]:
     """Names of the episode directories under a data root."""
     episodes = root / 'episodes'
     return sorted(p.name for p in episodes.iterdir()) if episodes.is_dir() else []
+
+
+def assert_index_rebuilds_identically(data: Path) -> None:
+    """Rebuilding the data root's index from the bags alone gives the same file."""
+    root = DataRoot(data)
+    written = root.index_path.read_text()
+    root.acquire()
+    try:
+        root.index_path.unlink()
+        root.rebuild_index()
+        assert root.index_path.read_text() == written
+    finally:
+        root.release()

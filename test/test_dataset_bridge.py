@@ -7,7 +7,7 @@ from pathlib import Path
 
 from bridge_rig import JPEG, phone, running_bridge
 from conftest import free_port, wait_until
-from dataset_helpers import bag_dirs
+from dataset_helpers import assert_index_rebuilds_identically, bag_dirs
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.context import Context
@@ -93,15 +93,7 @@ def test_three_takes_one_discarded_give_two_bags_that_read_back(
         assert [f.extras['force'].tolist() for f in frame_list] == [[float(i)]
                                                                    for i in range(frames)]
         assert all(f.jpeg == JPEG for f in frame_list)
-    root = DataRoot(data)
-    written = root.index_path.read_text()
-    root.acquire()
-    try:
-        root.index_path.unlink()
-        root.rebuild_index()
-        assert root.index_path.read_text() == written
-    finally:
-        root.release()
+    assert_index_rebuilds_identically(data)
 
 
 def test_phone_vanishing_mid_episode_keeps_it_marked_incomplete(

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 from conftest import spinning, wait_until
-from dataset_helpers import bag_dirs
+from dataset_helpers import assert_index_rebuilds_identically, bag_dirs
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rosbags.interfaces import QosDurability, QosReliability
@@ -102,15 +102,7 @@ def test_writer_records_stops_and_drops_discarded_takes(ros_context: Context,
     assert replay['episode'] == 'ep-a' and replay['dt'] == 0.1
     assert len(replay['poses']) == len(replay['gripper']) == len(replay['valid']) == 7
     assert replay['valid'][1] is False  # the tick at 100 ms holds frame 3
-    root = DataRoot(data)
-    written = root.index_path.read_text()
-    root.acquire()
-    try:
-        root.index_path.unlink()
-        root.rebuild_index()
-        assert root.index_path.read_text() == written
-    finally:
-        root.release()
+    assert_index_rebuilds_identically(data)
 
 
 def test_stop_for_an_episode_that_is_not_recording_is_rejected(
