@@ -136,3 +136,16 @@ def test_a_start_while_recording_saves_the_open_episode_incomplete(root: DataRoo
     assert (saved.record.meta.client_episode, saved.record.meta.status) == ('e1', 'incomplete')
     assert saved.record.meta.reason == 'episode e2 started before this one stopped'
     assert [o.payload['status'] for o in out if isinstance(o, Ack)] == ['saved', 'recording']
+
+
+def test_a_start_during_the_stop_grace_saves_the_stopped_episode_complete(
+        root: DataRoot) -> None:
+    rec = Recorder(root, grace_ns=300 * MS)      # a correction right after a hand-back
+    rec.event(*event('start', T0, 'e1'), 0)
+    feed(rec, frame(0, T0 + MS), 0)
+    rec.event(*event('stop', T0 + 10 * MS, 'e1'), 10 * MS)
+    out = rec.event(*event('start', T0 + 20 * MS, 'e2'), 20 * MS)
+    (saved,) = [o for o in out if isinstance(o, Saved)]
+    assert (saved.record.meta.client_episode, saved.record.meta.status) == ('e1', 'complete')
+    assert saved.record.meta.reason == ''
+    assert [o.payload['status'] for o in out if isinstance(o, Ack)] == ['saved', 'recording']

@@ -84,6 +84,18 @@ def test_incomplete_corrections_are_never_trained_on(
     assert 'fix_lost' not in finetuner.corrections.episode_ids
 
 
+def test_a_correction_without_samples_does_not_block_the_ones_after_it(
+        data_root: DataRoot, base_checkpoint: Path) -> None:
+    _record(data_root, 'fix_short', 'correction', 2, 20)     # too short for one window
+    _record(data_root, 'fix_1', 'correction', 30, 30)
+    finetuner = _finetuner(data_root, base_checkpoint, [])
+    assert finetuner.ingest() == 4                              # 2 demos, 2 corrections
+    assert finetuner.corrections.episode_ids == ['fix_short', 'fix_1']
+    _, owners = finetuner.batches.batch()
+    assert owners == {'fix_1': 4}
+    assert finetuner.ingest() == 0
+
+
 def test_publishes_every_sync_every_steps_with_the_step_in_the_version(
         data_root: DataRoot, base_checkpoint: Path) -> None:
     _record(data_root, 'fix_1', 'correction', 30, 20)

@@ -25,6 +25,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Run the demo; print the report and one final JSON line. Ctrl-C stops every node."""
+    import signal
     from pathlib import Path
 
     from robopocket_ros.demo import DemoError, DemoPlan, run_demo
@@ -32,6 +33,12 @@ def run(args: argparse.Namespace) -> int:
     from robopocket_ros.sim import SimError
     from robopocket_ros.training import TrainingError
 
+    def terminate(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt        # SIGTERM stops the nodes like Ctrl-C does
+
+    signal.signal(signal.SIGTERM, terminate)
+    if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:    # started in the background
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     logging.basicConfig(level=logging.INFO, format='%(asctime)s [robopocket demo] %(message)s',
                         datefmt='%H:%M:%S')
     log = logging.getLogger('robopocket.demo')

@@ -196,8 +196,10 @@ class Recorder:
                now_ns: int) -> list[Outcome]:
         out: list[Outcome] = []
         if state.rec is not None:
-            out += self._finish(state, f'episode {event.episode} started before this one '
-                                       'stopped')
+            # A start during the previous episode's stop grace ends that one as stopped
+            # (complete); only an episode that never got its stop is incomplete.
+            out += self._finish(state, '' if state.rec.stop is not None else
+                                f'episode {event.episode} started before this one stopped')
         free = self._free_bytes()
         if free < self.min_free_bytes:
             LOG.error('%s: episode %s refused: %.0f MB free in %s', event.device, event.episode,

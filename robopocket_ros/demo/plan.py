@@ -48,7 +48,7 @@ class DemoPlan:
     finetune_steps: int = 1100
     """F: finetuning steps of every arm (the trainer stops at base step + F)."""
     sync_every: int = 100
-    phones: int = 6
+    phones: int = 4
     pi_max_steps: int = 400
     """Control steps (10 Hz, real time) before a PI episode is cut off."""
     finetune_lr: float = 3e-4

@@ -122,6 +122,9 @@ class EpisodePool:
     def add(self, record: EpisodeRecord) -> int:
         """Add one finished episode's samples; returns how many it gave."""
         dataset = SampleDataset([record], self._spec, self._horizon)
+        if not len(dataset):            # known, but nothing to stack (its arrays are empty)
+            self.episode_ids.append(record.meta.episode_id)
+            return 0
         for name, dim in dataset.extras_dims.items():
             if name in self._spec.extras and self._extras_dims.get(name, dim) != dim:
                 raise DatasetError(f'episode {record.meta.episode_id}: extras {name!r} has '
