@@ -262,10 +262,10 @@ class Recorder:
         state.rec = None
         stop = rec.stop or rec.start
         if rec.stop is not None and rec.stop.action == 'discard':
-            frames = rec.writer.frames
+            count = rec.writer.frames
             rec.writer.abort()
-            LOG.info('%s: discarded episode %s (%d frames)', stop.device, stop.episode, frames)
-            return [_ack(stop, 'discarded', frames=frames)]
+            LOG.info('%s: discarded episode %s (%d frames)', stop.device, stop.episode, count)
+            return [_ack(stop, 'discarded', frames=count)]
         status = 'complete' if rec.stop is not None and rec.stop.action == 'stop' and \
             not reason else 'incomplete'
         why = reason or (rec.stop.reason if rec.stop is not None else '')
