@@ -39,7 +39,8 @@ def extras_from_msg(msg: JointState) -> tuple[npt.NDArray[np.float32], int]:
         _, positions, stamp_ns = joints_from_msg(msg)
     except AdapterError as exc:
         raise AdapterError(f'bad extras message: {exc}') from exc
-    values = positions.astype(np.float32)
+    with np.errstate(over='ignore'):     # an overflow becomes inf, refused just below
+        values = positions.astype(np.float32)
     if not np.all(np.isfinite(values)):
         raise AdapterError(f'extras values must be finite as float32, got {positions.tolist()}')
     return values, stamp_ns
