@@ -135,3 +135,33 @@ def test_demo_refuses_an_output_directory_with_earlier_data(tmp_path: Path,
     assert proc.returncode == 1
     assert 'already holds data from an earlier run' in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ['data']
+
+
+@pytest.mark.timeout(300)
+def test_ctrl_c_while_the_system_runs_stops_every_node(tmp_path: Path,
+                                                        ros_env: dict[str, str]) -> None:
+    import signal
+    import time
+
+    out = tmp_path / 'out'
+    proc = subprocess.Popen([*CLI, '--quick', '--no-progress', '--out', str(out)],
+                            env=ros_env, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 240
+        while not list((out / 'data' / 'episodes').glob('*sim_pocket_*')):
+            assert proc.poll() is None and time.monotonic() < deadline, 'no streamed demo'
+            time.sleep(0.5)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, err[-3000:]
+    pids = [int(line.rsplit('(pid ', 1)[1].rstrip(')')) for line in err.splitlines()
+            if '] started ' in line and '(pid ' in line]
+    assert len(pids) == 5
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert not (out / 'report.json').exists()

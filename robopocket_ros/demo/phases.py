@@ -346,3 +346,32 @@ def finetune_arm(base: Checkpoint, demos: Sequence[EpisodeRecord],
         torch.set_num_threads(1)
     return checkpoint, losses[step:]
 
+
+def _finetune_job(base_path: str, demos: list[EpisodeRecord], additions: list[EpisodeRecord],
+                  plan: DemoPlan, name: str, out_path: str) -> list[float]:
+    """One control arm in its own process (1 torch thread); saves its checkpoint."""
+    checkpoint, losses = finetune_arm(Checkpoint.load(base_path), demos, additions,
+                                      replace(plan, base_threads=1), name)
+    checkpoint.save(out_path)
+    return losses
+
+
+def finetune_controls(base_path: Path, demos: Sequence[EpisodeRecord],
+                      extra_demos: Sequence[EpisodeRecord], plan: DemoPlan, out: Path
+                      ) -> dict[str, tuple[Checkpoint, list[float]]]:
+    """Both control arms at once, one process and one torch thread each (on two cores that
+    is faster than one after the other with two threads): ``demos`` (base demos + the extra
+    demos) and ``finetune_only`` (base demos alone). Checkpoints go to ``out``."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    arms = {'demos': ('control-demos', list(extra_demos), out / 'control_demos.ckpt'),
+            'finetune_only': ('finetune-only', [], out / 'finetune_only.ckpt')}
+    with ProcessPoolExecutor(max_workers=2, mp_context=multiprocessing.get_context('spawn')
+                             ) as pool:
+        jobs = {arm: pool.submit(_finetune_job, str(base_path), list(demos), additions, plan,
+                                 name, str(path))
+                for arm, (name, additions, path) in arms.items()}
+        losses = {arm: job.result() for arm, job in jobs.items()}
+    return {arm: (Checkpoint.load(arms[arm][2]), losses[arm]) for arm in arms}
+

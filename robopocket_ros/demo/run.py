@@ -86,6 +86,8 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
     # 2. base policy, 3. its score --------------------------------------------------------
     trained = _timed(timer, 'train_base', lambda: phases.train_base(
         plan, data_root, out / 'base.ckpt', progress))
+    if trained.interrupted:          # train() saved what it had; the demo stops here
+        raise KeyboardInterrupt
     base = Checkpoint.load(trained.checkpoint)
     base_eval = _timed(timer, 'eval_base', lambda: phases.evaluate_checkpoint(base, plan))
     LOG.info('base policy %s: score %.3f on %d layouts', base.version, base_eval.mean_score,
@@ -127,12 +129,10 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
     control_steps = max(plan.budget, round_.expert_steps)
     control = _timed(timer, 'synthesise_control_demos', lambda: phases.synthesise_demos(
         out / 'control_demos', phases.demos_for_steps(plan, control_steps), plan, 'control'))
-    demos_model, demos_losses = _timed(timer, 'finetune_demos_control', lambda: (
-        phases.finetune_arm(base, demos, control.records, plan, 'control-demos')))
-    ft_model, ft_losses = _timed(timer, 'finetune_only_control', lambda: phases.finetune_arm(
-        base, demos, [], plan, 'finetune-only'))
-    demos_model.save(out / 'control_demos.ckpt')
-    ft_model.save(out / 'finetune_only.ckpt')
+    controls = _timed(timer, 'finetune_controls', lambda: phases.finetune_controls(
+        trained.checkpoint, demos, control.records, plan, out))
+    demos_model, demos_losses = controls['demos']
+    ft_model, ft_losses = controls['finetune_only']
 
     # 8. evaluation of every arm on the same layouts ----------------------------------------
     with timer.phase('eval_arms'):
