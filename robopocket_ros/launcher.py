@@ -11,6 +11,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import IO
 
 from robopocket_ros.paths import config_file
 
@@ -56,6 +57,7 @@ class Supervisor:
         self._env = dict(os.environ if env is None else env)
         self._log_dir = log_dir
         self.processes: dict[str, subprocess.Popen[bytes]] = {}
+        self._logs: list[IO[bytes]] = []
 
     def start(self) -> None:
         """Start every node in its own process group (so Ctrl-C reaches us first)."""
@@ -66,7 +68,8 @@ class Supervisor:
         out = None
         if self._log_dir is not None:
             self._log_dir.mkdir(parents=True, exist_ok=True)
-            out = open(self._log_dir / f'{spec.name}.log', 'ab')
+            out = open(self._log_dir / f'{spec.name}.log', 'ab')  # closed in stop()
+            self._logs.append(out)
         self.processes[spec.name] = subprocess.Popen(
             spec.argv(), env=self._env, stdout=out, stderr=subprocess.STDOUT if out else None,
             start_new_session=True,
@@ -114,5 +117,8 @@ class Supervisor:
                     proc.wait(timeout=max(0.0, deadline - time.monotonic()))
                 except subprocess.TimeoutExpired:
                     LOG.warning('%s did not stop on %s', proc.args, sig.name)
+        for log in self._logs:
+            log.close()
+        self._logs.clear()
         return {name: int(p.returncode) for name, p in self.processes.items()
                 if p.returncode is not None}
