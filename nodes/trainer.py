@@ -115,13 +115,13 @@ class TrainerNode(Node):
 
     def _on_episode(self, msg: String) -> None:
         try:
-            announcement = json_from_msg(msg)
-            episode_id = str(announcement['episode'])
+            episode_id = str(json_from_msg(msg)['episode'])
         except (ValueError, KeyError, TypeError) as exc:
             self.get_logger().warning(f'ignoring a malformed /dataset/episodes message: {exc}')
             return
         if self.finetuner is not None:
-            self.finetuner.notify(episode_id)
+            self.get_logger().info(f'episode {episode_id} announced')
+            self.finetuner.notify()
 
     def _publish_checkpoint(self, checkpoint: Checkpoint) -> None:
         msg = checkpoint_to_msg(checkpoint.to_bytes(include_training=False))

@@ -138,7 +138,7 @@ def test_idles_without_corrections_then_trains_when_one_is_announced(
         assert finetuner.status.scans == 1, 'an idle trainer must not poll the dataset'
         assert [c.version for c in published] == ['base-v1']
         _record(data_root, 'fix_1', 'correction', 30, 20)
-        finetuner.notify('fix_1')
+        finetuner.notify()
         deadline = time.monotonic() + 30
         while len(published) < 2 and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -171,3 +171,20 @@ def test_stops_at_max_steps_after_publishing_the_last_model(
     assert finetuner.status.state == 'stopped'
     assert finetuner.trainer.step_count == 4
     assert [c.version.rsplit('-s', 1)[-1] for c in published[1:]] == ['3', '4']
+
+
+def test_an_episode_that_cannot_be_trained_on_is_refused_once_not_at_every_rescan(
+        tmp_path: Path, data_root: DataRoot, caplog: pytest.LogCaptureFixture) -> None:
+    spec = ObservationSpec(image_size=None, tcp_pose=True, gripper=True, extras=('force',))
+    config = PolicyConfig(observation=spec, extras_dims={'force': 3}, down_dims=(16, 32),
+                          step_embed_dim=16, n_groups=4)
+    normalizer = Normalizer.fit(-np.ones(10), np.ones(10), np.zeros(13), np.ones(13))
+    base = Checkpoint(config, normalizer, dict(DiffusionModel(config).state_dict()),
+                      'needs-force').save(tmp_path / 'force.ckpt')
+    finetuner = _finetuner(data_root, base, [])
+    with caplog.at_level('ERROR', logger='robopocket_ros.training.online'):
+        assert finetuner.ingest() == 0
+        assert finetuner.ingest() == 0
+    refused = [r.getMessage() for r in caplog.records]
+    assert len(refused) == 2                     # demo_a and demo_b, each reported once
+    assert all(m.endswith("frame 0 lacks extras 'force'") for m in refused), refused

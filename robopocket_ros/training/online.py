@@ -227,8 +227,7 @@ class OnlineFinetuner:
         self.config = config
         self._publish = publish
         self._wake = threading.Event()
-        self._pending: set[str] = set()
-        self._lock = threading.Lock()
+        self._refused: set[str] = set()
         self.status = OnlineStatus()
         start, resumed = self._starting_checkpoint(Path(base_checkpoint))
         self.trainer = finetuning_trainer(start, config, fresh=not resumed)
@@ -260,18 +259,14 @@ class OnlineFinetuner:
 
     # -- data -------------------------------------------------------------------------------
 
-    def notify(self, episode_id: str) -> None:
-        """A finished episode was announced (thread-safe); training wakes up for it."""
-        with self._lock:
-            self._pending.add(episode_id)
+    def notify(self) -> None:
+        """A finished episode was announced (thread-safe): look at the dataset now."""
         self._wake.set()
 
     def ingest(self) -> int:
         """Add every finished episode not yet in a pool; returns how many were added."""
-        with self._lock:
-            self._pending.clear()
         self.status.scans += 1
-        known = set(self.demos.episode_ids) | set(self.corrections.episode_ids)
+        known = set(self.demos.episode_ids) | set(self.corrections.episode_ids) | self._refused
         added = 0
         for record in self.root.episodes(status='complete', task=self.config.task or None):
             episode_id = record.meta.episode_id
@@ -282,7 +277,7 @@ class OnlineFinetuner:
                 samples = pool.add(record)
             except (DatasetError, ValueError) as exc:
                 LOG.error('not training on episode %s: %s', episode_id, exc)
-                known.add(episode_id)
+                self._refused.add(episode_id)      # reported once, not at every rescan
                 continue
             added += 1
             if pool is self.corrections:
