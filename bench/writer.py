@@ -50,7 +50,7 @@ from robopocket_ros.dataset.cdr import TYPESTORE  # noqa: E402
 from robopocket_ros.dataset.recorder import Incoming, Recorder  # noqa: E402
 from robopocket_ros.events import EpisodeEvent  # noqa: E402
 from robopocket_ros.geometry import matrix_from_pose7  # noqa: E402
-from robopocket_ros.topics import GRIPPER, IMAGE, TCP_POSE, device_topic  # noqa: E402
+from robopocket_ros.wire.topics import GRIPPER, IMAGE, TCP_POSE, device_topic  # noqa: E402
 
 DEV = 'pocket_left'
 PERIOD = 33_333_333

@@ -36,7 +36,7 @@ from robopocket_ros.dataset.replay import (
     retarget,
     schedule,
 )
-from robopocket_ros.topics import split_device_topic
+from robopocket_ros.wire.topics import split_device_topic
 
 NODE_NAME = 'bag_replay'
 

@@ -35,11 +35,11 @@ from msg_adapters.events import event_from_msg, json_to_msg
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED, RECORD_SUB, STREAM_SUB
 from nodes.runner import run_node
-from robopocket_ros import topics
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.cdr import TYPESTORE
 from robopocket_ros.dataset.recorder import Ack, Incoming, Outcome, Recorder, Saved
 from robopocket_ros.events import EventError
+from robopocket_ros.wire import topics
 
 NODE_NAME = 'dataset_writer'
 

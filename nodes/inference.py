@@ -43,7 +43,6 @@ from msg_adapters.trajectory import (
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from nodes.runner import run_node
-from robopocket_ros import topics
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.foresight import camera_optical_pose, render_overlay
 from robopocket_ros.geometry import matrix_from_pose7
@@ -61,6 +60,7 @@ from robopocket_ros.inference import (
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import resolve_device
 from robopocket_ros.trajectory import ForesightMeta
+from robopocket_ros.wire import topics
 
 NODE_NAME = 'inference'
 

@@ -35,7 +35,6 @@ from msg_adapters.trajectory import foresight_meta_from_msg, trajectory_from_pat
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from nodes.runner import run_node
-from robopocket_ros import topics
 from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer, SessionInfo, WorldFrame
 from robopocket_ros.bridge.relay import (
     FeedbackThrottle,
@@ -52,6 +51,7 @@ from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import Foresight, Model
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.wire import topics
 
 NODE_NAME = 'phone_bridge'
 WORLD = 'world'

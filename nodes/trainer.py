@@ -20,7 +20,6 @@ from msg_adapters.model import checkpoint_to_msg
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED
 from nodes.runner import run_node
-from robopocket_ros import topics
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import (
     LATEST_CHECKPOINT,
@@ -28,6 +27,7 @@ from robopocket_ros.training.online import (
     OnlineFinetuner,
     OnlineStatus,
 )
+from robopocket_ros.wire import topics
 
 NODE_NAME = 'trainer'
 

@@ -29,13 +29,13 @@ from msg_adapters.pose import pose_stamped_from_msg
 from msg_adapters.time import from_time_msg
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
-from robopocket_ros import topics
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, IkConfig, RobotModel
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import TrackingConfig
 from robopocket_ros.validation import BAD_POSE, DeviceValidator
 from robopocket_ros.verdict import Verdict
+from robopocket_ros.wire import topics
 
 NODE_NAME = 'validator'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'

@@ -17,7 +17,8 @@ from msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.dataset import DataRoot, EpisodeMeta, EpisodeRecord
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.observation import encode_jpeg
-from robopocket_ros.topics import (
+from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.topics import (
     GRIPPER,
     IMAGE,
     ROBOT_BASE,
@@ -26,7 +27,6 @@ from robopocket_ros.topics import (
     device_topic,
     extras_topic,
 )
-from robopocket_ros.verdict import Level, Verdict
 
 POSE_T = 'geometry_msgs/msg/PoseStamped'
 GRIPPER_T = 'sensor_msgs/msg/JointState'

@@ -15,8 +15,8 @@ from rclpy.executors import SingleThreadedExecutor
 from rosbags.rosbag2 import Reader
 from writer_rig import writer_node
 
-from robopocket_ros import topics
 from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.wire import topics
 
 DEV = 'pocket_left'
 STREAMS = (topics.IMAGE, topics.CAMERA_INFO, topics.TCP_POSE, topics.GRIPPER, topics.TRACKING,

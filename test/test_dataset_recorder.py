@@ -13,7 +13,7 @@ from std_msgs.msg import String
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.recorder import Ack, Incoming, Recorder, Saved
 from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.topics import split_device_topic
+from robopocket_ros.wire.topics import split_device_topic
 
 DEV = 'pocket_left'
 MS = 1_000_000

@@ -30,8 +30,8 @@ from rosbags.rosbag2 import Reader
 from msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeReader, replay_trajectory
 from robopocket_ros.dataset.cdr import verdicts_of_cdr
-from robopocket_ros.topics import TCP_POSE, device_topic
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.topics import TCP_POSE, device_topic
 
 DEV = 'pocket_left'
 T0 = 1_700_000_000_000_000_000

@@ -28,7 +28,6 @@ from std_msgs.msg import String, UInt8MultiArray
 from msg_adapters.events import json_from_msg
 from msg_adapters.model import checkpoint_from_msg
 from nodes.qos import EVENTS, LATCHED
-from robopocket_ros import topics
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.launcher import Supervisor, default_spec
 from robopocket_ros.observation import ObservationSpec
@@ -36,6 +35,7 @@ from robopocket_ros.phone import PhoneClient, PhoneClientError
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.protocol import Foresight
+from robopocket_ros.wire import topics
 
 TOKEN = 'loop-token-7c1d'
 DEVICE = 'pocket_loop'

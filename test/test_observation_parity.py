@@ -30,13 +30,13 @@ from writer_rig import writer_node
 
 from nodes.bag_replay import BagReplayNode
 from nodes.inference import InferenceNode
-from robopocket_ros import topics
 from robopocket_ros.dataset import EpisodeReader
 from robopocket_ros.inference import QueryResult
 from robopocket_ros.observation import Observation, ObservationSpec, build_observation
 from robopocket_ros.policy import Checkpoint, Normalizer
 from robopocket_ros.sim import SIM_STATE_DIM, SIM_STATE_EXTRA, ExpertConfig
 from robopocket_ros.sim.phone import SimPhone, SimPhoneConfig
+from robopocket_ros.wire import topics
 
 DEV = 'sim_phone'
 STREAMS = (topics.IMAGE, topics.TCP_POSE, topics.GRIPPER, topics.EPISODE,

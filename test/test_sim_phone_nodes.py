@@ -15,11 +15,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rosbags.rosbag2 import Reader
 from writer_rig import writer_node
 
-from robopocket_ros import topics
 from robopocket_ros.dataset import EpisodeReader
 from robopocket_ros.observation import decode_jpeg
 from robopocket_ros.sim import ExpertConfig, SimConfig, encode_sim_state
 from robopocket_ros.sim.phone import DemoResult, SimPhone, SimPhoneConfig
+from robopocket_ros.wire import topics
 
 DEV = 'sim_phone'
 STREAMS = (topics.IMAGE, topics.TCP_POSE, topics.GRIPPER, topics.EPISODE, 'extras/sim_state')

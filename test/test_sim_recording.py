@@ -47,7 +47,7 @@ def test_recorded_extras_are_the_stamped_joint_states_the_bridge_publishes(
     from sensor_msgs.msg import JointState
 
     from msg_adapters.extras import extras_from_msg, extras_to_msg
-    from robopocket_ros.topics import extras_topic
+    from robopocket_ros.wire.topics import extras_topic
 
     root = DataRoot(tmp_path)
     root.acquire()

@@ -18,11 +18,11 @@ from msg_adapters.events import json_from_msg, json_to_msg
 from msg_adapters.model import checkpoint_from_msg
 from nodes.qos import EVENTS, LATCHED
 from nodes.trainer import TrainerNode
-from robopocket_ros import topics
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.samples import SampleDataset
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.wire import topics
 
 
 @pytest.fixture

@@ -25,10 +25,10 @@ from msg_adapters.pose import pose_stamped_to_msg
 from nodes.parameters import config_defaults
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from nodes.validator import RIZON4_HOME, ValidatorConfig, ValidatorNode
-from robopocket_ros import topics
 from robopocket_ros.kinematics import RobotModel
 from robopocket_ros.paths import config_file
 from robopocket_ros.verdict import Verdict
+from robopocket_ros.wire import topics
 
 DT_NS = 16_666_667
 T0_NS = 5_000_000_000

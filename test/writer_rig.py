@@ -24,11 +24,11 @@ from msg_adapters.image import compressed_to_msg
 from msg_adapters.pose import pose_stamped_to_msg
 from nodes.dataset_writer import DatasetWriterNode
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
-from robopocket_ros import topics
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire import topics
 
 CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))
 JPEG = b'\xff\xd8\xff\xe0' + bytes(range(256)) * 4 + b'\xff\xd9'

@@ -18,7 +18,8 @@ from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 from robopocket_ros.dataset.store import EpisodeRecord, read_bag_meta
 from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
-from robopocket_ros.topics import (
+from robopocket_ros.verdict import Verdict
+from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,
     GRIPPER,
     IMAGE,
@@ -27,7 +28,6 @@ from robopocket_ros.topics import (
     VALIDITY,
     device_topic,
 )
-from robopocket_ros.verdict import Verdict
 
 GRIPPER_JOINT = 'gripper_width'
 EXTRAS_TYPE = 'sensor_msgs/msg/JointState'

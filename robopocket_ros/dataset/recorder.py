@@ -29,7 +29,7 @@ from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_
 from robopocket_ros.dataset.reader import align_frames, replay_trajectory
 from robopocket_ros.dataset.store import DataRoot, EpisodeRecord, EpisodeWriter
 from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.topics import CAMERA_INFO, JOINT_STATES, ROBOT_BASE, VALIDITY
+from robopocket_ros.wire.topics import CAMERA_INFO, JOINT_STATES, ROBOT_BASE, VALIDITY
 
 LOG = logging.getLogger(__name__)
 

@@ -11,7 +11,7 @@ from robopocket_ros.dataset.meta import DatasetError
 from robopocket_ros.dataset.reader import EpisodeReader
 from robopocket_ros.dataset.recorder import LATCHED_NAMES
 from robopocket_ros.dataset.store import DataRoot, read_bag_meta
-from robopocket_ros.topics import split_device_topic
+from robopocket_ros.wire.topics import split_device_topic
 
 DEFAULT_EXCLUDE: tuple[str, ...] = ('episode', 'validity', 'robot/joint_states', 'foresight/')
 """Per-device topics not played by default: episode events (a writer would record the replay

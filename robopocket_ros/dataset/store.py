@@ -40,8 +40,8 @@ from robopocket_ros.dataset.cdr import (
 )
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, check_episode_id
 from robopocket_ros.dataset.salvage import salvage_mcap
-from robopocket_ros.topics import GRIPPER, TCP_POSE, VALIDITY, device_topic
 from robopocket_ros.verdict import EpisodeSummary, Verdict
+from robopocket_ros.wire.topics import GRIPPER, TCP_POSE, VALIDITY, device_topic
 
 LOG = logging.getLogger(__name__)
 

@@ -23,7 +23,7 @@ from robopocket_ros.geometry import invert, matrix_to_pose7, world_to_arkit
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.phone.client import PhoneClient
 from robopocket_ros.protocol import Pose7, pose_matrix
-from robopocket_ros.topics import CAMERA_INFO, device_topic
+from robopocket_ros.wire.topics import CAMERA_INFO, device_topic
 
 DEFAULT_CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0,
                              (0.0, 0.0, 0.0, 0.0))

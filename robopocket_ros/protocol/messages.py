@@ -28,7 +28,7 @@ from robopocket_ros.protocol.errors import (
     UNKNOWN_TYPE,
     ProtocolError,
 )
-from robopocket_ros.topics import DEVICE_NAME_PATTERN, EXTRAS_NAME_PATTERN
+from robopocket_ros.wire.topics import DEVICE_NAME_PATTERN, EXTRAS_NAME_PATTERN
 
 PROTOCOL_VERSION: Final = 1
 PATH: Final = '/v1'

@@ -22,7 +22,7 @@ from robopocket_ros.sim.corrections import Segment
 from robopocket_ros.sim.executor import sim_frame
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.world import CONTROL_DT
-from robopocket_ros.topics import (
+from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,
     GRIPPER,
     IMAGE,
