@@ -18,7 +18,7 @@ FORMAT_VERSION = 1
 """Version of the robopocket episode layout written into every bag's ``custom_data``."""
 
 _PREFIX = 'robopocket.'
-_ID_PATTERN = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_.-]*$')
+_ID_PATTERN = re.compile(r'[A-Za-z0-9][A-Za-z0-9_.-]*')
 
 
 class DatasetError(RuntimeError):
@@ -27,7 +27,7 @@ class DatasetError(RuntimeError):
 
 def check_episode_id(episode_id: str) -> str:
     """Return ``episode_id`` if it is a safe directory name, else raise DatasetError."""
-    if not _ID_PATTERN.match(episode_id) or len(episode_id) > 200:
+    if not _ID_PATTERN.fullmatch(episode_id) or len(episode_id) > 200:
         raise DatasetError(
             f'episode id {episode_id!r} is not a safe directory name '
             '(letters, digits, "_", ".", "-"; at most 200 characters)'

@@ -49,9 +49,9 @@ MAX_STAMP_NS: Final = 2**63 - 1
 MAX_LIST: Final = 4096
 MAX_FEATURES: Final = 2**31 - 1
 
-RIG_PATTERN = re.compile(r'^([a-z][a-z0-9_]*)?$')
+RIG_PATTERN = re.compile(r'([a-z][a-z0-9_]*)?')
 """A rig name like a device name; empty means the phone is not part of a rig."""
-EPISODE_ID_PATTERN = re.compile(r'^[A-Za-z0-9][A-Za-z0-9_-]{0,63}$')
+EPISODE_ID_PATTERN = re.compile(r'[A-Za-z0-9][A-Za-z0-9_-]{0,63}')
 """Client episode ids (a uuid fits); they become directory names, so no dots or slashes."""
 
 TRACKING_STATES: tuple[str, ...] = (
@@ -390,7 +390,7 @@ class _Fields:
             raise self.fail(key, f'must be a string, got {_kind(value)}')
         if len(value) > max_length:
             raise self.fail(key, f'longer than {max_length} characters')
-        if pattern is not None and not pattern.match(value):
+        if pattern is not None and not pattern.fullmatch(value):
             raise self.fail(key, f'{value!r} must match {pattern.pattern}')
         return value
 
@@ -484,7 +484,7 @@ def _extras(f: _Fields) -> dict[str, tuple[float, ...]]:
         raise f.fail('extras', f'has {len(raw)} names, at most {MAX_EXTRAS} allowed')
     out: dict[str, tuple[float, ...]] = {}
     for name, values in raw.items():
-        if len(name) > MAX_NAME_LENGTH or not EXTRAS_NAME_PATTERN.match(name):
+        if len(name) > MAX_NAME_LENGTH or not EXTRAS_NAME_PATTERN.fullmatch(name):
             raise f.fail('extras', f'name {name!r} must match {EXTRAS_NAME_PATTERN.pattern}')
         out[name] = f.floats(f'extras.{name}', -3.4e38, 3.4e38, MAX_EXTRAS_LENGTH, values)
     return out

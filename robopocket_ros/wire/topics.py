@@ -1,14 +1,42 @@
-"""Topic names: one place for every name that crosses a process boundary (docs/topics.md).
+"""Topic names and message conventions: every name that crosses a process boundary.
 
 Per-device topics live under ``/<device>/``; a device name matches ``DEVICE_NAME_PATTERN``.
+docs/topics.md lists each topic with its type and QoS.
 """
 
 from __future__ import annotations
 
 import re
+from typing import Final
 
-DEVICE_NAME_PATTERN = re.compile(r'^[a-z][a-z0-9_]*$')
+DEVICE_NAME_PATTERN = re.compile(r'[a-z][a-z0-9_]*')
+"""Device names (use ``fullmatch``)."""
 EXTRAS_NAME_PATTERN = DEVICE_NAME_PATTERN
+
+# Message conventions --------------------------------------------------------------------
+WORLD_FRAME: Final = 'world'
+"""frame_id of every pose the bridge publishes: the phone's AR world in ROS axes."""
+GRIPPER_JOINT: Final = 'gripper_width'
+"""The JointState name of the gripper opening, in metres (``gripper`` topic)."""
+GRIPPER_STROKE_M: Final = 0.085
+"""Full opening of the default gripper (Robotiq 2F-85), metres."""
+TRACKING_STATES: Final[tuple[str, ...]] = (
+    'normal', 'limited_initializing', 'limited_relocalizing', 'limited_excessive_motion',
+    'limited_insufficient_features', 'not_available',
+)
+"""ARKit tracking states as protocol v1 names them (the ``tracking`` topic's message)."""
+EXTRAS_TYPE: Final = 'sensor_msgs/msg/JointState'
+"""The message type of every ``extras/<name>`` stream (stamped; one joint per value)."""
+
+
+def optical_frame(device: str) -> str:
+    """frame_id of a device's camera images: ``<device>/camera_optical``."""
+    return f'{device}/camera_optical'
+
+
+def tcp_frame(device: str) -> str:
+    """Name of a device's tool centre point frame: ``<device>/tcp``."""
+    return f'{device}/tcp'
 
 # Per device, relative to /<device>/ -------------------------------------------------------
 IMAGE = 'camera/image/compressed'          # sensor_msgs/CompressedImage, phone_bridge
@@ -38,14 +66,14 @@ TRAINER_STATUS = '/trainer/status'         # std_msgs/String JSON, trainer
 
 def device_topic(device: str, name: str) -> str:
     """The absolute name of a per-device topic, e.g. ``/pocket_left/tcp_pose``."""
-    if not DEVICE_NAME_PATTERN.match(device):
+    if not DEVICE_NAME_PATTERN.fullmatch(device):
         raise ValueError(f'invalid device name {device!r}: must match [a-z][a-z0-9_]*')
     return f'/{device}/{name}'
 
 
 def extras_topic(device: str, extras_name: str) -> str:
     """The topic of one named extras stream of a device."""
-    if not EXTRAS_NAME_PATTERN.match(extras_name):
+    if not EXTRAS_NAME_PATTERN.fullmatch(extras_name):
         raise ValueError(f'invalid extras name {extras_name!r}: must match [a-z][a-z0-9_]*')
     return device_topic(device, EXTRAS_PREFIX + extras_name)
 
@@ -53,7 +81,7 @@ def extras_topic(device: str, extras_name: str) -> str:
 def split_device_topic(topic: str) -> tuple[str, str] | None:
     """``(device, relative_name)`` of a per-device topic, or None if it is not one."""
     parts = topic.lstrip('/').split('/', 1)
-    if len(parts) != 2 or not DEVICE_NAME_PATTERN.match(parts[0]):
+    if len(parts) != 2 or not DEVICE_NAME_PATTERN.fullmatch(parts[0]):
         return None
     if parts[0] in ('dataset', 'model', 'trainer'):
         return None
