@@ -1,7 +1,7 @@
 <?xml version="1.0"?>
 <!--
   Flexiv Rizon 4 (7 DoF) with a Robotiq 2F-85 tool centre point: the validator's default robot.
-  Kinematics from flexivrobotics/flexiv_description config/Rizon4/*.yaml (shared/facts/ROBOT.md):
+  Kinematics from flexivrobotics/flexiv_description config/Rizon4/*.yaml (docs/validator.md, Kinematics):
   joint origins and axes as published; limits are the HARD limits (the validator adds its own
   joint_limit_margin, 0.1 rad by default, which is about the soft-limit band); velocities in rad/s.
   The fixed flange->tcp joint puts the TCP 0.2 m along the flange z axis (fingertips of a

@@ -13,7 +13,8 @@ import numpy.typing as npt
 from sensor_msgs.msg import JointState
 
 from msg_adapters import AdapterError
-from msg_adapters.gripper import joints_from_msg, joints_to_msg
+from msg_adapters.gripper import joints_to_msg
+from robopocket_ros.wire.decode import extras_of
 
 
 def extras_names(name: str, size: int) -> list[str]:
@@ -35,12 +36,4 @@ def extras_to_msg(values: npt.ArrayLike, stamp_ns: int, name: str) -> JointState
 
 def extras_from_msg(msg: JointState) -> tuple[npt.NDArray[np.float32], int]:
     """``(values as float32, stamp_ns)`` of an extras JointState (values in ``position``)."""
-    try:
-        _, positions, stamp_ns = joints_from_msg(msg)
-    except AdapterError as exc:
-        raise AdapterError(f'bad extras message: {exc}') from exc
-    with np.errstate(over='ignore'):     # an overflow becomes inf, refused just below
-        values = positions.astype(np.float32)
-    if not np.all(np.isfinite(values)):
-        raise AdapterError(f'extras values must be finite as float32, got {positions.tolist()}')
-    return values, stamp_ns
+    return extras_of(msg)

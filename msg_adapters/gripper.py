@@ -11,10 +11,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
 from msg_adapters import AdapterError
-from msg_adapters.time import from_time_msg, to_time_msg
-
-GRIPPER_JOINT = 'gripper_width'
-"""The JointState name of the gripper opening, in metres."""
+from msg_adapters.time import to_time_msg
+from robopocket_ros.wire.decode import gripper_of, joints_of
+from robopocket_ros.wire.topics import GRIPPER_JOINT
 
 
 def gripper_to_msg(width: float, stamp_ns: int, frame_id: str = '') -> JointState:
@@ -28,10 +27,7 @@ def gripper_to_msg(width: float, stamp_ns: int, frame_id: str = '') -> JointStat
 
 def gripper_from_msg(msg: JointState) -> tuple[float, int]:
     """``(width in metres, stamp_ns)`` of a JointState that has a ``gripper_width`` joint."""
-    names, positions, stamp_ns = joints_from_msg(msg)
-    if GRIPPER_JOINT not in names:
-        raise AdapterError(f'JointState has no {GRIPPER_JOINT!r} joint (names: {names})')
-    return float(positions[names.index(GRIPPER_JOINT)]), stamp_ns
+    return gripper_of(msg)
 
 
 def joints_to_msg(
@@ -54,12 +50,4 @@ def joints_to_msg(
 
 def joints_from_msg(msg: JointState) -> tuple[list[str], npt.NDArray[np.float64], int]:
     """``(names, positions, stamp_ns)`` of a JointState; names and positions must pair up."""
-    names = [str(n) for n in msg.name]
-    positions = np.array(msg.position, dtype=np.float64)
-    if positions.shape != (len(names),):
-        raise AdapterError(
-            f'JointState has {len(names)} names but {positions.size} positions'
-        )
-    if not np.all(np.isfinite(positions)):
-        raise AdapterError(f'JointState positions must be finite, got {positions.tolist()}')
-    return names, positions, from_time_msg(msg.header.stamp)
+    return joints_of(msg)

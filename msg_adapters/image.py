@@ -15,6 +15,7 @@ from std_msgs.msg import Header
 
 from msg_adapters import AdapterError
 from msg_adapters.time import to_time_msg
+from robopocket_ros.wire.decode import JPEG_MAGIC, jpeg_of
 
 ENCODINGS: dict[str, tuple[np.dtype[np.generic], int]] = {
     'rgb8': (np.dtype(np.uint8), 3),
@@ -25,7 +26,6 @@ ENCODINGS: dict[str, tuple[np.dtype[np.generic], int]] = {
 }
 """Supported encodings: element type and channel count."""
 
-JPEG_MAGIC = b'\xff\xd8\xff'
 _NATIVE_BIG_ENDIAN = sys.byteorder == 'big'
 
 
@@ -106,14 +106,4 @@ def compressed_to_msg(jpeg: bytes, stamp_ns: int = 0, frame_id: str = '') -> Com
 
 def compressed_from_msg(msg: CompressedImage) -> bytes:
     """The JPEG bytes of a CompressedImage; rejects other formats and non-JPEG data."""
-    fmt = msg.format.lower()
-    if 'jpeg' not in fmt and 'jpg' not in fmt:
-        raise AdapterError(f"compressed image format {msg.format!r} is not 'jpeg'")
-    data = bytes(msg.data)
-    if data[:3] != JPEG_MAGIC:
-        raise AdapterError(
-            f'compressed image says {msg.format!r} but its data is not JPEG '
-            f'(first bytes {data[:4].hex()})'
-        )
-    return data
-
+    return jpeg_of(msg)[0]

@@ -11,13 +11,14 @@ import numpy.typing as npt
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Transform, Vector3
 from std_msgs.msg import Header
 
-from msg_adapters.time import from_time_msg, to_time_msg
+from msg_adapters.time import to_time_msg
 from robopocket_ros.geometry import (
     GeometryError,
     matrix_from_pose7,
     matrix_to_pose7,
     normalize_quaternion,
 )
+from robopocket_ros.wire.decode import pose_matrix_of, pose_of
 
 
 def _pose7(pose7: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -51,8 +52,7 @@ def pose_to_msg(matrix: npt.ArrayLike) -> Pose:
 
 def pose_from_msg(msg: Pose) -> npt.NDArray[np.float64]:
     """The 4×4 matrix of a Pose; its quaternion is normalised, NaN or zero norm rejected."""
-    o, q = msg.position, msg.orientation
-    return matrix_from_pose7([o.x, o.y, o.z, q.x, q.y, q.z, q.w])
+    return pose_matrix_of(msg)
 
 
 def pose_stamped_to_msg(matrix: npt.ArrayLike, stamp_ns: int, frame_id: str) -> PoseStamped:
@@ -63,7 +63,7 @@ def pose_stamped_to_msg(matrix: npt.ArrayLike, stamp_ns: int, frame_id: str) -> 
 
 def pose_stamped_from_msg(msg: PoseStamped) -> tuple[npt.NDArray[np.float64], int, str]:
     """``(4×4 pose, stamp_ns, frame_id)`` of a PoseStamped."""
-    return pose_from_msg(msg.pose), from_time_msg(msg.header.stamp), str(msg.header.frame_id)
+    return pose_of(msg)
 
 
 def transform_to_msg(matrix: npt.ArrayLike) -> Transform:

@@ -7,6 +7,7 @@ import operator
 from builtin_interfaces.msg import Time
 
 from msg_adapters import AdapterError
+from robopocket_ros.wire.decode import time_ns
 
 _NS = 1_000_000_000
 _MAX_SEC = 2**31 - 1
@@ -28,8 +29,4 @@ def to_time_msg(stamp_ns: int) -> Time:
 
 def from_time_msg(t: Time) -> int:
     """Integer nanoseconds of a Time; rejects negative seconds and nanosec ≥ 1e9."""
-    if t.sec < 0:
-        raise AdapterError(f'Time has negative seconds ({t.sec})')
-    if t.nanosec >= _NS:
-        raise AdapterError(f'Time nanosec must be below 1e9, got {t.nanosec}')
-    return int(t.sec) * _NS + int(t.nanosec)
+    return time_ns(t)

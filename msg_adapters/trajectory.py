@@ -1,7 +1,8 @@
 """Trajectories ↔ nav_msgs/Path (+ ForesightMeta JSON) and the RViz/Foxglove "coins".
 
 A Path holds one PoseStamped per waypoint, stamped at its target time; the gripper widths
-and the rest of a foresight travel beside it as :class:`ForesightMeta` in a std_msgs/String.
+and the rest of a foresight travel beside it as :class:`ForesightMeta` in a std_msgs/String,
+keyed like the Path's header by the stamp of the frame the query was predicted from.
 """
 
 from __future__ import annotations
@@ -15,11 +16,10 @@ from visualization_msgs.msg import Marker, MarkerArray
 
 from msg_adapters import AdapterError
 from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
-from msg_adapters.time import to_time_msg
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from msg_adapters.time import from_time_msg, to_time_msg
+from robopocket_ros.trajectory import ForesightMeta, ForesightPath, Trajectory
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
-GRIPPER_MAX_WIDTH = 0.085
-"""Width (m) drawn fully open: the Robotiq 2F-85 stroke."""
 COIN_DIAMETER = 0.02
 LINE_WIDTH = 0.004
 _CLOSED = (0.9, 0.2, 0.2)
@@ -27,23 +27,20 @@ _OPEN = (0.2, 0.8, 0.3)
 _LINE = ColorRGBA(r=0.2, g=0.6, b=1.0, a=0.8)
 
 
-def trajectory_to_path(traj: Trajectory) -> Path:
-    """A Path in ``traj.frame_id``: waypoint i stamped at ``start_stamp_ns + i·dt``."""
+def trajectory_to_path(traj: Trajectory, stamp_ns: int | None = None) -> Path:
+    """A Path in ``traj.frame_id``: waypoint i stamped at ``start_stamp_ns + i·dt``; the
+    header is stamped ``stamp_ns`` (default: waypoint 0's time). A foresight's path carries
+    the stamp of the frame it was predicted from: the key it shares with its meta."""
     stamps = traj.stamps_ns()
-    path = Path(header=Header(stamp=to_time_msg(traj.start_stamp_ns), frame_id=traj.frame_id))
+    header_stamp = traj.start_stamp_ns if stamp_ns is None else stamp_ns
+    path = Path(header=Header(stamp=to_time_msg(header_stamp), frame_id=traj.frame_id))
     path.poses = [pose_stamped_to_msg(pose, int(stamp), traj.frame_id)
                   for pose, stamp in zip(traj.poses, stamps, strict=True)]
     return path
 
 
-def trajectory_from_path(
-    path: Path, widths: npt.ArrayLike, dt: float | None = None
-) -> Trajectory:
-    """The Trajectory of a Path and its gripper widths (one per pose).
-
-    ``dt`` comes from the stamps, which must be evenly spaced; a path of one pose cannot
-    say its dt, so pass ``dt`` for it (when given for longer paths, the stamps must agree).
-    """
+def foresight_path_from_msg(path: Path) -> ForesightPath:
+    """The path half of a foresight: its poses and their stamps, keyed by the header stamp."""
     frame_id = str(path.header.frame_id)
     poses, stamps = [], []
     for i, stamped in enumerate(path.poses):
@@ -54,22 +51,40 @@ def trajectory_from_path(
         stamps.append(stamp)
     if not poses:
         raise AdapterError('path has no poses')
-    t = np.asarray(stamps, dtype=np.int64)
-    if len(t) >= 2:
-        steps = np.diff(t)
-        if np.any(steps <= 0):
-            raise AdapterError(f'path stamps must increase, got steps {steps.tolist()} ns')
-        step_ns = (t[-1] - t[0]) / (len(t) - 1)
-        expected = t[0] + np.round(np.arange(len(t)) * step_ns).astype(np.int64)
-        if np.abs(t - expected).max() > 1:
-            raise AdapterError(f'path stamps are not evenly spaced (steps {steps.tolist()} ns)')
-        if dt is not None and abs(dt * 1e9 - step_ns) > 1:
-            raise AdapterError(f'dt {dt} s disagrees with the path stamps ({step_ns} ns apart)')
-        dt = float(step_ns) / 1e9
-    elif dt is None:
-        raise AdapterError('a path of one pose does not say its dt: pass dt')
-    return Trajectory(poses=np.stack(poses), widths=np.asarray(widths, dtype=np.float64),
-                      dt=dt, start_stamp_ns=int(t[0]), frame_id=frame_id)
+    return ForesightPath(stamp_ns=from_time_msg(path.header.stamp), poses=np.stack(poses),
+                         stamps_ns=np.asarray(stamps, dtype=np.int64), frame_id=frame_id)
+
+
+def _dt_of(t: npt.NDArray[np.int64], dt: float | None) -> float:
+    """The seconds between evenly spaced waypoint stamps ``t`` (``dt`` when only one)."""
+    if len(t) < 2:
+        if dt is None:
+            raise AdapterError('a path of one pose does not say its dt: pass dt')
+        return dt
+    steps = np.diff(t)
+    if np.any(steps <= 0):
+        raise AdapterError(f'path stamps must increase, got steps {steps.tolist()} ns')
+    step_ns = (t[-1] - t[0]) / (len(t) - 1)
+    expected = t[0] + np.round(np.arange(len(t)) * step_ns).astype(np.int64)
+    if np.abs(t - expected).max() > 1:
+        raise AdapterError(f'path stamps are not evenly spaced (steps {steps.tolist()} ns)')
+    if dt is not None and abs(dt * 1e9 - step_ns) > 1:
+        raise AdapterError(f'dt {dt} s disagrees with the path stamps ({step_ns} ns apart)')
+    return float(step_ns) / 1e9
+
+
+def trajectory_from_path(
+    path: Path, widths: npt.ArrayLike, dt: float | None = None
+) -> Trajectory:
+    """The Trajectory of a Path and its gripper widths (one per pose).
+
+    ``dt`` comes from the stamps, which must be evenly spaced; a path of one pose cannot
+    say its dt, so pass ``dt`` for it (when given for longer paths, the stamps must agree).
+    """
+    half = foresight_path_from_msg(path)
+    return Trajectory(poses=half.poses, widths=np.asarray(widths, dtype=np.float64),
+                      dt=_dt_of(half.stamps_ns, dt), start_stamp_ns=int(half.stamps_ns[0]),
+                      frame_id=half.frame_id)
 
 
 def foresight_meta_to_msg(meta: ForesightMeta) -> String:
@@ -92,7 +107,7 @@ def _width_colour(width: float, max_width: float) -> ColorRGBA:
 
 
 def trajectory_to_markers(
-    traj: Trajectory, ns: str, stamp_ns: int, *, max_width: float = GRIPPER_MAX_WIDTH
+    traj: Trajectory, ns: str, stamp_ns: int, *, max_width: float = GRIPPER_STROKE_M
 ) -> MarkerArray:
     """DELETEALL, then a sphere per waypoint coloured red (closed) to green (``max_width``
     open), then a line strip through the waypoints (when there are two or more)."""

@@ -20,12 +20,12 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
-from rosbags.interfaces import QosDurability, QosReliability
 
-from nodes.dataset_writer import message_class
-from nodes.parameters import declare_config, param
-from nodes.qos import LATCHED, STREAM_PUB, STREAM_SUB
+from nodes.kit import message_class
+from nodes.parameters import declare_config
+from nodes.qos import LATCHED, STREAM_PUB, mirror, qos_from_rosbags
 from nodes.runner import run_node
+from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import EpisodeReader
 from robopocket_ros.dataset.recorder import LATCHED_NAMES
 from robopocket_ros.dataset.replay import (
@@ -45,25 +45,21 @@ NODE_NAME = 'bag_replay'
 class BagReplayConfig:
     """Parameters of the bag_replay node (defaults in config/bag_replay.yaml)."""
 
-    path: str = param('', 'An episode bag, a data root, or a directory of episode bags',
-                      read_only=True)
-    rate: float = param(1.0, 'Playback speed factor (2.0 plays twice as fast)',
-                        range=(0.01, 100.0), read_only=True)
-    loop: bool = param(False, 'Start again from the first episode after the last',
-                       read_only=True)
-    start_offset_s: float = param(0.0, 'Skip this much of the start of every episode (s)',
-                                  range=(0.0, 86400.0), read_only=True)
-    remap_stamps: bool = param(True, 'Rewrite message stamps so the recording happens now',
-                               read_only=True)
-    device: str = param('', "Publish under this device name instead of the recorded one "
-                        "('' = as recorded)", read_only=True)
-    exclude: list[str] = param(list(DEFAULT_EXCLUDE), 'Per-device topics not played (a '
-                               'trailing / excludes every topic under it)', read_only=True)
-    delay_s: float = param(0.5, 'Wait this long after start-up before the first message, so '
-                           'that subscribers can connect (s)', range=(0.0, 3600.0),
-                           read_only=True)
-    exit_when_done: bool = param(True, 'Shut down after the last message (when not looping)',
-                                 read_only=True)
+    path: str = setting('', 'An episode bag, a data root, or a directory of episode bags')
+    rate: float = setting(1.0, 'Playback speed factor (2.0 plays twice as fast)',
+                          range=(0.01, 100.0))
+    loop: bool = setting(False, 'Start again from the first episode after the last (set to '
+                         'false while looping: stop after the last episode)')
+    start_offset_s: float = setting(0.0, 'Skip this much of the start of every episode (s)',
+                                    range=(0.0, 86400.0))
+    remap_stamps: bool = setting(True, 'Rewrite message stamps so the recording happens now')
+    device: str = setting('', "Publish under this device name instead of the recorded one "
+                          "('' = as recorded)")
+    exclude: list[str] = setting(list(DEFAULT_EXCLUDE), 'Per-device topics not played (a '
+                                 'trailing / excludes every topic under it)')
+    delay_s: float = setting(0.5, 'Wait this long after start-up before the first message, so '
+                             'that subscribers can connect (s)', range=(0.0, 3600.0))
+    exit_when_done: bool = setting(True, 'Shut down after the last message (when not looping)')
 
 
 def remap_stamps(msg: Any, remap: Callable[[int], int]) -> Any:
@@ -89,11 +85,7 @@ def publisher_qos(topic: str, offered: list[Any]) -> QoSProfile:
     parts = split_device_topic(topic)
     if not offered and parts is not None and parts[1] in LATCHED_NAMES:
         return LATCHED
-    if offered and all(q.durability == QosDurability.TRANSIENT_LOCAL for q in offered):
-        return LATCHED
-    if any(q.reliability == QosReliability.BEST_EFFORT for q in offered):
-        return STREAM_SUB
-    return STREAM_PUB
+    return mirror([qos_from_rosbags(q) for q in offered], STREAM_PUB)
 
 
 class BagReplayNode(Node):
@@ -101,7 +93,8 @@ class BagReplayNode(Node):
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        self.config = cfg = declare_config(self, BagReplayConfig)
+        self.config = cfg = declare_config(self, BagReplayConfig, live={'loop'},
+                                           apply=self._reconfigure)
         if not cfg.path:
             raise ValueError('bag_replay needs the parameter path (an episode bag or a '
                              'directory of them)')
@@ -124,6 +117,9 @@ class BagReplayNode(Node):
                                f'{cfg.rate}x{" in a loop" if cfg.loop else ""}')
         self._thread.start()
 
+    def _reconfigure(self, config: BagReplayConfig) -> None:
+        self.config = config  # _play reads loop after the last episode of each pass
+
     def _publisher(self, topic: str, msgtype: str, offered: list[Any]) -> Publisher:
         pub = self._pubs.get(topic)
         if pub is None:
@@ -142,7 +138,7 @@ class BagReplayNode(Node):
                     self._play_episode(bag)
                     if self._stop.is_set():
                         break
-                if not cfg.loop:
+                if not self.config.loop:
                     break
         except Exception as exc:  # a broken bag ends the replay with a clear message
             self.get_logger().error(f'replay failed: {type(exc).__name__}: {exc}')

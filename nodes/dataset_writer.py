@@ -9,8 +9,6 @@ its publishers. Callbacks only queue the raw bytes; one disk thread runs the
 
 from __future__ import annotations
 
-import copy
-import importlib
 import queue
 import threading
 import time
@@ -19,22 +17,16 @@ from typing import Any
 
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
-from rosbags.interfaces import (
-    Qos,
-    QosDurability,
-    QosHistory,
-    QosLiveliness,
-    QosReliability,
-    QosTime,
-)
 from std_msgs.msg import String
 
 from msg_adapters.events import event_from_msg, json_to_msg
-from nodes.parameters import declare_config, param
-from nodes.qos import EVENTS, LATCHED, RECORD_SUB, STREAM_SUB
+from nodes.kit import message_class, watch_devices
+from nodes.parameters import declare_config
+from nodes.qos import EVENTS, RECORD_BACKLOG, mirror, qos_to_rosbags
 from nodes.runner import run_node
+from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.cdr import TYPESTORE
 from robopocket_ros.dataset.recorder import Ack, Incoming, Outcome, Recorder, Saved
@@ -61,62 +53,26 @@ def is_recorded(name: str) -> bool:
 class DatasetWriterConfig:
     """Parameters of the dataset_writer node (defaults in config/dataset_writer.yaml)."""
 
-    data_root: str = param('~/robopocket_data', 'Dataset directory: episodes/, index.jsonl, '
-                           'quarantine/ (created if missing)', read_only=True)
-    discovery_period_s: float = param(0.5, 'How often the graph is searched for new device '
-                                      'topics (s)', range=(0.05, 10.0))
-    preroll_s: float = param(1.0, 'How long messages are kept back in case a start event '
-                             'published before them arrives after them (s)', range=(0.0, 10.0))
-    stop_grace_s: float = param(0.3, 'After a stop, how long the episode stays open for '
-                                'messages published before it and late verdicts (s)',
-                                range=(0.0, 5.0))
-    flush_period_s: float = param(1.0, 'Recorded data is handed to the OS at least this '
-                                  'often: what a crash of the writer can lose (s)',
-                                  range=(0.1, 60.0))
-    replay_dt: float = param(0.1, 'Period of the replay trajectory sent to the phone after a '
-                             'save (s)', range=(0.01, 1.0))
-    max_episode_s: float = param(1800.0, 'An episode with no stop after this long is saved '
-                                 'incomplete (s)', range=(1.0, 86400.0))
-    min_free_mb: int = param(1000, 'Starts are refused below this much free disk; a recording '
-                             'is saved incomplete below half of it (MB)', range=(0, 10_000_000))
-    max_queue: int = param(20000, 'Messages waiting for the disk thread before new ones are '
-                           'dropped (and counted in the log)', range=(100, 10_000_000))
-
-
-def qos_to_rosbags(profile: QoSProfile) -> Qos:
-    """A publisher's offered QoS as rosbag2 metadata records it."""
-    def duration(d: Any) -> QosTime:
-        sec, nsec = divmod(int(d.nanoseconds), 1_000_000_000)
-        return QosTime(sec, nsec)
-
-    return Qos(QosHistory(int(profile.history)), int(profile.depth),
-               QosReliability(int(profile.reliability)), QosDurability(int(profile.durability)),
-               duration(profile.deadline), duration(profile.lifespan),
-               QosLiveliness(int(profile.liveliness)), duration(profile.liveliness_lease_duration),
-               bool(profile.avoid_ros_namespace_conventions))
-
-
-RECORD_BACKLOG = copy.copy(RECORD_SUB)
-RECORD_BACKLOG.depth = 1000
-"""RECORD_SUB with a reader history of 1000: 33 s of a 30 Hz stream may wait for the
-executor (a burst, a busy CPU) before anything is lost (measured: depth 100 dropped 5% of
-a 300-frame burst of 80 KB images; depth 1000 none)."""
-
-
-def subscription_qos(offered: list[QoSProfile]) -> QoSProfile:
-    """What the writer subscribes with: latched for transient-local publishers, best effort
-    if any publisher is best effort, else reliable with a deep history (lose nothing)."""
-    if offered and all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in offered):
-        return LATCHED
-    if any(p.reliability == ReliabilityPolicy.BEST_EFFORT for p in offered):
-        return STREAM_SUB
-    return RECORD_BACKLOG
-
-
-def message_class(msgtype: str) -> Any:
-    """The rclpy message class of ``pkg/msg/Name``."""
-    package, _, name = msgtype.split('/')
-    return getattr(importlib.import_module(f'{package}.msg'), name)
+    data_root: str = setting('~/robopocket_data', 'Dataset directory: episodes/, index.jsonl, '
+                             'quarantine/ (created if missing)')
+    discovery_period_s: float = setting(0.5, 'How often the graph is searched for new device '
+                                        'topics (s)', range=(0.05, 10.0))
+    preroll_s: float = setting(1.0, 'How long messages are kept back in case a start event '
+                               'published before them arrives after them (s)', range=(0.0, 10.0))
+    stop_grace_s: float = setting(0.3, 'After a stop, how long the episode stays open for '
+                                  'messages published before it and late verdicts (s)',
+                                  range=(0.0, 5.0))
+    flush_period_s: float = setting(1.0, 'Recorded data is handed to the OS at least this '
+                                    'often: what a crash of the writer can lose (s)',
+                                    range=(0.1, 60.0))
+    replay_dt: float = setting(0.1, 'Period of the replay trajectory sent to the phone after a '
+                               'save (s)', range=(0.01, 1.0))
+    max_episode_s: float = setting(1800.0, 'An episode with no stop after this long is saved '
+                                   'incomplete (s)', range=(1.0, 86400.0))
+    min_free_mb: int = setting(1000, 'Starts are refused below this much free disk; a recording '
+                               'is saved incomplete below half of it (MB)', range=(0, 10_000_000))
+    max_queue: int = setting(20000, 'Messages waiting for the disk thread before new ones are '
+                             'dropped (and counted in the log)', range=(100, 10_000_000))
 
 
 class DatasetWriterNode(Node):
@@ -150,31 +106,24 @@ class DatasetWriterNode(Node):
         self._thread = threading.Thread(target=self._disk_loop, name='dataset-disk',
                                         daemon=True)
         self._thread.start()
-        self.create_timer(cfg.discovery_period_s, self._discover)
-        self._discover()
+        watch_devices(self, cfg.discovery_period_s, self._on_topic)
         self.get_logger().info(f'recording episodes into {self.root.root}')
 
     # -- discovery and callbacks (executor thread) ------------------------------------------
 
-    def _discover(self) -> None:
-        for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscribed or topic in self._skipped:
-                continue
-            parts = topics.split_device_topic(topic)
-            if parts is None or not is_recorded(parts[1]) or len(types) != 1:
-                continue
-            msgtype = types[0]
-            if msgtype not in TYPESTORE.fielddefs:
-                self._skipped.add(topic)
-                self.get_logger().warning(f'{topic}: type {msgtype} is not a standard type; '
-                                          'not recorded')
-                continue
-            infos = self.get_publishers_info_by_topic(topic)
-            if not infos:
-                continue  # only subscribers so far: look again when someone publishes
-            offered = [i.qos_profile for i in infos]
-            device, name = parts
-            self._subscribe(device, name, topic, msgtype, offered)
+    def _on_topic(self, device: str, name: str, topic: str, types: list[str]) -> None:
+        if (topic in self._subscribed or topic in self._skipped or not is_recorded(name)
+                or len(types) != 1):
+            return
+        msgtype = types[0]
+        if msgtype not in TYPESTORE.fielddefs:
+            self._skipped.add(topic)
+            self.get_logger().warning(f'{topic}: type {msgtype} is not a standard type; '
+                                      'not recorded')
+            return
+        infos = self.get_publishers_info_by_topic(topic)
+        if infos:  # only subscribers so far: look again when someone publishes
+            self._subscribe(device, name, topic, msgtype, [i.qos_profile for i in infos])
 
     def _subscribe(self, device: str, name: str, topic: str, msgtype: str,
                    offered: list[QoSProfile]) -> None:
@@ -193,7 +142,7 @@ class DatasetWriterNode(Node):
                                             'dropped so far')
 
         self.create_subscription(message_class(msgtype), topic, callback,
-                                 subscription_qos(offered), raw=True)
+                                 mirror(offered, RECORD_BACKLOG), raw=True)
         self._subscribed.add(topic)
         if device not in self._acks:
             self._acks[device] = self.create_publisher(

@@ -30,11 +30,8 @@ from visualization_msgs.msg import MarkerArray
 
 from msg_adapters.camera import camera_info_from_msg
 from msg_adapters.events import event_from_msg, json_to_msg
-from msg_adapters.extras import extras_from_msg
-from msg_adapters.gripper import gripper_from_msg
-from msg_adapters.image import compressed_from_msg, compressed_to_msg
+from msg_adapters.image import compressed_to_msg
 from msg_adapters.model import checkpoint_from_msg
-from msg_adapters.pose import pose_stamped_from_msg
 from msg_adapters.trajectory import (
     foresight_meta_to_msg,
     trajectory_to_markers,
@@ -49,7 +46,6 @@ from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.inference import (
     QUERY_POLICIES,
     DeviceSession,
-    FrameAssembler,
     InferenceServer,
     ModelEvent,
     Plan,
@@ -61,6 +57,8 @@ from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import resolve_device
 from robopocket_ros.trajectory import ForesightMeta
 from robopocket_ros.wire import topics
+from robopocket_ros.wire.decode import extras_of, gripper_of, jpeg_of, pose_of
+from robopocket_ros.wire.join import FrameJoin
 
 NODE_NAME = 'inference'
 
@@ -99,8 +97,8 @@ class _Device:
 
     def __init__(self, node: InferenceNode, device: str) -> None:
         self.device = device
-        self.session = DeviceSession(device, node.rules, FrameAssembler(node.need_image,
-                                                                      node.need_extras))
+        self.session = DeviceSession(device, node.rules, FrameJoin(
+            'exact', need_image=node.need_image, need_extras=node.need_extras))
         self.camera: CameraModel | None = None
         self.extras: dict[str, Subscription] = {}
         self._node = node
@@ -147,44 +145,43 @@ class _Device:
     # -- callbacks (executor thread): convert, update the session, maybe submit ---------------
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
-            pose, stamp, _ = pose_stamped_from_msg(msg)
+            pose, stamp, _ = pose_of(msg)
         except ValueError as exc:
             self._warn('tcp_pose', exc)
             return
         with self._node.lock:
-            self._frame(self.session.assembler.add_pose(stamp, pose))
+            self._frame(self.session.join.add_pose(stamp, pose))
 
     def _on_gripper(self, msg: JointState) -> None:
         try:
-            width, stamp = gripper_from_msg(msg)
+            width, stamp = gripper_of(msg)
         except ValueError as exc:
             self._warn('gripper', exc)
             return
         with self._node.lock:
-            self._frame(self.session.assembler.add_gripper(stamp, width))
+            self._frame(self.session.join.add_gripper(stamp, width))
 
     def _on_image(self, msg: CompressedImage) -> None:
         try:
-            jpeg = compressed_from_msg(msg)
+            jpeg, stamp = jpeg_of(msg)
         except ValueError as exc:
             self._warn('image', exc)
             return
-        stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
         with self._node.lock:
-            self._frame(self.session.assembler.add_image(stamp, jpeg))
+            self._frame(self.session.join.add_image(stamp, jpeg))
 
     def _on_extras(self, name: str, msg: JointState) -> None:
         try:
-            values, stamp = extras_from_msg(msg)
+            values, stamp = extras_of(msg)
         except ValueError as exc:
             self._warn(f'extras {name}', exc)
             return
         with self._node.lock:
-            self._frame(self.session.assembler.add_extras(name, stamp, values))
+            self._frame(self.session.join.add_extras(name, stamp, values))
 
     def _on_robot_base(self, msg: PoseStamped) -> None:
         try:
-            pose, _, _ = pose_stamped_from_msg(msg)
+            pose, _, _ = pose_of(msg)
         except ValueError as exc:
             self._warn('robot_base', exc)
             return
@@ -241,15 +238,15 @@ class _Device:
                                                 request.trigger)  # type: ignore[arg-type]
         if not current or traj is None:
             return
+        key = request.frame.stamp_ns    # both halves carry it: the bridge pairs them by it
         meta = ForesightMeta(
-            query=request.query, frame_seq=request.frame.seq,
-            model_version=result.model_version, widths=[float(w) for w in traj.widths],
-            dt=traj.dt, exec_horizon=result.exec_horizon,
-            server_latency_ms=round(result.latency_ms, 3), stamp_ns=request.frame.stamp_ns,
+            query=request.query, stamp_ns=key, model_version=result.model_version,
+            widths=[float(w) for w in traj.widths], dt=traj.dt,
+            exec_horizon=result.exec_horizon, server_latency_ms=round(result.latency_ms, 3),
             extra={'device': self.device, 'trigger': request.trigger,
                    'model_ms': round(result.model_ms, 3), 'batch': result.batch_size})
         self.meta_pub.publish(foresight_meta_to_msg(meta))
-        self.path_pub.publish(trajectory_to_path(traj))
+        self.path_pub.publish(trajectory_to_path(traj, stamp_ns=key))
         self.markers_pub.publish(trajectory_to_markers(traj, f'{self.device}/foresight',
                                                        request.frame.stamp_ns))
         if self.overlay_pub is not None and self.camera is not None and request.frame.jpeg:
@@ -341,8 +338,8 @@ class InferenceNode(Node):
                 self.need_image = cfg is None or cfg.observation.image_size is not None
                 self.need_extras = () if cfg is None else tuple(cfg.observation.extras)
                 for dev in self.devices.values():
-                    dev.session.assembler.need_image = self.need_image
-                    dev.session.assembler.need_extras = self.need_extras
+                    dev.session.join.need_image = self.need_image
+                    dev.session.join.need_extras = self.need_extras
         self._publish_version(event)
 
     def _publish_version(self, event: ModelEvent) -> None:

@@ -31,7 +31,7 @@ from msg_adapters.gripper import gripper_to_msg
 from msg_adapters.image import compressed_to_msg
 from msg_adapters.pose import pose7_to_msg, pose_stamped_to_msg
 from msg_adapters.time import to_time_msg
-from msg_adapters.trajectory import foresight_meta_from_msg, trajectory_from_path
+from msg_adapters.trajectory import foresight_meta_from_msg, foresight_path_from_msg
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from nodes.runner import run_node
@@ -50,11 +50,10 @@ from robopocket_ros.bridge.server import generate_token
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import Foresight, Model
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.wire import topics
 
 NODE_NAME = 'phone_bridge'
-WORLD = 'world'
 
 
 @dataclass
@@ -110,9 +109,10 @@ class _Device:
         self.robot_base = pub(PoseStamped, topics.ROBOT_BASE, LATCHED)
         self.extras: dict[str, Publisher] = {}
         self._node = node
-        self.optical_frame = f'{device}/camera_optical'
+        self.optical_frame = topics.optical_frame(device)
         self.throttle = FeedbackThrottle(feedback_rate_hz)
         self.pairer = ForesightPairer()
+        self._dropped_logged = 0
         self.frames = FrameIndex()
         self.relays: list[Subscription] = [
             node.create_subscription(Path, topics.device_topic(device, topics.FORESIGHT_PATH),
@@ -148,20 +148,25 @@ class _Device:
             self._node.server.send(self.device, message)
 
     def _on_path(self, msg: Path) -> None:
-        def build() -> Any:
-            dt = self._node.action_dt if len(msg.poses) == 1 else None
-            pair = self.pairer.add_path(trajectory_from_path(msg, [0.0] * len(msg.poses), dt))
-            return None if pair is None else self._foresight(*pair)
-        self._relay('foresight path', build)
+        self._relay('foresight path', lambda: self._foresight(
+            self.pairer.add_path(foresight_path_from_msg(msg))))
 
     def _on_meta(self, msg: String) -> None:
-        def build() -> Any:
-            pair = self.pairer.add_meta(foresight_meta_from_msg(msg))
-            return None if pair is None else self._foresight(*pair)
-        self._relay('foresight meta', build)
+        self._relay('foresight meta', lambda: self._foresight(
+            self.pairer.add_meta(foresight_meta_from_msg(msg))))
 
-    def _foresight(self, path: Trajectory, meta: ForesightMeta) -> Foresight:
-        return foresight_message(path, meta, self.frames.seq_of(meta.stamp_ns))
+    def _foresight(self, pair: tuple[ForesightPath, ForesightMeta] | None) -> Foresight | None:
+        """The phone's foresight once both halves of a key are here; warns (throttled) of
+        halves the pairer dropped unmatched."""
+        if self.pairer.dropped != self._dropped_logged:
+            self._dropped_logged = self.pairer.dropped
+            self._node.get_logger().warning(
+                f'{self.device}: {self.pairer.dropped} foresight halves dropped unmatched so '
+                f'far, the last {self.pairer.last_dropped}', throttle_duration_sec=10.0)
+        if pair is None:
+            return None
+        path, meta = pair
+        return foresight_message(path, meta, self.frames.seq_of(path.stamp_ns))
 
     def _on_validity(self, msg: DiagnosticArray) -> None:
         try:
@@ -218,7 +223,6 @@ class PhoneBridgeNode(Node):
             token = generate_token()
             self.get_logger().warning(f'no token configured: pairing token for this run is '
                                       f'{token}')
-        self.action_dt = cfg.action_dt
         self._devices: dict[str, _Device] = {}
         self._devices_lock = threading.Lock()
         self.server = PhoneBridgeServer(BridgeSettings(
@@ -275,19 +279,21 @@ class PhoneBridgeNode(Node):
                                                    dev.optical_frame))
 
     def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
-        """Publish one frame: extras, tracking, image, gripper, and the TCP pose last (the
-        validator and inference take a frame's other parts as in once its pose arrives)."""
+        """Publish one frame: every part stamped alike (extras, tracking, image, gripper,
+        then the TCP pose), so consumers join them by stamp (robopocket_ros.wire.join)."""
         dev = self._devices[info.device]
         stamp = frame.stamp_ns
         dev.frames.add(stamp, frame.seq)
         for name, values in frame.extras.items():
             dev.extras_publisher(name).publish(extras_to_msg(values, stamp, name))
-        dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features))
+        dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features,
+                                                stamp))
         if frame.image is not None:
             dev.image.publish(compressed_to_msg(frame.image, stamp, dev.optical_frame))
         dev.gripper.publish(gripper_to_msg(frame.gripper_width, stamp))
-        dev.tcp_pose.publish(PoseStamped(header=Header(stamp=to_time_msg(stamp), frame_id=WORLD),
-                                         pose=pose7_to_msg(frame.tcp_pose)))
+        dev.tcp_pose.publish(PoseStamped(
+            header=Header(stamp=to_time_msg(stamp), frame_id=topics.WORLD_FRAME),
+            pose=pose7_to_msg(frame.tcp_pose)))
 
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         """Publish an episode event."""
@@ -301,7 +307,7 @@ class PhoneBridgeNode(Node):
     def robot_base(self, info: SessionInfo, pose_world: FloatArray, stamp_ns: int) -> None:
         """Latch the robot base pose."""
         self._devices[info.device].robot_base.publish(
-            pose_stamped_to_msg(pose_world, stamp_ns, WORLD))
+            pose_stamped_to_msg(pose_world, stamp_ns, topics.WORLD_FRAME))
 
     def session_ended(self, info: SessionInfo, reason: str) -> None:
         """Log it (publishers stay: latched CameraInfo and robot_base outlive a session)."""

@@ -3,24 +3,33 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from contextlib import ExitStack
 
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 
+from nodes.kit import core_logs_to
+
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
-    """Init rclpy, build the node, spin it until Ctrl-C or shutdown, then clean up."""
+    """Init rclpy, build the node, spin it until Ctrl-C or shutdown, then clean up.
+
+    From when the node exists until it is destroyed, the core's Python logging goes to the
+    node's ROS logger (/rosout).
+    """
     rclpy.init(args=args)
-    node = None
-    try:
-        node = factory()
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    with ExitStack() as logs:
+        node = None
+        try:
+            node = factory()
+            logs.enter_context(core_logs_to(node))
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            executor.spin()
+        except (KeyboardInterrupt, ExternalShutdownException):
+            pass
+        finally:
+            if node is not None:
+                node.destroy_node()
+            rclpy.try_shutdown()

@@ -2,8 +2,10 @@
 
 One node serves the whole fleet: a timer looks for ``/<device>/tcp_pose`` topics and
 subscribes each new device's tcp_pose, tracking, gripper and robot_base (or only the devices
-in the ``devices`` parameter). Callbacks only convert and queue; a worker thread runs the
-checks and publishes ``/<device>/validity`` (one DiagnosticStatus per frame) and
+in the ``devices`` parameter). Callbacks only convert, join a frame's pose, tracking and
+gripper by their common stamp (the frame contract's ``exact`` join) and queue; a frame given
+up incomplete gets an ``incomplete_frame`` verdict. A worker thread runs the checks and
+publishes ``/<device>/validity`` (one DiagnosticStatus per frame) and
 ``/<device>/robot/joint_states`` (the IK solution).
 """
 
@@ -23,25 +25,26 @@ from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 
-from msg_adapters.diagnostics import tracking_from_status, verdicts_to_array
-from msg_adapters.gripper import gripper_from_msg, joints_to_msg
-from msg_adapters.pose import pose_stamped_from_msg
-from msg_adapters.time import from_time_msg
+from msg_adapters.diagnostics import verdicts_to_array
+from msg_adapters.gripper import joints_to_msg
 from nodes.parameters import declare_config, param
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, IkConfig, RobotModel
+from robopocket_ros.observation import TimedFrame
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import TrackingConfig
 from robopocket_ros.validation import BAD_POSE, DeviceValidator
 from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire import topics
+from robopocket_ros.wire.decode import gripper_of, pose_of, stamp_of, tracking_of
+from robopocket_ros.wire.join import FrameJoin
 
 NODE_NAME = 'validator'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
-WORLD_FRAME = 'world'
 WRONG_FRAME = 'wrong_frame'
 OVERLOADED = 'validator_overloaded'
+INCOMPLETE = 'incomplete_frame'
 DEFAULT_URDF = 'rizon4_robotiq.urdf'
 RIZON4_HOME = [0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0]
 
@@ -165,6 +168,14 @@ def device_validator(device: str, model: RobotModel, config: ValidatorConfig) ->
                            matrix_from_pose7(c.robot_base), c.gripper_max_width)
 
 
+def _stamp_or_zero(header: object) -> int:
+    """The stamp of a header, or 0 where the stamp itself is unusable."""
+    try:
+        return stamp_of(header)
+    except ValueError:
+        return 0
+
+
 @dataclass(frozen=True)
 class _Frame:
     device: str
@@ -193,16 +204,15 @@ _Job = _Frame | _Base | _Reject | None
 
 @dataclass
 class _Device:
-    """Per-device state: the core validator (worker-owned, under ``lock``) and the topics."""
+    """Per-device state: the core validator (worker-owned, under ``lock``), the frame join
+    (executor-owned) and the topics."""
 
     validator: DeviceValidator
     validity_pub: Publisher
     joints_pub: Publisher
     subscriptions: list[Subscription] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    state: str | None = None
-    features: int | None = None
-    gripper_width: float | None = None
+    join: FrameJoin = field(default_factory=lambda: FrameJoin('exact', need_tracking=True))
 
 
 class ValidatorNode(Node):
@@ -267,52 +277,58 @@ class ValidatorNode(Node):
     # Callbacks: convert and queue, nothing heavier. ------------------------------------------
 
     def _on_pose(self, device: str, msg: PoseStamped) -> None:
-        entry = self._devices[device]
         try:
-            pose, stamp_ns, frame_id = pose_stamped_from_msg(msg)
+            pose, stamp_ns, frame_id = pose_of(msg)
         except ValueError as exc:
             self.get_logger().warning(f'{device}: unusable tcp_pose ({exc})',
                                       throttle_duration_sec=5.0)
-            self._put(_Reject(device, from_time_msg(msg.header.stamp), BAD_POSE))
+            self._put(_Reject(device, _stamp_or_zero(msg.header), BAD_POSE))
             return
-        if frame_id != WORLD_FRAME:
+        if frame_id != topics.WORLD_FRAME:
             self.get_logger().warning(
-                f'{device}: tcp_pose is in frame {frame_id!r}, expected {WORLD_FRAME!r}',
-                throttle_duration_sec=5.0)
+                f'{device}: tcp_pose is in frame {frame_id!r}, expected '
+                f'{topics.WORLD_FRAME!r}', throttle_duration_sec=5.0)
             self._put(_Reject(device, stamp_ns, WRONG_FRAME))
             return
-        self._put(_Frame(device, pose, stamp_ns, entry.state, entry.features,
-                         entry.gripper_width))
+        self._joined(device, self._devices[device].join.add_pose(stamp_ns, pose))
 
     def _on_tracking(self, device: str, msg: DiagnosticStatus) -> None:
         try:
-            state, features = tracking_from_status(msg)
+            state, features, stamp_ns = tracking_of(msg)
         except ValueError as exc:
             self.get_logger().warning(f'{device}: unusable tracking status ({exc})',
                                       throttle_duration_sec=5.0)
             return
-        entry = self._devices[device]
-        entry.state, entry.features = state, features
+        self._joined(device, self._devices[device].join.add_tracking(stamp_ns, state,
+                                                                     features))
 
     def _on_gripper(self, device: str, msg: JointState) -> None:
         try:
-            width, _ = gripper_from_msg(msg)
+            width, stamp_ns = gripper_of(msg)
         except ValueError as exc:
             self.get_logger().warning(f'{device}: unusable gripper state ({exc})',
                                       throttle_duration_sec=5.0)
             return
-        self._devices[device].gripper_width = width
+        self._joined(device, self._devices[device].join.add_gripper(stamp_ns, width))
+
+    def _joined(self, device: str, frame: TimedFrame | None) -> None:
+        """Queue a joined frame, and a verdict for every frame the join gave up."""
+        for stamp_ns in self._devices[device].join.take_dropped():
+            self._put(_Reject(device, stamp_ns, INCOMPLETE))
+        if frame is not None:
+            self._put(_Frame(device, frame.tcp_pose, frame.stamp_ns, frame.tracking,
+                             frame.features, frame.gripper_width))
 
     def _on_robot_base(self, device: str, msg: PoseStamped) -> None:
         try:
-            pose, _, frame_id = pose_stamped_from_msg(msg)
+            pose, _, frame_id = pose_of(msg)
         except ValueError as exc:
             self.get_logger().error(f'{device}: unusable robot_base, keeping the old one ({exc})')
             return
-        if frame_id != WORLD_FRAME:
+        if frame_id != topics.WORLD_FRAME:
             self.get_logger().error(
-                f'{device}: robot_base is in frame {frame_id!r}, expected {WORLD_FRAME!r}; '
-                'keeping the old one')
+                f'{device}: robot_base is in frame {frame_id!r}, expected '
+                f'{topics.WORLD_FRAME!r}; keeping the old one')
             return
         self._put(_Base(device, pose))
 

@@ -1,5 +1,5 @@
 """Policy actions: future TCP poses relative to the current one (position + 6-D rotation)
-plus the gripper width, 10 values per step (ARCHITECTURE §6)."""
+plus the gripper width, 10 values per step (docs/design.md, The observation contract)."""
 
 from __future__ import annotations
 

@@ -8,12 +8,15 @@ from __future__ import annotations
 
 import json
 from dataclasses import asdict, dataclass, fields
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
-EpisodeAction = Literal['start', 'stop', 'discard', 'abort']
+PhoneAction = Literal['start', 'stop', 'discard']
+"""What a phone asks for in a protocol v1 ``episode`` message."""
+EpisodeAction = Literal[PhoneAction, 'abort']
+"""An episode transition: the phone's actions, and ``abort`` when a phone vanishes."""
 EpisodeKind = Literal['demo', 'correction']
-ACTIONS: tuple[str, ...] = ('start', 'stop', 'discard', 'abort')
-KINDS: tuple[str, ...] = ('demo', 'correction')
+ACTIONS: tuple[EpisodeAction, ...] = get_args(EpisodeAction)
+KINDS: tuple[EpisodeKind, ...] = get_args(EpisodeKind)
 
 
 class EventError(ValueError):

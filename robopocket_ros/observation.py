@@ -1,7 +1,8 @@
 """The one piece of code that turns a time-aligned frame into a policy observation.
 
 Training samples from bags and live inference queries both call :func:`build_observation`,
-so a policy sees exactly the same inputs offline and online (ARCHITECTURE §6).
+so a policy sees exactly the same inputs offline and online (docs/design.md, The
+observation contract).
 """
 
 from __future__ import annotations
@@ -52,6 +53,8 @@ class TimedFrame:
     extras: Mapping[str, npt.NDArray[np.float32]] = field(default_factory=dict)
     seq: int = -1
     valid: bool = True
+    tracking: str | None = None                   # ARKit tracking state, where joined
+    features: int | None = None                   # tracked feature count, where joined
 
 
 @dataclass(frozen=True)

@@ -48,17 +48,43 @@ class Trajectory:
 
 
 @dataclass(frozen=True)
+class ForesightPath:
+    """The path half of a foresight (``foresight/path``): TCP poses and the target time of
+    each, keyed by ``stamp_ns``, the stamp of the frame the query was predicted from."""
+
+    stamp_ns: int
+    poses: npt.NDArray[np.float64]      # (N, 4, 4)
+    stamps_ns: npt.NDArray[np.int64]    # (N,) target time of each pose
+    frame_id: str = 'world'
+
+    def __post_init__(self) -> None:
+        poses = check_matrix(self.poses)
+        stamps = np.asarray(self.stamps_ns, dtype=np.int64)
+        if poses.ndim != 3 or poses.shape[0] == 0:
+            raise GeometryError(f'foresight path poses must be (N ≥ 1, 4, 4), got {poses.shape}')
+        if stamps.shape != (poses.shape[0],):
+            raise GeometryError(f'foresight path has {poses.shape[0]} poses but stamps of '
+                                f'shape {stamps.shape}')
+        object.__setattr__(self, 'poses', poses)
+        object.__setattr__(self, 'stamps_ns', stamps)
+
+    def __len__(self) -> int:
+        return int(self.poses.shape[0])
+
+
+@dataclass(frozen=True)
 class ForesightMeta:
-    """What a foresight carries besides its path (JSON on ``foresight/meta``)."""
+    """What a foresight carries besides its path (JSON on ``foresight/meta``); ``stamp_ns``
+    (the stamp of the frame the query was predicted from) is the key it shares with its
+    :class:`ForesightPath`."""
 
     query: int
-    frame_seq: int
+    stamp_ns: int
     model_version: str | None
     widths: list[float]
     dt: float
     exec_horizon: int
     server_latency_ms: float
-    stamp_ns: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
 
     def to_json(self) -> str:
@@ -67,5 +93,17 @@ class ForesightMeta:
 
     @classmethod
     def from_json(cls, text: str) -> ForesightMeta:
-        """Parse foresight metadata (raises ValueError / KeyError / TypeError when malformed)."""
-        return cls(**json.loads(text))
+        """Parse foresight metadata (raises ValueError / KeyError / TypeError when malformed).
+
+        The ``frame_seq`` that metadata recorded before the keyed pairing carried is ignored.
+        """
+        obj = json.loads(text)
+        if not isinstance(obj, dict):
+            raise TypeError(f'foresight meta must be a JSON object, got {type(obj).__name__}')
+        obj.pop('frame_seq', None)
+        meta = cls(**obj)
+        for key in ('query', 'stamp_ns'):
+            value = getattr(meta, key)
+            if not isinstance(value, int) or isinstance(value, bool):
+                raise TypeError(f'foresight meta {key} must be an integer, got {value!r}')
+        return meta

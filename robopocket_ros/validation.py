@@ -14,6 +14,7 @@ from robopocket_ros.geometry import check_matrix, invert
 from robopocket_ros.kinematics import FeasibilityChecker, FeasibilityConfig, RobotModel
 from robopocket_ros.tracking import TrackingChecker, TrackingConfig
 from robopocket_ros.verdict import CheckResult, Level, Verdict, combine_checks
+from robopocket_ros.wire.topics import GRIPPER_JOINT, GRIPPER_STROKE_M
 
 BAD_POSE = 'bad_pose'
 GRIPPER_RANGE = 'gripper_out_of_range'
@@ -32,7 +33,7 @@ class DeviceValidator:
                  tracking: TrackingConfig | None = None,
                  feasibility: FeasibilityConfig | None = None,
                  robot_base: npt.ArrayLike | None = None,
-                 gripper_max_width: float = 0.085) -> None:
+                 gripper_max_width: float = GRIPPER_STROKE_M) -> None:
         self.device = device
         self.model = model
         self._tracking = TrackingChecker(tracking)
@@ -68,7 +69,7 @@ class DeviceValidator:
                        valid=False, level=Level.ERROR, reasons=(reason,))
 
     def _gripper(self, width: float) -> CheckResult:
-        metrics = {'gripper_width': float(width)}
+        metrics = {GRIPPER_JOINT: float(width)}
         if -GRIPPER_TOLERANCE_M <= width <= self._gripper_max + GRIPPER_TOLERANCE_M:
             return CheckResult(metrics=metrics)
         return CheckResult(Level.WARN, (GRIPPER_RANGE,), metrics)

@@ -68,7 +68,7 @@ VERDICTS = [Verdict('pocket', 7, STAMP, False, Level.ERROR, ('unreachable',), {'
                     (0.1, -0.7, 0.0, 1.5, 0.0, 0.7, 0.0)),
             Verdict('pocket', 8, STAMP + 1, True, Level.OK)]
 EVENT = EpisodeEvent('start', 'e-1', 'pocket', STAMP, 'correction', task='sort blocks')
-META = ForesightMeta(3, 41, 'v2', [0.0, 0.085], 0.1, 8, 61.5, STAMP)
+META = ForesightMeta(3, STAMP, 'v2', [0.0, 0.085], 0.1, 8, 61.5)
 
 
 class Case(NamedTuple):
@@ -122,8 +122,8 @@ CASES: dict[str, Case] = {
                         LATCHED, LATCHED),
     'validity': Case(DiagnosticArray, lambda: verdicts_to_array(VERDICTS, STAMP),
                      lambda m: _assert_equal(verdicts_from_array(m), VERDICTS), EVENTS, EVENTS),
-    'tracking': Case(DiagnosticStatus, lambda: tracking_to_status('pocket', 'normal', 312),
-                     lambda m: _assert_equal(tracking_from_status(m), ('normal', 312))),
+    'tracking': Case(DiagnosticStatus, lambda: tracking_to_status('pocket', 'normal', 312, 9),
+                     lambda m: _assert_equal(tracking_from_status(m), ('normal', 312, 9))),
     'extras': Case(JointState, lambda: extras_to_msg([1.5, -2.25, 3.0], STAMP, 'force'),
                    lambda m: _assert_extras(extras_from_msg(m))),
     'episode_event': Case(String, lambda: event_to_msg(EVENT),

@@ -20,6 +20,7 @@ from msg_adapters.diagnostics import (
 )
 from msg_adapters.time import from_time_msg
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.decode import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
 devices = st.from_regex(r'[a-z][a-z0-9_]{0,8}', fullmatch=True)
@@ -72,14 +73,14 @@ def test_reason_that_cannot_be_joined_rejected(reason: str) -> None:
 
 
 def test_status_of_another_kind_is_not_a_verdict() -> None:
-    with pytest.raises(AdapterError, match='is not a frame verdict'):
-        verdict_from_status(tracking_to_status('p', 'normal', 3))
+    with pytest.raises(WireError, match='is not a frame verdict'):
+        verdict_from_status(tracking_to_status('p', 'normal', 3, 7))
 
 
 def test_verdict_status_missing_a_key_rejected() -> None:
     status = verdict_to_status(Verdict('p', 1, 2, True, Level.OK))
     status.values = [kv for kv in status.values if kv.key != 'stamp_ns']
-    with pytest.raises(AdapterError, match="lacks the key 'stamp_ns'"):
+    with pytest.raises(WireError, match="lacks the key 'stamp_ns'"):
         verdict_from_status(status)
 
 
@@ -87,7 +88,7 @@ def test_verdict_status_with_bad_number_rejected() -> None:
     status = verdict_to_status(Verdict('p', 1, 2, True, Level.OK))
     status.values = [KeyValue(key=kv.key, value='x' if kv.key == 'seq' else kv.value)
                      for kv in status.values]
-    with pytest.raises(AdapterError, match='malformed number'):
+    with pytest.raises(WireError, match='malformed number'):
         verdict_from_status(status)
 
 
@@ -100,29 +101,38 @@ def test_verdict_status_with_bad_number_rejected() -> None:
     ('not_available', DiagnosticStatus.ERROR),
 ])
 def test_tracking_level_follows_state(state: str, level: bytes) -> None:
-    status = tracking_to_status('pocket', state, 120)
+    status = tracking_to_status('pocket', state, 120, 5_000)
     assert (status.level, status.name, status.hardware_id) == (level, 'pocket/tracking',
                                                                'pocket')
     assert status.message == state
-    assert [(kv.key, kv.value) for kv in status.values] == [('features', '120')]
+    assert [(kv.key, kv.value) for kv in status.values] == [('features', '120'),
+                                                            ('stamp_ns', '5000')]
 
 
 @SETTINGS
-@given(devices, st.sampled_from(TRACKING_STATES), st.integers(0, 10**6))
-def test_tracking_round_trips(device: str, state: str, features: int) -> None:
-    assert tracking_from_status(tracking_to_status(device, state, features)) == (state,
-                                                                                 features)
+@given(devices, st.sampled_from(TRACKING_STATES), st.integers(0, 10**6),
+       st.integers(0, 2**31 * 10**9 - 1))
+def test_tracking_round_trips(device: str, state: str, features: int, stamp: int) -> None:
+    assert tracking_from_status(tracking_to_status(device, state, features, stamp)) == (
+        state, features, stamp)
+
+
+def test_tracking_status_without_its_stamp_is_refused() -> None:
+    status = tracking_to_status('p', 'normal', 3, 7)
+    status.values = status.values[:1]
+    with pytest.raises(WireError, match="lacks the key 'stamp_ns'"):
+        tracking_from_status(status)
 
 
 def test_unknown_tracking_state_rejected() -> None:
     with pytest.raises(AdapterError, match="'lost' is not one of"):
-        tracking_to_status('p', 'lost', 0)
+        tracking_to_status('p', 'lost', 0, 0)
 
 
 @pytest.mark.parametrize('features', [-1, 2.5, True])
 def test_bad_feature_count_rejected(features: object) -> None:
     with pytest.raises(AdapterError, match='non-negative integer'):
-        tracking_to_status('p', 'normal', features)  # type: ignore[arg-type]
+        tracking_to_status('p', 'normal', features, 0)  # type: ignore[arg-type]
 
 
 def test_infinite_metric_survives_the_round_trip() -> None:

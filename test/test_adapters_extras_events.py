@@ -15,6 +15,7 @@ from msg_adapters import AdapterError
 from msg_adapters.events import event_from_msg, event_to_msg, json_from_msg, json_to_msg
 from msg_adapters.extras import extras_from_msg, extras_to_msg
 from robopocket_ros.events import ACTIONS, KINDS, EpisodeEvent, EventError
+from robopocket_ros.wire.decode import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
 float32s = st.floats(width=32, allow_nan=False, allow_infinity=False)
@@ -69,19 +70,19 @@ def test_empty_extras_name_rejected() -> None:
 
 def test_non_finite_extras_message_rejected() -> None:
     msg = JointState(name=['force.0'], position=[float('inf')])
-    with pytest.raises(AdapterError, match='finite'):
+    with pytest.raises(WireError, match='finite'):
         extras_from_msg(msg)
 
 
 def test_extras_names_positions_mismatch_rejected() -> None:
     msg = JointState(name=['force.0', 'force.1'], position=[1.0])
-    with pytest.raises(AdapterError, match='bad extras message: JointState has 2 names but 1'):
+    with pytest.raises(WireError, match='bad extras message: JointState has 2 names but 1'):
         extras_from_msg(msg)
 
 
 def test_extras_overflowing_float32_rejected() -> None:
     msg = JointState(name=['force.0'], position=[1e300])
-    with pytest.raises(AdapterError, match='finite as float32'):
+    with pytest.raises(WireError, match='finite as float32'):
         extras_from_msg(msg)
 
 

@@ -17,6 +17,7 @@ from msg_adapters.gripper import (
     joints_from_msg,
     joints_to_msg,
 )
+from robopocket_ros.wire.decode import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
 positions = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)
@@ -49,7 +50,7 @@ def test_gripper_found_among_other_joints() -> None:
 
 
 def test_joint_state_without_gripper_rejected() -> None:
-    with pytest.raises(AdapterError, match="no 'gripper_width' joint"):
+    with pytest.raises(WireError, match="no 'gripper_width' joint"):
         gripper_from_msg(joints_to_msg(['j1'], [0.0], 0))
 
 
@@ -62,7 +63,7 @@ def test_non_finite_gripper_width_rejected(width: float) -> None:
 def test_names_and_positions_must_pair_up() -> None:
     with pytest.raises(AdapterError, match=r'2 joint names but positions of shape \(1,\)'):
         joints_to_msg(['a', 'b'], [0.0], 0)
-    with pytest.raises(AdapterError, match='2 names but 1 positions'):
+    with pytest.raises(WireError, match='2 names but 1 positions'):
         joints_from_msg(JointState(name=['a', 'b'], position=[0.0]))
 
 

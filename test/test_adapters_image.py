@@ -21,6 +21,7 @@ from msg_adapters.image import (
 )
 from msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.observation import encode_jpeg
+from robopocket_ros.wire.decode import WireError
 
 SETTINGS = settings(deadline=None, max_examples=40)
 
@@ -54,7 +55,7 @@ def test_unrepresentable_stamps_rejected(stamp: object) -> None:
 
 
 def test_time_with_negative_seconds_rejected() -> None:
-    with pytest.raises(AdapterError, match='negative seconds'):
+    with pytest.raises(WireError, match='negative seconds'):
         from_time_msg(Time(sec=-1, nanosec=0))
 
 
@@ -142,13 +143,13 @@ def test_non_jpeg_bytes_rejected() -> None:
 
 def test_compressed_image_in_another_format_rejected() -> None:
     msg = CompressedImage(format='png', data=b'\x89PNG')
-    with pytest.raises(AdapterError, match="is not 'jpeg'"):
+    with pytest.raises(WireError, match="is not 'jpeg'"):
         compressed_from_msg(msg)
 
 
 def test_compressed_image_claiming_jpeg_with_other_bytes_rejected() -> None:
     msg = CompressedImage(format='jpeg', data=b'\x00\x01\x02\x03')
-    with pytest.raises(AdapterError, match='its data is not JPEG'):
+    with pytest.raises(WireError, match='its data is not JPEG'):
         compressed_from_msg(msg)
 
 

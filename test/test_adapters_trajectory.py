@@ -17,6 +17,7 @@ from msg_adapters.trajectory import (
     COIN_DIAMETER,
     foresight_meta_from_msg,
     foresight_meta_to_msg,
+    foresight_path_from_msg,
     trajectory_from_path,
     trajectory_to_markers,
     trajectory_to_path,
@@ -68,6 +69,22 @@ def test_one_pose_path_takes_dt_from_the_caller(traj: Trajectory, dt: float) -> 
     assert back.dt == dt and len(back) == 1
 
 
+@SETTINGS
+@given(trajectories(), st.integers(0, 10**18))
+def test_foresight_path_half_is_keyed_by_the_header_stamp(traj: Trajectory, key: int) -> None:
+    half = foresight_path_from_msg(trajectory_to_path(traj, stamp_ns=key))
+    assert (half.stamp_ns, half.frame_id, len(half)) == (key, traj.frame_id, len(traj))
+    np.testing.assert_allclose(half.poses, traj.poses, atol=1e-9)
+    assert half.stamps_ns.tolist() == traj.stamps_ns().tolist()
+
+
+def test_foresight_meta_recorded_with_a_frame_seq_still_reads() -> None:
+    meta = foresight_meta_from_msg(String(data=(
+        '{"query": 1, "frame_seq": 4, "model_version": null, "widths": [], "dt": 0.1, '
+        '"exec_horizon": 8, "server_latency_ms": 1.0, "stamp_ns": 7, "extra": {}}')))
+    assert (meta.query, meta.stamp_ns) == (1, 7)
+
+
 def test_one_pose_path_without_dt_rejected() -> None:
     traj = Trajectory(poses=np.eye(4)[None], widths=np.array([0.0]), dt=0.1)
     with pytest.raises(AdapterError, match='pass dt'):
@@ -117,10 +134,10 @@ def test_widths_must_match_poses() -> None:
 
 @SETTINGS
 @given(st.builds(
-    ForesightMeta, query=st.integers(0, 10**6), frame_seq=st.integers(0, 10**9),
+    ForesightMeta, query=st.integers(0, 10**6), stamp_ns=st.integers(0, 2**62),
     model_version=st.none() | st.text(max_size=12), widths=st.lists(widths, max_size=16),
     dt=st.floats(1e-3, 1.0), exec_horizon=st.integers(1, 16),
-    server_latency_ms=st.floats(0.0, 1e4), stamp_ns=st.integers(0, 2**62),
+    server_latency_ms=st.floats(0.0, 1e4),
     extra=st.dictionaries(st.text(max_size=6), st.integers(), max_size=3)))
 def test_foresight_meta_round_trips(meta: ForesightMeta) -> None:
     assert foresight_meta_from_msg(foresight_meta_to_msg(meta)) == meta
@@ -130,8 +147,10 @@ def test_foresight_meta_round_trips(meta: ForesightMeta) -> None:
     ('{"query": 1}', 'missing'),
     ('[1, 2]', 'malformed'),
     ('not json', 'malformed'),
-    ('{"query": 1, "frame_seq": 2, "model_version": null, "widths": [], "dt": 0.1, '
+    ('{"query": 1, "stamp_ns": 2, "model_version": null, "widths": [], "dt": 0.1, '
      '"exec_horizon": 8, "server_latency_ms": 1.0, "colour": "red"}', 'colour'),
+    ('{"query": 1, "stamp_ns": "2", "model_version": null, "widths": [], "dt": 0.1, '
+     '"exec_horizon": 8, "server_latency_ms": 1.0}', 'stamp_ns must be an integer'),
 ])
 def test_malformed_foresight_meta_rejected(text: str, match: str) -> None:
     with pytest.raises(AdapterError, match=match):

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -15,15 +17,26 @@ from robopocket_ros.bridge.relay import (
     replay_message,
 )
 from robopocket_ros.geometry import matrix_from_pose7
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.geometry.frames import world_to_arkit
+from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 
-PATH = Trajectory(np.stack([matrix_from_pose7([0.1 * i, 0, 0, 0, 0, 0, 1]) for i in range(3)]),
-                  np.zeros(3), 0.1)
+S = 1_000_000_000
+PATH = ForesightPath(0, np.stack([matrix_from_pose7([0.1 * i, 0, 0, 0, 0, 0, 1])
+                                  for i in range(3)]), np.arange(1, 4) * S // 10)
 
 
-def _meta(widths: list[float]) -> ForesightMeta:
-    return ForesightMeta(query=1, frame_seq=2, model_version=None, widths=widths, dt=0.1,
-                         exec_horizon=8, server_latency_ms=50.0)
+def _meta(widths: list[float], query: int = 1, stamp_ns: int = 0) -> ForesightMeta:
+    return ForesightMeta(query=query, stamp_ns=stamp_ns, model_version=None, widths=widths,
+                         dt=0.1, exec_horizon=8, server_latency_ms=50.0)
+
+
+def _halves(query: int) -> tuple[ForesightPath, ForesightMeta]:
+    """Query ``query``'s foresight, predicted from the frame at ``query`` s: its poses (x)
+    and widths both say which query they belong to."""
+    stamp = query * S
+    poses = np.stack([matrix_from_pose7([query, 0.01 * i, 0, 0, 0, 0, 1]) for i in range(4)])
+    path = ForesightPath(stamp, poses, stamp + np.arange(1, 5) * S // 10)
+    return path, _meta([query / 1000] * 4, query, stamp)
 
 
 def test_feedback_throttle_passes_rate_and_every_change_of_valid():
@@ -34,21 +47,78 @@ def test_feedback_throttle_passes_rate_and_every_change_of_valid():
     assert admitted == [True, False, False, False, False, True, False, True]
 
 
-def test_pairer_pairs_the_next_path_with_the_next_meta_in_either_order():
+def test_pairer_pairs_the_halves_of_one_key_in_either_order():
     pairer = ForesightPairer()
-    assert pairer.add_meta(_meta([0.0] * 3)) is None
-    pair = pairer.add_path(PATH)
-    assert pair is not None and pair[0] is PATH
-    assert pairer.add_path(PATH) is None
+    (path1, meta1), (path2, meta2) = _halves(1), _halves(2)
+    assert pairer.add_meta(meta1) is None
+    assert pairer.add_path(path2) is None
+    assert pairer.add_path(path1) == (path1, meta1)
+    assert pairer.add_meta(meta2) == (path2, meta2)
+    assert pairer.dropped == 0
+
+
+def test_one_lost_meta_costs_its_own_foresight_only():
+    frames, pairer, sent = FrameIndex(), ForesightPairer(), []
+    for query in range(1, 21):
+        frames.add(query * S, 100 + query)
+        path, meta = _halves(query)
+        if query == 3:
+            arrivals: list = [path]                   # its meta is lost
+        elif query % 2:
+            arrivals = [meta, path]
+        else:
+            arrivals = [path, meta]
+        for half in arrivals:
+            pair = (pairer.add_path(half) if isinstance(half, ForesightPath)
+                    else pairer.add_meta(half))
+            if pair is not None:
+                sent.append(foresight_message(*pair, frames.seq_of(pair[0].stamp_ns)))
+    assert [f.query for f in sent] == [q for q in range(1, 21) if q != 3]
+    for f in sent:
+        path, meta = _halves(f.query)
+        assert f.frame_seq == 100 + f.query
+        assert f.gripper == tuple(meta.widths)
+        np.testing.assert_allclose(matrix_from_pose7(np.array(f.poses)),
+                                   world_to_arkit(path.poses), atol=1e-9)
+    assert (pairer.dropped, pairer.last_dropped) == (
+        1, 'the path of stamp 3000000000: the foresight of stamp 4000000000 came whole after it')
+
+
+def test_a_newer_half_of_the_same_key_replaces_the_unmatched_one():
+    pairer = ForesightPairer()
+    path, meta = _halves(5)
+    newer = replace(meta, query=6)  # re-queried from the same frame
+    assert pairer.add_meta(meta) is None
+    assert pairer.add_meta(newer) is None
+    assert pairer.add_path(path) == (path, newer)
+    assert (pairer.dropped, pairer.last_dropped) == (
+        1, 'the meta of query 5 of stamp 5000000000: query 6 has its stamp')
+
+
+def test_pairer_keeps_at_most_capacity_unmatched_keys():
+    pairer = ForesightPairer(capacity=2)
+    for query in (3, 1, 2):     # (keys out of order: only the capacity drops one)
+        assert pairer.add_meta(_halves(query)[1]) is None
+    assert (pairer.dropped, pairer.last_dropped) == (
+        1, 'the meta of query 3 of stamp 3000000000: more than 2 foresights are incomplete')
+    assert pairer.add_path(_halves(2)[0]) is not None   # whole: meta 1 is older, dropped
+    assert (pairer.dropped, pairer.last_dropped) == (
+        2, 'the meta of query 1 of stamp 1000000000: the foresight of stamp 2000000000 came '
+        'whole after it')
+
+
+def test_foresight_of_halves_with_different_keys_is_refused():
+    with pytest.raises(RelayError, match='are not one foresight'):
+        foresight_message(PATH, _meta([0.0] * 3, stamp_ns=5), 7)
 
 
 def test_foresight_with_widths_not_matching_the_path_is_refused():
-    with pytest.raises(RelayError, match='2 widths for a path of 3 poses'):
+    with pytest.raises(RelayError, match='query 1 has 2 widths for a path of 3 poses'):
         foresight_message(PATH, _meta([0.0, 0.0]), 7)
 
 
 def test_foresight_path_outside_world_is_refused():
-    other = Trajectory(PATH.poses, PATH.widths, 0.1, frame_id='robot_base')
+    other = ForesightPath(0, PATH.poses, PATH.stamps_ns, frame_id='robot_base')
     with pytest.raises(RelayError, match="must be in 'world'"):
         foresight_message(other, _meta([0.0] * 3), 7)
 

@@ -284,8 +284,8 @@ def test_unstamped_float32_array_extras_are_refused_with_the_topic(root: DataRoo
         reader.frames()
 
 
-def test_extras_with_names_and_positions_of_different_lengths_are_refused(
-        root: DataRoot) -> None:
+def test_a_malformed_extras_message_is_skipped_with_a_warning_as_the_live_nodes_skip_it(
+        root: DataRoot, caplog: pytest.LogCaptureFixture) -> None:
     from sensor_msgs.msg import JointState
 
     msgs = frame_messages(DEV, T0, pose_at(0.0), 0.01)
@@ -293,9 +293,10 @@ def test_extras_with_names_and_positions_of_different_lengths_are_refused(
     msgs.append((f'/{DEV}/extras/force', 'sensor_msgs/msg/JointState',
                  serialize_message(bad), T0))
     record = write_episode(root, make_meta('ep1', start_ns=T0), msgs)
-    with EpisodeReader(record) as reader, pytest.raises(DatasetError,
-                                                        match='has 2 names but 1 positions'):
-        reader.frames()
+    with EpisodeReader(record) as reader:
+        frames = reader.frames()
+    assert [(f.stamp_ns, dict(f.extras)) for f in frames] == [(T0, {})]
+    assert 'has 2 names but 1 positions' in caplog.text
 
 
 def test_core_verdict_parsing_agrees_with_msg_adapters() -> None:

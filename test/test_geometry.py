@@ -1,4 +1,5 @@
-"""Frame conventions (ARCHITECTURE §3), rotations and relative poses of robopocket_ros.geometry."""
+"""Frame conventions (docs/design.md, Frames), rotations and relative poses of
+robopocket_ros.geometry."""
 
 from __future__ import annotations
 

@@ -25,7 +25,6 @@ from robopocket_ros.geometry import (
 )
 from robopocket_ros.inference import (
     DeviceSession,
-    FrameAssembler,
     InferenceServer,
     ModelEvent,
     Plan,
@@ -54,57 +53,6 @@ def _frame(stamp_ns: int, x: float = 0.0, seq: int = 0) -> TimedFrame:
 def _plan(x_end: float, stamp_ns: int = 0) -> Plan:
     poses = np.stack([_pose(x_end * (i + 1) / 16) for i in range(16)])
     return Plan(0, stamp_ns, Trajectory(poses, np.full(16, 0.05), 0.1, stamp_ns))
-
-
-def test_assembler_joins_pose_gripper_and_image_of_one_stamp_into_a_frame() -> None:
-    asm = FrameAssembler(need_image=True)
-    assert asm.add_extras('force', 10, np.array([1.0], np.float32)) is None
-    assert asm.add_pose(10, _pose(1.0)) is None
-    assert asm.add_gripper(10, 0.03) is None
-    assert asm.add_gripper(20, 0.04) is None
-    frame = asm.add_image(10, b'jpeg')
-    assert frame is not None
-    assert (frame.stamp_ns, frame.gripper_width, frame.jpeg, frame.seq) == (10, 0.03, b'jpeg', 0)
-    assert frame.tcp_pose[0, 3] == 1.0
-    assert list(frame.extras) == ['force']
-    assert asm.add_pose(5, _pose()) is None  # older than the last frame: dropped
-    asm.add_pose(20, _pose())
-    second = asm.add_image(20, b'j2')
-    assert second is not None and second.seq == 1
-    assert second.extras == {}   # frame 10's extras belong to frame 10 only
-
-
-def test_assembler_waits_for_every_needed_extras_stream_of_the_frame_stamp() -> None:
-    asm = FrameAssembler(need_image=False, need_extras=('force', 'goal'))
-    asm.add_extras('force', 10, np.array([1.0], np.float32))
-    asm.add_extras('goal', 20, np.array([9.0], np.float32))   # the next frame's goal
-    asm.add_gripper(10, 0.03)
-    assert asm.add_pose(10, _pose()) is None                  # frame 10 lacks its goal
-    frame = asm.add_extras('goal', 10, np.array([2.0], np.float32))
-    assert frame is not None and frame.stamp_ns == 10
-    assert {k: v.tolist() for k, v in frame.extras.items()} == {'force': [1.0], 'goal': [2.0]}
-    asm.add_extras('force', 20, np.array([3.0], np.float32))
-    asm.add_gripper(20, 0.04)
-    second = asm.add_pose(20, _pose())
-    assert second is not None
-    assert {k: v.tolist() for k, v in second.extras.items()} == {'force': [3.0], 'goal': [9.0]}
-
-
-def test_assembler_keeps_a_bounded_number_of_incomplete_stamps() -> None:
-    asm = FrameAssembler(need_image=False, need_extras=('force',), max_pending=2)
-    for stamp in (10, 20, 30):
-        asm.add_gripper(stamp, 0.01)
-        assert asm.add_pose(stamp, _pose()) is None
-    assert asm.add_extras('force', 10, np.array([1.0], np.float32)) is None  # 10 evicted
-    frame = asm.add_extras('force', 20, np.array([2.0], np.float32))
-    assert frame is not None and frame.stamp_ns == 20
-
-
-def test_assembler_without_image_completes_on_pose_and_gripper() -> None:
-    asm = FrameAssembler(need_image=False)
-    asm.add_gripper(7, 0.02)
-    frame = asm.add_pose(7, _pose())
-    assert frame is not None and frame.jpeg is None
 
 
 def test_first_frame_after_episode_start_fires_a_start_query() -> None:

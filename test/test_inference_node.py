@@ -170,7 +170,8 @@ def test_frames_in_give_foresight_of_16_world_waypoints_for_the_first_frame_of_a
         first = fake.frame()
         wait_until(lambda: fake.metas and fake.paths and fake.markers, 20.0, 'foresight')
     meta, path = fake.metas[0], fake.paths[0]
-    assert (meta.query, meta.frame_seq, meta.stamp_ns) == (0, 1, first)
+    assert (meta.query, meta.stamp_ns) == (0, first)
+    assert from_time_msg(path.header.stamp) == first  # the key it shares with its meta
     assert meta.model_version == 'v1'
     assert meta.extra['trigger'] == 'start'
     assert (meta.dt, meta.exec_horizon, len(meta.widths)) == (0.1, 8, 16)
@@ -312,7 +313,7 @@ def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_s
     stamps = [pose_stamped_from_msg(p)[1] for p in poses]
     assert meta[0].stamp_ns == stamps[0]  # predicted from the phone's first frame
     assert meta[1].stamp_ns == stamps[-1]  # the button: the latest frame
-    assert (meta[0].frame_seq, meta[1].frame_seq) == (0, len(stamps) - 1)  # node's count
+    assert [from_time_msg(p.header.stamp) for p in paths[:3]] == [m.stamp_ns for m in meta[:3]]
     assert first.frame_seq == sent[0].seq  # the bridge maps stamp_ns back to the phone seq
     assert intervened.frame_seq == sent[len(stamps) - 1].seq
     assert after_swap.frame_seq == intervened.frame_seq
@@ -346,8 +347,8 @@ def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(
             time.sleep(0.02)
     assert fake.metas, 'no foresight for image-free frames'
     assert fake.metas[0].model_version == 'goal-v1'
-    assert node.devices[DEVICE].session.assembler.need_image is False
-    assert node.devices[DEVICE].session.assembler.need_extras == ('goal',)
+    assert node.devices[DEVICE].session.join.need_image is False
+    assert node.devices[DEVICE].session.join.need_extras == ('goal',)
 
 
 def test_overlay_is_published_when_enabled_and_the_camera_is_known(

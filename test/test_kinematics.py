@@ -48,7 +48,7 @@ def test_default_model_matches_published_home_pose(model: RobotModel) -> None:
 
 
 def test_raw_condition_number_at_home_is_the_published_9_3(model: RobotModel) -> None:
-    # Unscaled (length 1 m) 6×7 flange Jacobian, as in facts/ROBOT.md.
+    # Unscaled (length 1 m) 6×7 flange Jacobian, as published (docs/validator.md, Kinematics).
     flange = RobotModel(model.urdf_path, tip_frame='flange')
     assert condition_number(flange.fk_jacobian(HOME)[1], 1.0) == pytest.approx(9.26, abs=0.05)
 

@@ -1,5 +1,5 @@
 """ruff (ruff.toml: line length 99) over the repository and mypy --strict (setup.cfg) on the
-ROS-free core and the message adapters, run from the venv as CI runs them."""
+ROS-free core, the message adapters and the nodes, run from the venv as CI runs them."""
 
 from __future__ import annotations
 
@@ -22,6 +22,6 @@ def test_ruff_is_clean() -> None:
     assert proc.returncode == 0, proc.stdout + proc.stderr
 
 
-def test_mypy_strict_is_clean_on_core_and_adapters() -> None:
-    proc = _run(str(BIN / 'mypy'), 'robopocket_ros', 'msg_adapters')
+def test_mypy_strict_is_clean_on_core_adapters_and_nodes() -> None:
+    proc = _run(str(BIN / 'mypy'), 'robopocket_ros', 'msg_adapters', 'nodes')
     assert proc.returncode == 0, proc.stdout + proc.stderr

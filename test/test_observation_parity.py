@@ -1,10 +1,10 @@
-"""ARCHITECTURE §6 parity: a recorded episode replayed through the live path gives the same
-policy observations as the dataset reader gives for that episode.
+"""Observation parity (docs/design.md, The observation contract): a recorded episode replayed
+through the live path gives the same policy observations as the dataset reader gives for it.
 
 Recording: a simulated phone (images and the ``sim_state`` extras stream) through the real
 phone bridge into the real dataset writer. Reader side: ``EpisodeReader.frames()`` →
 ``build_observation``. Live side: the bag played by the real bag_replay node over DDS into
-an in-process inference node (FrameAssembler, DeviceSession, InferenceServer) serving a
+an in-process inference node (FrameJoin, DeviceSession, InferenceServer) serving a
 policy that needs image + TCP + gripper + ``sim_state``; the observations it builds are
 heard through the server's listener hook. Every frame the live path queried must give the
 same image bytes and exactly the same low-dim vector as the reader's frame of that stamp.

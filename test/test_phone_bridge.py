@@ -287,11 +287,11 @@ def test_foresight_is_relayed_in_arkit_world_for_the_phone_frame_it_was_predicte
                                         pub_path.get_subscription_count() and
                                         pub_meta.get_subscription_count(), 10.0, 'relay')
                 stamp = from_time_msg(poses[1].header.stamp)
-                meta = ForesightMeta(query=7, frame_seq=1, model_version='v3',
+                meta = ForesightMeta(query=7, stamp_ns=stamp, model_version='v3',
                                      widths=[0.01, 0.02, 0.03, 0.04], dt=0.1, exec_horizon=8,
-                                     server_latency_ms=95.5, stamp_ns=stamp)
-                pub_path.publish(trajectory_to_path(Trajectory(world, np.zeros(4), 0.1,
-                                                               stamp + 100_000_000)))
+                                     server_latency_ms=95.5)
+                pub_path.publish(trajectory_to_path(
+                    Trajectory(world, np.zeros(4), 0.1, stamp + 100_000_000), stamp_ns=stamp))
                 pub_meta.publish(foresight_meta_to_msg(meta))
                 return frames[1].seq, await asyncio.wait_for(p.foresight.get(), 10)
         seq, got = _run(go())
@@ -300,6 +300,50 @@ def test_foresight_is_relayed_in_arkit_world_for_the_phone_frame_it_was_predicte
     assert got.server_latency_ms == 95.5
     np.testing.assert_allclose(matrix_from_pose7(np.array(got.poses)), world_to_arkit(world),
                                atol=1e-9)
+
+
+def _query_poses(query: int) -> np.ndarray:
+    """World TCP poses whose x says which query they belong to."""
+    return np.stack([matrix_from_pose7([query, 0.01 * i, 0.3, 0, 0, 0, 1]) for i in range(4)])
+
+
+def test_a_lost_foresight_meta_costs_that_foresight_only(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    lost = 2
+    with running_bridge(ros_context, executor, port) as bridge:
+        pub_path = _publisher(bridge, Path, '/pocket_left/foresight/path')
+        pub_meta = _publisher(bridge, String, '/pocket_left/foresight/meta')
+
+        async def go():
+            async with phone(port) as p:
+                frames = [await p.send_frame(CAMERA_POSE) for _ in range(6)]
+                await asyncio.to_thread(wait_until, lambda: len(poses) == 6 and
+                                        pub_path.get_subscription_count() and
+                                        pub_meta.get_subscription_count(), 10.0, 'relay')
+                for query, msg in enumerate(poses):
+                    stamp = from_time_msg(msg.header.stamp)
+                    path = trajectory_to_path(Trajectory(_query_poses(query), np.zeros(4), 0.1,
+                                                         stamp + 100_000_000), stamp_ns=stamp)
+                    meta = foresight_meta_to_msg(ForesightMeta(
+                        query=query, stamp_ns=stamp, model_version=f'v{query}',
+                        widths=[query / 100] * 4, dt=0.1, exec_horizon=8,
+                        server_latency_ms=1.0))
+                    halves = [(pub_path, path), (pub_meta, meta)]
+                    for pub, msg in halves[::-1] if query % 2 else halves:
+                        if not (query == lost and pub is pub_meta):
+                            pub.publish(msg)
+                got = [await asyncio.wait_for(p.foresight.get(), 10) for _ in range(5)]
+                return [f.seq for f in frames], got
+        seqs, got = _run(go())
+        dropped = bridge._device('pocket_left').pairer.dropped
+    assert [f.query for f in got] == [0, 1, 3, 4, 5]
+    for f in got:
+        assert (f.frame_seq, f.model_version) == (seqs[f.query], f'v{f.query}')
+        assert f.gripper == (f.query / 100,) * 4
+        np.testing.assert_allclose(matrix_from_pose7(np.array(f.poses)),
+                                   world_to_arkit(_query_poses(f.query)), atol=1e-9)
+    assert dropped == 1     # the path of the lost meta's query
 
 
 def test_validity_is_relayed_as_feedback_on_the_phone_frame_with_joints(

@@ -40,7 +40,7 @@ from robopocket_ros.sim import (
     encode_sim_state,
 )
 from robopocket_ros.sim.phone import SimPhone, SimPhoneConfig
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 
 TOKEN = 'sim-phone-token'
 FAST = ExpertConfig(speed=0.8, gripper_steps=2)
@@ -103,8 +103,9 @@ class ScriptedServer:
                            extras={k: np.asarray(v, np.float32) for k, v in frame.extras.items()})
         actions = self.policy([build_observation(SIM_STATE_SPEC, timed, self.bases[device])])[0]
         poses, widths = decode_actions(tcp, actions)
-        path = Trajectory(poses=poses, widths=widths, dt=0.1)
-        meta = ForesightMeta(query=query, frame_seq=frame.seq, model_version='scripted-1',
+        path = ForesightPath(frame.stamp_ns, poses,
+                             frame.stamp_ns + np.arange(1, len(poses) + 1) * 100_000_000)
+        meta = ForesightMeta(query=query, stamp_ns=frame.stamp_ns, model_version='scripted-1',
                              widths=widths.tolist(), dt=0.1, exec_horizon=8,
                              server_latency_ms=1.5)
         assert self.server is not None

@@ -77,7 +77,7 @@ class FakeBridge:
         return False
 
     def send(self, device: str, pose: np.ndarray, stamp_ns: int) -> None:
-        self.tracking[device].publish(tracking_to_status(device, 'normal', 300))
+        self.tracking[device].publish(tracking_to_status(device, 'normal', 300, stamp_ns))
         self.gripper[device].publish(gripper_to_msg(0.04, stamp_ns))
         self.poses[device].publish(pose_stamped_to_msg(pose, stamp_ns, 'world'))
         self.sent[device].append(stamp_ns)

@@ -101,7 +101,7 @@ class FakeBridge:
         pose = matrix_from_pose7([x, 0.0, 0.3, 0.0, 0.0, 0.0, 1.0])
         self.tcp_pose.publish(pose_stamped_to_msg(pose, stamp_ns, 'world'))
         self.gripper.publish(gripper_to_msg(width, stamp_ns))
-        self.tracking.publish(tracking_to_status(self.device, 'normal', 120))
+        self.tracking.publish(tracking_to_status(self.device, 'normal', 120, stamp_ns))
         for name, pub in self.extras.items():
             pub.publish(extras_to_msg(np.array([x, width], dtype=np.float32), stamp_ns, name))
 

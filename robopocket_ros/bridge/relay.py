@@ -19,7 +19,7 @@ from robopocket_ros.protocol import (
     parse_server,
     poses_to_wire,
 )
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.verdict import Verdict
 
 
@@ -27,14 +27,17 @@ class RelayError(ValueError):
     """A message from another node that cannot be relayed to a phone (logged, dropped)."""
 
 
-def foresight_message(path: Trajectory, meta: ForesightMeta, frame_seq: int) -> Foresight:
-    """A ``foresight`` of a world-frame path: TCP poses back in ARKit world, for the phone's
-    frame ``frame_seq`` (the one published at ``meta.stamp_ns``)."""
+def foresight_message(path: ForesightPath, meta: ForesightMeta, frame_seq: int) -> Foresight:
+    """The phone's ``foresight`` of the two halves of one key: the path's world TCP poses
+    back in ARKit world and the meta's widths, for the phone's frame ``frame_seq``."""
+    if path.stamp_ns != meta.stamp_ns:
+        raise RelayError(f'foresight path of stamp {path.stamp_ns} and meta of stamp '
+                         f'{meta.stamp_ns} (query {meta.query}) are not one foresight')
     if path.frame_id != 'world':
         raise RelayError(f"foresight path must be in 'world', got {path.frame_id!r}")
     if len(meta.widths) != len(path):
-        raise RelayError(f'foresight meta has {len(meta.widths)} widths for a path of '
-                         f'{len(path)} poses')
+        raise RelayError(f'foresight meta of query {meta.query} has {len(meta.widths)} '
+                         f'widths for a path of {len(path)} poses')
     return Foresight(
         query=int(meta.query), frame_seq=int(frame_seq), model_version=meta.model_version,
         poses=poses_to_wire(world_to_arkit(path.poses)),
@@ -133,25 +136,58 @@ class FeedbackThrottle:
 
 
 class ForesightPairer:
-    """Pairs a foresight path with its metadata (two topics): the next of each, in order."""
+    """Joins the two halves of each foresight (``foresight/path``, ``foresight/meta``) by
+    their key, the stamp of the frame the query was predicted from, in either order.
 
-    def __init__(self) -> None:
-        self._path: Trajectory | None = None
-        self._meta: ForesightMeta | None = None
+    Each topic arrives in order and a device's keys never decrease, so when a key comes
+    whole, a half still waiting with an older key has lost its other half: it is dropped.
+    A half also replaces a waiting half of the same kind and key (a newer query from the
+    same frame), and at most ``capacity`` keys wait (the oldest goes first). ``dropped``
+    counts the halves dropped unmatched, ``last_dropped`` says which was last. A lost half
+    thus costs its own foresight only.
+    """
 
-    def add_path(self, path: Trajectory) -> tuple[Trajectory, ForesightMeta] | None:
-        """Take a path; the pair when its metadata is already here."""
-        self._path = path
-        return self._pop()
+    def __init__(self, capacity: int = 16) -> None:
+        if capacity < 1:
+            raise ValueError(f'capacity must be ≥ 1, got {capacity}')
+        self._capacity = capacity
+        self._waiting: OrderedDict[int, tuple[ForesightPath | None, ForesightMeta | None]] = (
+            OrderedDict())
+        self.dropped = 0
+        self.last_dropped = ''
 
-    def add_meta(self, meta: ForesightMeta) -> tuple[Trajectory, ForesightMeta] | None:
-        """Take metadata; the pair when its path is already here."""
-        self._meta = meta
-        return self._pop()
+    def add_path(self, path: ForesightPath) -> tuple[ForesightPath, ForesightMeta] | None:
+        """Take a path; the pair when the meta of its key is already here."""
+        old, meta = self._waiting.pop(path.stamp_ns, (None, None))
+        if old is not None:
+            self._drop(f'the path of stamp {path.stamp_ns}: a newer path has its stamp')
+        return self._pair(path.stamp_ns, path, meta)
 
-    def _pop(self) -> tuple[Trajectory, ForesightMeta] | None:
-        if self._path is None or self._meta is None:
-            return None
-        pair = self._path, self._meta
-        self._path = self._meta = None
-        return pair
+    def add_meta(self, meta: ForesightMeta) -> tuple[ForesightPath, ForesightMeta] | None:
+        """Take a meta; the pair when the path of its key is already here."""
+        path, old = self._waiting.pop(meta.stamp_ns, (None, None))
+        if old is not None:
+            self._drop(f'the meta of query {old.query} of stamp {meta.stamp_ns}: query '
+                       f'{meta.query} has its stamp')
+        return self._pair(meta.stamp_ns, path, meta)
+
+    def _pair(self, key: int, path: ForesightPath | None, meta: ForesightMeta | None
+              ) -> tuple[ForesightPath, ForesightMeta] | None:
+        if path is not None and meta is not None:
+            for stale in [k for k in self._waiting if k < key]:
+                self._drop_waiting(stale, f'the foresight of stamp {key} came whole after it')
+            return path, meta
+        self._waiting[key] = path, meta
+        while len(self._waiting) > self._capacity:
+            self._drop_waiting(next(iter(self._waiting)),
+                               f'more than {self._capacity} foresights are incomplete')
+        return None
+
+    def _drop_waiting(self, key: int, why: str) -> None:
+        _, meta = self._waiting.pop(key)
+        half = 'the path' if meta is None else f'the meta of query {meta.query}'
+        self._drop(f'{half} of stamp {key}: {why}')
+
+    def _drop(self, what: str) -> None:
+        self.dropped += 1
+        self.last_dropped = what

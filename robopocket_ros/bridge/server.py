@@ -1,9 +1,11 @@
-"""Protocol v1 server: sessions, authentication, limits, clock mapping, frame conversion.
+"""Protocol v1 server: WebSocket transport, TLS, the hello handshake, outboxes, pings.
 
-The server runs an asyncio loop in its own thread. What the phones send comes out, checked
-and converted into server time and ROS world, through a :class:`BridgeSink` (the ROS node
-implements it with publishers). What goes back to the phones is handed in from any thread
-with :meth:`PhoneBridgeServer.send` / :meth:`PhoneBridgeServer.broadcast`.
+The server runs an asyncio loop in its own thread. Each phone that passes its hello gets a
+:class:`~robopocket_ros.bridge.session.PhoneSession`, which applies the per-message rules;
+what the phones send comes out of it, checked and converted into server time and ROS world,
+through a :class:`BridgeSink` (the ROS node implements it with publishers). What goes back
+to the phones is handed in from any thread with :meth:`PhoneBridgeServer.send` /
+:meth:`PhoneBridgeServer.broadcast`.
 """
 
 from __future__ import annotations
@@ -17,44 +19,33 @@ import ssl
 import threading
 import time
 import uuid
-from collections import OrderedDict
-from dataclasses import dataclass, field
-from typing import Protocol
+from dataclasses import dataclass
 
 import websockets
 from websockets.asyncio.server import Server, ServerConnection, serve
 
-from robopocket_ros.bridge.poses import tcp_from_arkit_camera7
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.geometry import arkit_to_world
-from robopocket_ros.geometry.poses import FloatArray
+from robopocket_ros.bridge.session import (
+    INTERNAL_ERROR,
+    BridgeSink,
+    PhoneSession,
+    SessionInfo,
+    WorldFrame,
+)
 from robopocket_ros.protocol import (
     PATH,
     PROTOCOL_VERSION,
-    ClockError,
-    ClockEstimator,
-    ClockSample,
-    Episode,
-    Error,
-    Frame,
-    FrameOrder,
     Hello,
-    Intervene,
-    Ping,
-    Pong,
-    Pose7,
     ProtocolError,
-    RobotBase,
     ServerMessage,
-    TokenBucket,
     Welcome,
     encode,
     parse_client,
-    pose_matrix,
     unpack,
 )
 from robopocket_ros.protocol import errors as codes
+
+__all__ = ['BridgeSettings', 'BridgeSink', 'PhoneBridgeServer', 'SessionInfo', 'WorldFrame',
+           'generate_token']
 
 LOG = logging.getLogger(__name__)
 
@@ -62,14 +53,8 @@ HELLO_TIMEOUT_S = 5.0
 SYNC_BURST_S = 2.0
 """For this long after the welcome the server pings every SYNC_BURST_INTERVAL_S."""
 SYNC_BURST_INTERVAL_S = 0.02
-MAX_PAST_S = 60.0
-"""A frame stamp that maps further than this into the past is refused (stale_frame)."""
-MAX_FUTURE_S = 5.0
-"""A frame stamp that maps further than this into the future is refused (stale_frame)."""
 OUTBOX_DEPTH = 256
-MAX_EXTRAS_NAMES = 32
-"""Distinct extras names one device may publish (each one is a topic)."""
-ERROR_REPLIES_PER_S = 20.0
+"""Messages queued for one phone; the oldest is dropped when the phone does not read."""
 BAD_TOKEN_DELAY_S = 0.5
 """A bad token is answered (4001) only after this long, to slow down guessing."""
 
@@ -101,82 +86,33 @@ class BridgeSettings:
             raise ValueError('tls_cert and tls_key go together: set both or neither')
 
 
-@dataclass(frozen=True)
-class SessionInfo:
-    """One phone's session, as its hello described it."""
-
-    device: str
-    session: str
-    camera: CameraModel
-    tcp_in_camera: Pose7           # TCP in the ARKit camera frame
-    rig: str
-    arm: str
-    user: str
-    connected_ns: int
-
-
-@dataclass(frozen=True)
-class WorldFrame:
-    """A checked frame in server time and ROS world, ready to publish."""
-
-    seq: int
-    stamp_ns: int                  # capture time, server clock
-    received_ns: int               # when the bridge received it, server clock
-    tcp_pose: Pose7                # <device>/tcp in world
-    camera_pose: Pose7             # ARKit camera pose in ARKit world (as sent)
-    tracking: str
-    features: int
-    gripper_width: float
-    image: bytes | None
-    extras: dict[str, tuple[float, ...]]
-
-
-class BridgeSink(Protocol):
-    """Where the server's checked input goes (called in the server's thread)."""
-
-    def session_started(self, info: SessionInfo) -> None:
-        """A phone passed its hello (create its publishers, latch its CameraInfo)."""
-
-    def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
-        """One frame of a session."""
-
-    def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
-        """An episode transition (also ``abort`` when a phone drops mid-episode)."""
-
-    def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
-        """The physical button, at a server-time stamp."""
-
-    def robot_base(self, info: SessionInfo, pose_world: FloatArray, stamp_ns: int) -> None:
-        """The virtual robot's base pose in world."""
-
-    def session_ended(self, info: SessionInfo, reason: str) -> None:
-        """The session is gone."""
-
-
 @dataclass
-class _Session:
-    info: SessionInfo
+class _Outbox:
+    """What waits to be sent to one phone; drops the oldest when the phone does not read."""
+
+    queue: asyncio.Queue[bytes]
+    dropped: int = 0
+
+    def put(self, data: bytes) -> None:
+        """Queue bytes for the phone."""
+        if self.queue.full():
+            self.queue.get_nowait()
+            self.dropped += 1
+        self.queue.put_nowait(data)
+
+    def reply(self, message: ServerMessage) -> None:
+        """Queue a message for the phone (the session's way out)."""
+        self.put(encode(message))
+
+
+@dataclass(frozen=True)
+class _Connection:
+    """One phone's transport: its socket and outbox, and the session rules it feeds."""
+
     ws: ServerConnection
     loop: asyncio.AbstractEventLoop
-    outbox: asyncio.Queue[bytes]
-    frames: TokenBucket
-    messages: TokenBucket
-    error_replies: TokenBucket
-    clock: ClockEstimator = field(default_factory=ClockEstimator)
-    order: FrameOrder = field(default_factory=FrameOrder)
-    pings: OrderedDict[int, int] = field(default_factory=OrderedDict)
-    next_ping: int = 1
-    last_pong_ns: int = 0
-    active_episode: Episode | None = None
-    extras_names: set[str] = field(default_factory=set)
-    dropped_out: int = 0
-
-    def enqueue(self, data: bytes) -> None:
-        """Queue bytes for the phone; drops the oldest when the phone does not keep up."""
-        if self.outbox.full():
-            self.outbox.get_nowait()
-            self.dropped_out += 1
-        self.outbox.put_nowait(data)
+    outbox: _Outbox
+    session: PhoneSession
 
 
 class PhoneBridgeServer:
@@ -188,7 +124,7 @@ class PhoneBridgeServer:
         self._sink = sink
         self._log = log or LOG
         self._token = settings.token.encode()
-        self._sessions: dict[str, _Session] = {}
+        self._connections: dict[str, _Connection] = {}
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: Server | None = None
@@ -231,7 +167,7 @@ class PhoneBridgeServer:
     def devices(self) -> list[str]:
         """Devices with a live session."""
         with self._lock:
-            return sorted(self._sessions)
+            return sorted(self._connections)
 
     def _run(self) -> None:
         loop = asyncio.new_event_loop()
@@ -245,8 +181,9 @@ class PhoneBridgeServer:
     def _loop_exception(self, loop: asyncio.AbstractEventLoop,
                         context: dict[str, object]) -> None:
         self.internal_errors += 1
+        exc = context.get('exception')
         self._log.error('phone bridge event loop error: %s', context.get('message'),
-                        exc_info=context.get('exception'))  # type: ignore[arg-type]
+                        exc_info=exc if isinstance(exc, BaseException) else None)
 
     def _ssl_context(self) -> ssl.SSLContext | None:
         if not self.settings.tls_cert:
@@ -274,9 +211,9 @@ class PhoneBridgeServer:
         await self._stop.wait()
         server.close(close_connections=False)
         with self._lock:
-            sessions = list(self._sessions.values())
-        for session in sessions:
-            await session.ws.close(codes.CLOSE_SHUTDOWN, 'bridge stopping')
+            connections = list(self._connections.values())
+        for conn in connections:
+            await conn.ws.close(codes.CLOSE_SHUTDOWN, 'bridge stopping')
         await server.wait_closed()
 
     # ---- sending (any thread) ----------------------------------------------------------
@@ -284,23 +221,23 @@ class PhoneBridgeServer:
     def send(self, device: str, message: ServerMessage) -> bool:
         """Queue a message for a device's phone; False if it has no live session."""
         with self._lock:
-            session = self._sessions.get(device)
-        if session is None:
+            conn = self._connections.get(device)
+        if conn is None:
             return False
         data = encode(message)
         with contextlib.suppress(RuntimeError):   # loop already closed: nothing to send to
-            session.loop.call_soon_threadsafe(session.enqueue, data)
+            conn.loop.call_soon_threadsafe(conn.outbox.put, data)
         return True
 
     def broadcast(self, message: ServerMessage) -> int:
         """Queue a message for every live phone; returns how many."""
         data = encode(message)
         with self._lock:
-            sessions = list(self._sessions.values())
-        for session in sessions:
+            connections = list(self._connections.values())
+        for conn in connections:
             with contextlib.suppress(RuntimeError):
-                session.loop.call_soon_threadsafe(session.enqueue, data)
-        return len(sessions)
+                conn.loop.call_soon_threadsafe(conn.outbox.put, data)
+        return len(connections)
 
     # ---- one connection ----------------------------------------------------------------
 
@@ -334,25 +271,23 @@ class PhoneBridgeServer:
         hello = await self._check_hello(ws, data)
         if hello is None:
             return
-        now = time.time_ns()
         info = SessionInfo(device=hello.device, session=uuid.uuid4().hex, camera=hello.camera,
                            tcp_in_camera=hello.tcp_in_camera, rig=hello.rig,
-                           arm=hello.arm, user=hello.user, connected_ns=now)
-        loop = asyncio.get_running_loop()
+                           arm=hello.arm, user=hello.user, connected_ns=time.time_ns())
         s = self.settings
-        session = _Session(
-            info=info, ws=ws, loop=loop, outbox=asyncio.Queue(OUTBOX_DEPTH),
-            frames=TokenBucket(s.max_frames_per_s, max(1.0, s.max_frames_per_s)),
-            messages=TokenBucket(s.max_messages_per_s, max(1.0, s.max_messages_per_s)),
-            error_replies=TokenBucket(ERROR_REPLIES_PER_S, ERROR_REPLIES_PER_S),
-            last_pong_ns=now,
-        )
+        outbox = _Outbox(asyncio.Queue(OUTBOX_DEPTH))
+        conn = _Connection(ws=ws, loop=asyncio.get_running_loop(), outbox=outbox,
+                           session=PhoneSession(
+                               info, self._sink, outbox.reply,
+                               max_frames_per_s=s.max_frames_per_s,
+                               max_messages_per_s=s.max_messages_per_s,
+                               model_version=lambda: self.model_version))
         with self._lock:
-            if hello.device in self._sessions:
+            if hello.device in self._connections:
                 duplicate = True
             else:
                 duplicate = False
-                self._sessions[hello.device] = session
+                self._connections[hello.device] = conn
         if duplicate:
             await self._refuse(ws, codes.CLOSE_DUPLICATE_DEVICE,
                                f'device {hello.device!r} already has a live session')
@@ -362,15 +297,15 @@ class PhoneBridgeServer:
             self._sink.session_started(info)
             self._log.info('phone %s connected from %s (session %s)', info.device,
                            ws.remote_address, info.session)
-            session.enqueue(encode(Welcome(
+            outbox.reply(Welcome(
                 session=info.session, server_time_ns=time.time_ns(),
                 pred_horizon=s.pred_horizon, exec_horizon=s.exec_horizon,
-                action_dt=s.action_dt, model_version=self.model_version)))
-            reason = await self._run_session(session)
+                action_dt=s.action_dt, model_version=self.model_version))
+            reason = await self._run_session(conn)
         finally:
             with self._lock:
-                self._sessions.pop(info.device, None)
-            self._end(session, reason)
+                self._connections.pop(info.device, None)
+            self._end(conn, reason)
 
     async def _check_hello(self, ws: ServerConnection, data: bytes | str) -> Hello | None:
         if isinstance(data, str):
@@ -405,23 +340,19 @@ class PhoneBridgeServer:
         assert isinstance(hello, Hello)
         return hello
 
-    async def _run_session(self, session: _Session) -> str:
-        writer = asyncio.create_task(self._write(session))
-        pinger = asyncio.create_task(self._ping(session))
+    async def _run_session(self, conn: _Connection) -> str:
+        writer = asyncio.create_task(self._write(conn))
+        pinger = asyncio.create_task(self._ping(conn))
         try:
-            async for data in session.ws:
+            async for data in conn.ws:
                 rx_ns = time.time_ns()
                 try:
-                    self._receive(session, data, rx_ns)
-                except ProtocolError as exc:
-                    self._reply_error(session, exc.code, exc.message, exc.seq, rx_ns)
+                    conn.session.receive(data, rx_ns)
                 except Exception:
                     self.internal_errors += 1
                     self._log.exception('phone bridge: message from %s broke the bridge',
-                                        session.info.device)
-                    self._reply_error(session, codes.INTERNAL,
-                                      'the bridge failed on this message (a bug: it is '
-                                      'logged); the message was dropped', None, rx_ns)
+                                        conn.session.info.device)
+                    conn.session.reply_error(codes.INTERNAL, INTERNAL_ERROR, None, rx_ns)
             return 'closed'
         except websockets.ConnectionClosed:
             return 'disconnected'
@@ -432,142 +363,37 @@ class PhoneBridgeServer:
                 with contextlib.suppress(asyncio.CancelledError, websockets.ConnectionClosed):
                     await task
 
-    def _end(self, session: _Session, reason: str) -> None:
-        info = session.info
-        code = session.ws.close_code
+    def _end(self, conn: _Connection, reason: str) -> None:
+        info = conn.session.info
+        code = conn.ws.close_code
         if code not in (None, 1000, 1001) or reason == 'disconnected':
             reason = 'disconnected'
-        if session.active_episode is not None:
-            active = session.active_episode
-            self._sink.episode(info, EpisodeEvent(
-                action='abort', episode=active.episode, device=info.device,
-                stamp_ns=time.time_ns(), kind=active.kind,  # type: ignore[arg-type]
-                task=active.task, scene=active.scene, user=info.user, rig=info.rig,
-                arm=info.arm, model_version=self.model_version, reason='disconnected'))
-        self._sink.session_ended(info, reason)
-        if session.dropped_out:
+        conn.session.close(reason, time.time_ns())
+        if conn.outbox.dropped:
             self._log.warning('phone %s did not read fast enough: %d messages to it were '
-                              'dropped', info.device, session.dropped_out)
+                              'dropped', info.device, conn.outbox.dropped)
         self._log.info('phone %s gone (close code %s)', info.device, code)
 
-    async def _write(self, session: _Session) -> None:
+    async def _write(self, conn: _Connection) -> None:
         while True:
-            data = await session.outbox.get()
-            await session.ws.send(data)
+            data = await conn.outbox.queue.get()
+            await conn.ws.send(data)
 
-    async def _ping(self, session: _Session) -> None:
+    async def _ping(self, conn: _Connection) -> None:
         start = time.monotonic()
+        session = conn.session
         while True:
             now_ns = time.time_ns()
             if now_ns - session.last_pong_ns > self.settings.ping_timeout_s * 1e9:
                 self._log.warning('phone %s answered no ping for %.1f s: closing',
                                   session.info.device, self.settings.ping_timeout_s)
-                await session.ws.close(codes.CLOSE_PING_TIMEOUT,
-                                       f'no pong within {self.settings.ping_timeout_s:g} s')
+                await conn.ws.close(codes.CLOSE_PING_TIMEOUT,
+                                    f'no pong within {self.settings.ping_timeout_s:g} s')
                 return
-            ping_id = session.next_ping
-            session.next_ping += 1
-            session.pings[ping_id] = now_ns
-            while len(session.pings) > 256:
-                session.pings.popitem(last=False)
-            session.enqueue(encode(Ping(id=ping_id, server_ns=now_ns)))
+            session.ping(now_ns)
             burst = time.monotonic() - start < SYNC_BURST_S
             await asyncio.sleep(min(SYNC_BURST_INTERVAL_S, self.settings.ping_interval_s)
                                 if burst else self.settings.ping_interval_s)
-
-    def _reply_error(self, session: _Session, code: str, message: str, seq: int | None,
-                     now_ns: int) -> None:
-        if session.error_replies.take(now_ns):
-            session.enqueue(encode(Error(code=code, message=message, seq=seq)))
-
-    # ---- one message -------------------------------------------------------------------
-
-    def _receive(self, session: _Session, data: bytes | str, rx_ns: int) -> None:
-        if isinstance(data, str):
-            raise ProtocolError(codes.MALFORMED, 'text frames are not part of protocol v1: '
-                                'send one binary frame holding msgpack')
-        session.messages.check(rx_ns, 'messages')
-        message = parse_client(unpack(data))
-        if isinstance(message, Frame):
-            self._frame(session, message, rx_ns)
-        elif isinstance(message, Pong):
-            self._pong(session, message, rx_ns)
-        elif isinstance(message, Episode):
-            self._episode(session, message, rx_ns)
-        elif isinstance(message, Intervene):
-            self._sink.intervene(session.info, self._map_event(session, message.stamp_ns, rx_ns))
-        elif isinstance(message, RobotBase):
-            stamp = (rx_ns if message.stamp_ns is None
-                     else self._map_event(session, message.stamp_ns, rx_ns))
-            self._sink.robot_base(session.info, arkit_to_world(pose_matrix(message.pose)),
-                                  stamp)
-        else:
-            raise ProtocolError(codes.MALFORMED, 'hello was already received in this session')
-
-    def _frame(self, session: _Session, frame: Frame, rx_ns: int) -> None:
-        session.frames.check(rx_ns, 'frames', frame.seq)
-        if session.clock.estimate is None:
-            raise ProtocolError(codes.NOT_SYNCED, 'frame before the first pong: answer the '
-                                'server pings before streaming', frame.seq)
-        stamp = session.clock.to_server_ns(frame.stamp_ns)
-        self._check_fresh(stamp, rx_ns, frame.seq)
-        new_names = set(frame.extras) - session.extras_names
-        if new_names and len(session.extras_names | new_names) > MAX_EXTRAS_NAMES:
-            raise ProtocolError(codes.MALFORMED, f'a device may use at most {MAX_EXTRAS_NAMES} '
-                                'extras names', frame.seq)
-        session.order.check(frame)
-        session.extras_names |= new_names
-        self._sink.frame(session.info, WorldFrame(
-            seq=frame.seq, stamp_ns=stamp, received_ns=rx_ns,
-            tcp_pose=tcp_from_arkit_camera7(frame.camera_pose, session.info.tcp_in_camera),
-            camera_pose=frame.camera_pose, tracking=frame.tracking, features=frame.features,
-            gripper_width=frame.gripper_width, image=frame.image, extras=dict(frame.extras)))
-
-    @staticmethod
-    def _check_fresh(stamp: int, rx_ns: int, seq: int | None) -> None:
-        if stamp < rx_ns - MAX_PAST_S * 1e9 or stamp > rx_ns + MAX_FUTURE_S * 1e9:
-            raise ProtocolError(codes.STALE_FRAME, f'stamp maps to {(stamp - rx_ns) / 1e9:+.3f} '
-                                f's from now; allowed -{MAX_PAST_S:g} s … +{MAX_FUTURE_S:g} s',
-                                seq)
-
-    def _map_event(self, session: _Session, stamp_ns: int, rx_ns: int) -> int:
-        if session.clock.estimate is None:
-            return rx_ns
-        stamp = session.clock.to_server_ns(stamp_ns)
-        self._check_fresh(stamp, rx_ns, None)
-        return stamp
-
-    def _pong(self, session: _Session, pong: Pong, rx_ns: int) -> None:
-        sent = session.pings.pop(pong.id, None)
-        if sent is None or sent != pong.server_ns:
-            raise ProtocolError(codes.MALFORMED, f'pong {pong.id} answers no ping of this '
-                                'session (id and server_ns must be echoed)')
-        try:
-            session.clock.add(ClockSample(sent, pong.client_rx_ns, pong.client_tx_ns, rx_ns))
-        except ClockError as exc:
-            raise ProtocolError(codes.MALFORMED, f'pong {pong.id}: {exc}') from exc
-        session.last_pong_ns = rx_ns
-
-    def _episode(self, session: _Session, episode: Episode, rx_ns: int) -> None:
-        stamp = (rx_ns if episode.stamp_ns is None
-                 else self._map_event(session, episode.stamp_ns, rx_ns))
-        info = session.info
-        if episode.action == 'start':
-            session.active_episode = episode
-        elif (session.active_episode is not None
-              and session.active_episode.episode == episode.episode):
-            session.active_episode = None
-        self._sink.episode(info, EpisodeEvent(
-            action=episode.action, episode=episode.episode,  # type: ignore[arg-type]
-            device=info.device, stamp_ns=stamp, kind=episode.kind,  # type: ignore[arg-type]
-            task=episode.task, scene=episode.scene, user=info.user, rig=info.rig,
-            arm=info.arm, model_version=self.model_version))
-
-    def clock_of(self, device: str) -> ClockEstimator | None:
-        """The clock estimator of a device's live session (for diagnostics and tests)."""
-        with self._lock:
-            session = self._sessions.get(device)
-        return None if session is None else session.clock
 
 
 def generate_token() -> str:

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import bisect
+import dataclasses
+import logging
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -13,14 +15,25 @@ from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
-from robopocket_ros.dataset.cdr import RawMessage, deserialize, verdicts_of
+from robopocket_ros.dataset.cdr import RawMessage, deserialize
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 from robopocket_ros.dataset.store import EpisodeRecord, read_bag_meta
-from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
+from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.verdict import Verdict
+from robopocket_ros.wire.decode import (
+    WireError,
+    extras_of,
+    gripper_of,
+    jpeg_of,
+    pose_matrix_of,
+    pose_of,
+    verdict_of,
+)
+from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,
+    EXTRAS_TYPE,
     GRIPPER,
     IMAGE,
     ROBOT_BASE,
@@ -29,23 +42,7 @@ from robopocket_ros.wire.topics import (
     device_topic,
 )
 
-GRIPPER_JOINT = 'gripper_width'
-EXTRAS_TYPE = 'sensor_msgs/msg/JointState'
-"""The message type of every ``extras/<name>`` stream (stamped; see docs/topics.md)."""
-
-
-def _pose7(pose: Any) -> list[float]:
-    p, q = pose.position, pose.orientation
-    return [p.x, p.y, p.z, q.x, q.y, q.z, q.w]
-
-
-def _pose_matrix(pose: Any) -> npt.NDArray[np.float64]:
-    return matrix_from_pose7(_pose7(pose))
-
-
-def _stamp(header: Any) -> int:
-    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
-
+LOG = logging.getLogger(__name__)
 
 HOLD_SLACK_NS = 5_000_000
 """Resampling counts a frame up to 5 ms after a tick as "at" the tick: phone stamps jitter
@@ -121,7 +118,7 @@ class EpisodeReader:
         last = None
         for msg in self.messages([topic]):
             last = deserialize(msg.data, msg.msgtype)
-        return None if last is None else _pose_matrix(last.pose)
+        return None if last is None else pose_matrix_of(last.pose)
 
     def frames(self, device: str | None = None, images: bool = True) -> list[TimedFrame]:
         """The device's frames in stamp order, one per recorded ``tcp_pose`` (see
@@ -143,85 +140,85 @@ def frame_topic(device: str, topic: str, images: bool = True) -> bool:
 
 def align_frames(messages: Iterable[RawMessage], device: str,
                  images: bool = True) -> list[TimedFrame]:
-    """A device's time-aligned frames from its recorded messages, one per ``tcp_pose``.
+    """A device's frames from its recorded messages, one per ``tcp_pose``.
 
-    Gripper, image and each extras stream are the latest at or before the pose stamp, by
-    header stamp (the bridge stamps a phone frame's messages alike, so they normally match
-    exactly; log time never decides which frame a message belongs to). ``valid`` is the
-    validator's
-    verdict for the stamp, True where none was recorded. Frames before the first gripper
-    message are left out. Messages of other topics are ignored.
+    The frame contract's ``hold`` join (robopocket_ros.wire.join): gripper, image and each
+    extras stream are the latest at or before the pose stamp, by header stamp (the bridge
+    stamps a phone frame's messages alike, so they normally match exactly; log time never
+    decides which frame a message belongs to). ``valid`` and ``seq`` are the validator's
+    verdict for the stamp; without one, the frame is valid and ``seq`` is its index.
+    Frames before the first gripper message are left out. Messages of other topics are
+    ignored; a malformed frame message or verdict status is skipped with a warning, as the
+    live nodes skip it (it never loses the episode).
     """
     dev = device
     pose_topic, grip_topic = device_topic(dev, TCP_POSE), device_topic(dev, GRIPPER)
     image_topic, validity_topic = device_topic(dev, IMAGE), device_topic(dev, VALIDITY)
     extras_root = device_topic(dev, EXTRAS_PREFIX)
-    pose_rows: list[tuple[int, list[float]]] = []
-    grips: list[tuple[int, float]] = []
-    jpegs: list[tuple[int, bytes]] = []
-    extras_raw: dict[str, list[tuple[int, npt.NDArray[np.float32]]]] = {}
+    parts: list[tuple[int, int, str, Any]] = []    # (stamp, pose last, stream, value)
     verdicts: dict[int, Verdict] = {}
+    skipped = 0
     for raw in messages:
         if not frame_topic(dev, raw.topic, images):
             continue
         msg = deserialize(raw.data, raw.msgtype)
-        if raw.topic == pose_topic:
-            pose_rows.append((_stamp(msg.header), _pose7(msg.pose)))
-        elif raw.topic == grip_topic:
-            names = list(msg.name)
-            if GRIPPER_JOINT in names:
-                grips.append((_stamp(msg.header),
-                              float(msg.position[names.index(GRIPPER_JOINT)])))
-        elif raw.topic == image_topic:
-            jpegs.append((_stamp(msg.header), bytes(msg.data)))
-        elif raw.topic == validity_topic:
-            for v in verdicts_of(msg):
-                if v.device == dev:
-                    verdicts[v.stamp_ns] = v
+        try:
+            if raw.topic == validity_topic:
+                verdicts.update((v.stamp_ns, v) for v in _frame_verdicts(msg, dev))
+            elif raw.topic == pose_topic:
+                pose, stamp, _ = pose_of(msg)
+                parts.append((stamp, 1, TCP_POSE, pose))
+            elif raw.topic == grip_topic:
+                width, stamp = gripper_of(msg)
+                parts.append((stamp, 0, GRIPPER, width))
+            elif raw.topic == image_topic:
+                jpeg, stamp = jpeg_of(msg)
+                parts.append((stamp, 0, IMAGE, jpeg))
+            else:
+                if raw.msgtype != EXTRAS_TYPE:
+                    raise DatasetError(
+                        f'{raw.topic} is recorded as {raw.msgtype}, not {EXTRAS_TYPE}: extras '
+                        'without a header cannot be matched to their frames (see '
+                        'docs/dataset.md, "Extras")')
+                values, stamp = extras_of(msg)
+                parts.append((stamp, 0, raw.topic[len(extras_root):], values))
+        except WireError as exc:     # the live nodes ignore such a message too
+            skipped += 1
+            if skipped == 1:
+                LOG.warning('%s at %d ns ignored: %s', raw.topic, raw.log_ns, exc)
+    if skipped > 1:
+        LOG.warning('%d malformed frame messages of %s ignored', skipped, dev)
+    join = FrameJoin('hold')
+    frames: list[TimedFrame] = []
+    # Stamp order, each stamp's pose after its other parts: what the hold join expects.
+    for stamp, _, stream, value in sorted(parts, key=lambda p: (p[0], p[1])):
+        if stream == TCP_POSE:
+            frame = join.add_pose(stamp, value)
+        elif stream == GRIPPER:
+            frame = join.add_gripper(stamp, value)
+        elif stream == IMAGE:
+            frame = join.add_image(stamp, value)
         else:
-            name = raw.topic[len(extras_root):]
-            extras_raw.setdefault(name, []).append(_extras_sample(raw, msg))
-    pose_rows.sort(key=lambda p: p[0])
-    matrices = matrix_from_pose7(np.array([r[1] for r in pose_rows], dtype=np.float64)
-                                 .reshape(len(pose_rows), 7))
-    poses = [(stamp, matrices[i]) for i, (stamp, _) in enumerate(pose_rows)]
-    grips.sort(key=lambda g: g[0])
-    jpegs.sort(key=lambda j: j[0])
-    pose_stamps = [p[0] for p in poses]
-    ticks = pose_stamps
-    grip_at = hold_indices([g[0] for g in grips], ticks)
-    jpeg_at = hold_indices([j[0] for j in jpegs], ticks)
-    for samples in extras_raw.values():
-        samples.sort(key=lambda e: e[0])
-    extras_at = {name: hold_indices([e[0] for e in samples], ticks)
-                 for name, samples in extras_raw.items()}
-    frames = []
-    for i, (stamp, pose) in enumerate(poses):
-        if grip_at[i] < 0:
+            frame = join.add_extras(stream, stamp, value)
+        if frame is None:
             continue
-        extras = {name: extras_raw[name][at[i]][1] for name, at in extras_at.items()
-                  if at[i] >= 0}
-        verdict = verdicts.get(stamp)
-        frames.append(TimedFrame(
-            stamp_ns=stamp, tcp_pose=pose, gripper_width=grips[grip_at[i]][1],
-            jpeg=jpegs[jpeg_at[i]][1] if jpeg_at[i] >= 0 else None,
-            extras=extras, seq=verdict.seq if verdict is not None else i,
-            valid=verdict.valid if verdict is not None else True,
-        ))
+        verdict = verdicts.get(frame.stamp_ns)
+        frames.append(dataclasses.replace(
+            frame, seq=verdict.seq if verdict is not None else len(frames),
+            valid=verdict.valid if verdict is not None else True))
     return frames
 
 
-def _extras_sample(raw: RawMessage, msg: Any) -> tuple[int, npt.NDArray[np.float32]]:
-    """``(header stamp, values)`` of a recorded extras message (a stamped JointState)."""
-    if raw.msgtype != EXTRAS_TYPE:
-        raise DatasetError(
-            f'{raw.topic} is recorded as {raw.msgtype}, not {EXTRAS_TYPE}: extras without '
-            f'a header cannot be matched to their frames (see docs/dataset.md, "Extras")')
-    values = np.asarray(msg.position, dtype=np.float64)
-    if values.shape != (len(msg.name),):
-        raise DatasetError(f'{raw.topic} at {raw.log_ns} ns has {len(msg.name)} names but '
-                           f'{values.size} positions')
-    return _stamp(msg.header), values.astype(np.float32)
+def _frame_verdicts(array: Any, device: str) -> Iterator[Verdict]:
+    """The device's frame verdicts of a recorded ``validity`` array; statuses that are not
+    frame verdicts, or are malformed, are skipped."""
+    for status in array.status:
+        try:
+            verdict = verdict_of(status)
+        except WireError:
+            continue
+        if verdict.device == device:
+            yield verdict
 
 
 def replay_trajectory(episode_id: str, frames: Sequence[TimedFrame],

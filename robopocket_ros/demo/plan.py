@@ -1,6 +1,6 @@
 """What one ``robopocket demo`` run does: sizes, seeds and the training recipes.
 
-The defaults are the simulation prototype's recipe (facts/SIM_PROTOTYPE.md): a low-dim
+The defaults are the simulation prototype's recipe (docs/design.md, docs/demo.md): a low-dim
 diffusion policy (U-Net widths 32/64/128, clean-sample prediction, LR 1e-3 cosine, EMA)
 trained on 150 expert demos, then every arm adds the same expert effort (``budget``
 expert-controlled steps) and finetunes ``finetune_steps`` steps at a constant LR 3e-4 on

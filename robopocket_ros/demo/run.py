@@ -11,8 +11,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, TypeVar
 
+from robopocket_ros.atomic import write_atomic
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.store import write_atomic
 from robopocket_ros.demo import phases, report
 from robopocket_ros.demo.plan import DemoError, DemoPlan
 from robopocket_ros.demo.system import DemoSystem, SystemSettings, node_env

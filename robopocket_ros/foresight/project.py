@@ -10,10 +10,10 @@ from robopocket_ros.camera import CameraModel
 from robopocket_ros.geometry import ARKIT_CAMERA_TO_OPTICAL, invert
 from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.trajectory import Trajectory
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 MIN_DEPTH_M = 1e-3
 """Points closer than this in front of the camera (or behind it) are not drawn."""
-GRIPPER_MAX_WIDTH = 0.085
 
 
 class ProjectionError(ValueError):
@@ -71,7 +71,7 @@ def project_points(camera: CameraModel, world_optical: npt.ArrayLike, points: np
 
 def draw_foresight(rgb: npt.NDArray[np.uint8], pixels: npt.ArrayLike,
                    visible: npt.ArrayLike, widths: npt.ArrayLike,
-                   max_width: float = GRIPPER_MAX_WIDTH) -> npt.NDArray[np.uint8]:
+                   max_width: float = GRIPPER_STROKE_M) -> npt.NDArray[np.uint8]:
     """A copy of ``rgb`` with the path (line) and a coin per visible waypoint, coloured red
     (gripper closed) to green (open)."""
     out = np.ascontiguousarray(rgb.copy())

@@ -1,4 +1,4 @@
-"""Poses, rotations and the ARKit ↔ ROS frame conventions (ARCHITECTURE §3).
+"""Poses, rotations and the ARKit ↔ ROS frame conventions (docs/design.md, Frames).
 
 Poses are 4×4 homogeneous matrices (``float64``) inside the core; at boundaries they are
 ``[x, y, z, qx, qy, qz, qw]``. Batched functions take ``(..., 4, 4)`` arrays.

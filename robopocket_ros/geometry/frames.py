@@ -1,4 +1,4 @@
-"""ARKit world/camera ↔ ROS world/optical frames (ARCHITECTURE §3).
+"""ARKit world/camera ↔ ROS world/optical frames (docs/design.md, Frames).
 
 ROS ``world`` is ARKit's world with REP-103 axes (z up): ros = (-z_ar, -x_ar, y_ar).
 A pose in ARKit world maps with one fixed change of world axes: ``T_world = C · T_arkit``.

@@ -10,7 +10,6 @@ from robopocket_ros.inference.server import (
 from robopocket_ros.inference.session import (
     QUERY_POLICIES,
     DeviceSession,
-    FrameAssembler,
     Plan,
     QueryRules,
 )
@@ -18,7 +17,6 @@ from robopocket_ros.inference.session import (
 __all__ = [
     'QUERY_POLICIES',
     'DeviceSession',
-    'FrameAssembler',
     'InferenceServer',
     'ModelEvent',
     'Plan',

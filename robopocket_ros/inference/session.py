@@ -1,10 +1,10 @@
 """Per-device state of the inference server: frame assembly and the query rules.
 
-A phone frame reaches ROS as several messages with one stamp (tcp_pose, gripper, image,
-extras);
-:class:`FrameAssembler` joins them back into a :class:`TimedFrame`. :class:`DeviceSession`
-holds a device's latest frame, robot base, episode state and current plan, and decides when
-a frame fires a query (docs/policy.md, "Query rules"):
+A phone frame reaches ROS as several messages with one stamp; the frame contract's
+:class:`~robopocket_ros.wire.join.FrameJoin` (``exact`` rule) joins them back into a
+:class:`TimedFrame`. :class:`DeviceSession` holds a device's latest frame, robot base,
+episode state and current plan, and decides when a frame fires a query (docs/policy.md,
+"Query rules"):
 
 - ``start``: the first complete frame after an episode starts (and, with
   ``query_outside_episodes``, the first frame a device ever sends);
@@ -18,9 +18,8 @@ a frame fires a query (docs/policy.md, "Query rules"):
 
 from __future__ import annotations
 
-from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -28,98 +27,11 @@ import numpy.typing as npt
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.trajectory import Trajectory
+from robopocket_ros.wire.join import FrameJoin
 
 QueryPolicy = Literal['time', 'pose', 'either']
-QUERY_POLICIES: tuple[str, ...] = ('time', 'pose', 'either')
+QUERY_POLICIES: tuple[str, ...] = get_args(QueryPolicy)
 Trigger = Literal['start', 'horizon', 'intervene']
-
-
-@dataclass
-class _Parts:
-    pose: npt.NDArray[np.float64] | None = None
-    width: float | None = None
-    jpeg: bytes | None = None
-    extras: dict[str, npt.NDArray[np.float32]] = field(default_factory=dict)
-
-
-class FrameAssembler:
-    """Joins the tcp_pose, gripper, image and extras messages of one stamp into a frame.
-
-    A frame is complete when its pose and gripper, its image (if ``need_image``) and every
-    extras stream in ``need_extras`` with the same stamp have arrived; the frame carries
-    every extras stream that arrived for its stamp by then. Stamps older than the last
-    completed frame are dropped; at most ``max_pending`` stamps wait for their missing parts,
-    the oldest giving way to a newer one (best-effort subscriptions can lose a part).
-    """
-
-    def __init__(self, need_image: bool = True, need_extras: Sequence[str] = (),
-                 max_pending: int = 8) -> None:
-        if max_pending < 1:
-            raise ValueError(f'max_pending must be at least 1, got {max_pending}')
-        self.need_image = need_image
-        self.need_extras: tuple[str, ...] = tuple(need_extras)
-        self.max_pending = max_pending
-        self._pending: dict[int, _Parts] = {}
-        self.last_stamp_ns = -1
-        self.frames = 0
-
-    def _parts(self, stamp_ns: int) -> _Parts | None:
-        if stamp_ns <= self.last_stamp_ns:
-            return None
-        parts = self._pending.get(stamp_ns)
-        if parts is None:
-            if len(self._pending) >= self.max_pending:
-                oldest = min(self._pending)
-                if stamp_ns < oldest:       # older than every stamp still waiting: drop it
-                    return None
-                del self._pending[oldest]
-            parts = self._pending[stamp_ns] = _Parts()
-        return parts
-
-    def add_pose(self, stamp_ns: int, pose: npt.NDArray[np.float64]) -> TimedFrame | None:
-        """A tcp_pose arrived; returns the frame it completes, if any."""
-        parts = self._parts(stamp_ns)
-        if parts is not None:
-            parts.pose = pose
-        return self._complete(stamp_ns)
-
-    def add_gripper(self, stamp_ns: int, width: float) -> TimedFrame | None:
-        """A gripper width arrived."""
-        parts = self._parts(stamp_ns)
-        if parts is not None:
-            parts.width = width
-        return self._complete(stamp_ns)
-
-    def add_image(self, stamp_ns: int, jpeg: bytes) -> TimedFrame | None:
-        """A JPEG image arrived."""
-        parts = self._parts(stamp_ns)
-        if parts is not None:
-            parts.jpeg = jpeg
-        return self._complete(stamp_ns)
-
-    def add_extras(self, name: str, stamp_ns: int, values: npt.NDArray[np.float32]
-                   ) -> TimedFrame | None:
-        """The values of extras stream ``name`` for the frame of ``stamp_ns`` arrived."""
-        parts = self._parts(stamp_ns)
-        if parts is not None:
-            parts.extras[name] = values
-        return self._complete(stamp_ns)
-
-    def _complete(self, stamp_ns: int) -> TimedFrame | None:
-        parts = self._pending.get(stamp_ns)
-        if parts is None or parts.pose is None or parts.width is None:
-            return None
-        if self.need_image and parts.jpeg is None:
-            return None
-        if any(name not in parts.extras for name in self.need_extras):
-            return None
-        for old in [s for s in self._pending if s <= stamp_ns]:
-            del self._pending[old]
-        self.last_stamp_ns = stamp_ns
-        frame = TimedFrame(stamp_ns=stamp_ns, tcp_pose=parts.pose, gripper_width=parts.width,
-                           jpeg=parts.jpeg, extras=dict(parts.extras), seq=self.frames)
-        self.frames += 1
-        return frame
 
 
 @dataclass(frozen=True)
@@ -152,7 +64,7 @@ class DeviceSession:
 
     device: str
     rules: QueryRules = field(default_factory=QueryRules)
-    assembler: FrameAssembler = field(default_factory=FrameAssembler)
+    join: FrameJoin = field(default_factory=lambda: FrameJoin('exact', need_image=True))
     robot_base: npt.NDArray[np.float64] | None = None
     episode: EpisodeEvent | None = None
     latest: TimedFrame | None = None

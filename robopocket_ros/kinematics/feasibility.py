@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.config_meta import setting
 from robopocket_ros.kinematics.ik import IkConfig, IkResult, solve_ik
 from robopocket_ros.kinematics.model import FloatArray, KinematicsError, RobotModel
 from robopocket_ros.verdict import CheckResult, Level
@@ -33,19 +34,36 @@ WARN_REASONS = frozenset({NEAR_SINGULARITY})
 class FeasibilityConfig:
     """Thresholds of the kinematic checks (docs/validator.md explains each one)."""
 
-    workspace_center: tuple[float, float, float] = (0.0, 0.0, 0.365)
-    workspace_radius: float = 0.89
-    workspace_frame: str = 'flange'
-    position_tolerance: float = 0.005
-    rotation_tolerance: float = 0.035
-    joint_limit_margin: float = 0.1
-    singularity_warn: float = 17.0
-    singularity_error: float = 30.0
-    velocity_scale: float = 1.0
-    max_velocity_dt_s: float = 0.2
-    cold_iterations: int = 100
-    cold_retry_every: int = 10
-    seed: tuple[float, ...] = ()
+    workspace_center: tuple[float, float, float] = setting(
+        (0.0, 0.0, 0.365), 'centre of the reach sphere in the base frame [x, y, z] (m)')
+    workspace_radius: float = setting(
+        0.89, 'reach sphere radius (m) for workspace_frame; 0 disables', range=(0.0, 100.0))
+    workspace_frame: str = setting('flange', 'frame whose origin must lie in the reach sphere')
+    position_tolerance: float = setting(
+        0.005, 'IK position residual above which a pose is unreachable (m)',
+        range=(1e-5, 1.0))
+    rotation_tolerance: float = setting(
+        0.035, 'IK rotation residual above which a pose is unreachable (rad)',
+        range=(1e-5, 3.2))
+    joint_limit_margin: float = setting(
+        0.1, 'distance to a joint limit that is flagged (rad or m)', range=(0.0, 3.2))
+    singularity_warn: float = setting(
+        17.0, 'Jacobian condition number that warns (near_singularity)', range=(1.0, 1e9))
+    singularity_error: float = setting(
+        30.0, 'Jacobian condition number that invalidates (singularity)', range=(1.0, 1e9))
+    velocity_scale: float = setting(
+        1.0, 'fraction of the URDF joint velocity limits that consecutive solutions may use',
+        range=(0.01, 10.0))
+    max_velocity_dt_s: float = setting(
+        0.2, 'joint velocities are not checked across a longer stamp gap (s)',
+        range=(0.001, 60.0))
+    cold_iterations: int = setting(
+        100, 'DLS iterations from the seed (first frame, or retry)', range=(1, 10000))
+    cold_retry_every: int = setting(
+        10, 'while a pose stays unreachable, retry from the seed every this many frames',
+        range=(1, 10000))
+    seed: tuple[float, ...] = setting((), 'joints a cold IK solve starts from (rad); '
+                                      'empty: zeros')
     ik: IkConfig = field(default_factory=IkConfig)
 
     def __post_init__(self) -> None:

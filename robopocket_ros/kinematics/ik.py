@@ -9,6 +9,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from robopocket_ros.config_meta import setting
 from robopocket_ros.kinematics.model import FloatArray, KinematicsError, RobotModel
 
 
@@ -23,12 +24,20 @@ class IkConfig:
     ``position_tolerance`` m and ``rotation_tolerance`` rad.
     """
 
-    max_iterations: int = 10
-    position_tolerance: float = 1e-4
-    rotation_tolerance: float = 1e-3
-    damping: float = 1e-3
-    characteristic_length: float = 0.4
-    max_step: float = 0.5
+    max_iterations: int = setting(10, 'DLS iterations per warm-started frame',
+                                  range=(1, 1000))
+    position_tolerance: float = setting(
+        1e-4, 'the solver stops once the position error is within this (m)',
+        range=(1e-7, 1.0))
+    rotation_tolerance: float = setting(
+        1e-3, 'the solver stops once the rotation error is within this (rad)',
+        range=(1e-7, 3.2))
+    damping: float = setting(1e-3, 'DLS damping λ (m)', range=(0.0, 1.0))
+    characteristic_length: float = setting(
+        0.4, 'length (m) scaling the rotation rows of the Jacobian and of the IK error',
+        range=(1e-3, 100.0))
+    max_step: float = setting(0.5, 'largest joint step of one iteration (rad)',
+                              range=(1e-3, 10.0))
 
     def __post_init__(self) -> None:
         if self.max_iterations < 1:

@@ -1,4 +1,4 @@
-"""Diffusion Policy (ARCHITECTURE §6): network, schedulers, normaliser, checkpoint, policy."""
+"""Diffusion Policy (docs/policy.md): network, schedulers, normaliser, checkpoint, policy."""
 
 from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
 from robopocket_ros.policy.config import EncoderConfig, PolicyConfig, PolicyConfigError

@@ -17,9 +17,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import os
 import struct
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,6 +25,7 @@ from typing import Any
 
 import torch
 
+from robopocket_ros.atomic import write_atomic
 from robopocket_ros.policy.config import PolicyConfig, PolicyConfigError
 from robopocket_ros.policy.encoder import EncoderError
 from robopocket_ros.policy.normalizer import Normalizer, NormalizerError
@@ -172,23 +171,7 @@ class Checkpoint:
         """Write atomically (temporary file, fsync, rename); returns the path."""
         target = Path(path)
         target.parent.mkdir(parents=True, exist_ok=True)
-        data = self.to_bytes(include_training)
-        fd, tmp = tempfile.mkstemp(prefix=f'.{target.name}.', suffix='.tmp', dir=target.parent)
-        try:
-            with os.fdopen(fd, 'wb') as fh:
-                fh.write(data)
-                fh.flush()
-                os.fsync(fh.fileno())
-            os.replace(tmp, target)
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
-        dir_fd = os.open(target.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-        return target
+        return write_atomic(target, self.to_bytes(include_training))
 
     @classmethod
     def load(cls, path: str | Path) -> Checkpoint:

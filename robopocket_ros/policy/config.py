@@ -49,9 +49,9 @@ class EncoderConfig:
 class PolicyConfig:
     """Everything that fixes a policy's network, its inputs and its diffusion process.
 
-    Defaults follow the paper / UMI (facts/PAPER.md) except ``down_dims``: (64, 128, 256)
-    instead of (256, 512, 1024), because the paper's U-Net takes 51 ms per forward pass on
-    this 2-core CPU and a 16-step DDIM query would take close to a second (docs/policy.md).
+    Defaults follow the RoboPocket paper / UMI (docs/design.md) except ``down_dims``:
+    (64, 128, 256) instead of (256, 512, 1024), whose 11× larger U-Net would make a 16-step
+    DDIM query on a CPU several times too slow for foresight (docs/policy.md).
     """
 
     observation: ObservationSpec = field(default_factory=ObservationSpec)

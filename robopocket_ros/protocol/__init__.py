@@ -1,4 +1,5 @@
-"""Phone protocol v1 (docs/phone-protocol.md): messages, checked codec, session rules, clock."""
+"""Phone protocol v1 (docs/phone-protocol.md): message types, checked codec, per-session
+rules (order, rates), clock."""
 
 from robopocket_ros.protocol.clock import (
     ClockError,
@@ -6,6 +7,15 @@ from robopocket_ros.protocol.clock import (
     ClockEstimator,
     ClockSample,
     marzullo,
+)
+from robopocket_ros.protocol.codec import (
+    decode_client,
+    decode_server,
+    encode,
+    parse_client,
+    parse_server,
+    to_wire,
+    unpack,
 )
 from robopocket_ros.protocol.errors import ERROR_CODES, ProtocolError
 from robopocket_ros.protocol.messages import (
@@ -29,15 +39,8 @@ from robopocket_ros.protocol.messages import (
     RobotBase,
     ServerMessage,
     Welcome,
-    decode_client,
-    decode_server,
-    encode,
-    parse_client,
-    parse_server,
     pose_matrix,
     poses_to_wire,
-    to_wire,
-    unpack,
 )
 from robopocket_ros.protocol.session import FrameOrder, TokenBucket
 

@@ -125,13 +125,6 @@ class ClockEstimator:
         approx = client_ns - est.offset_ns
         return round(client_ns - est.offset_at(int(approx)))
 
-    def to_client_ns(self, server_ns: int) -> int:
-        """A server time expressed in the phone's clock (inverse of :meth:`to_server_ns`)."""
-        est = self._estimate
-        if est is None:
-            raise ClockError('no clock sample yet: the phone has not answered a ping')
-        return round(server_ns + est.offset_at(server_ns))
-
     def _fit(self, ref_ns: int) -> ClockEstimate:
         raw = np.array([(s.server_rx_ns - ref_ns, s.offset_ns, s.delay_ns)
                         for s in self._samples], dtype=np.float64)

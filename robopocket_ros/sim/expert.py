@@ -22,7 +22,6 @@ from robopocket_ros.observation import Observation, ObservationSpec
 from robopocket_ros.sim.extras import SIM_STATE_DIM, SIM_STATE_EXTRA, decode_sim_state
 from robopocket_ros.sim.world import (
     CONTROL_DT,
-    MAX_WIDTH,
     N_BLOCKS,
     TOP_DOWN,
     FloatArray,
@@ -31,9 +30,10 @@ from robopocket_ros.sim.world import (
     TaskGeometry,
     interpolate_pose,
 )
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 PRED_HORIZON = 16
-"""Steps per plan a policy predicts (ARCHITECTURE §6)."""
+"""Steps per plan a policy predicts (the policy's ``pred_horizon``, docs/design.md)."""
 
 
 @dataclass(frozen=True)
@@ -50,7 +50,7 @@ class ExpertConfig:
     """TCP height above a box floor when opening."""
     gripper_steps: int = 3
     """Control steps spent closing or opening, standing still."""
-    open_width: float = MAX_WIDTH
+    open_width: float = GRIPPER_STROKE_M
     closed_width: float = 0.0
 
 

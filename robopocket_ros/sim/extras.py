@@ -2,8 +2,8 @@
 
 SIMULATION ONLY: a real phone has no such sensor. The simulated phone sends it as the
 frame's ``extras['sim_state']`` so that a low-dimensional policy can learn in CPU minutes
-(facts/SIM_PROTOTYPE.md: positions relative to the gripper generalised, absolute ones
-memorised the training layouts). Every position is expressed in the TCP frame, so the
+(in the prototype, docs/design.md: positions relative to the gripper generalised, absolute
+ones memorised the training layouts). Every position is expressed in the TCP frame, so the
 vector is unchanged when the whole scene and the gripper move together.
 """
 

@@ -3,7 +3,7 @@
 The operator watches the policy's plan (the foresight) and compares it with the expert's
 plan from the same state. When they disagree it takes over, the expert controls for a short
 correction, and control goes back to the policy once the error is fixed; only the expert's
-segment is recorded. In the prototype (facts/SIM_PROTOTYPE.md) disagreement on the gripper
+segment is recorded. In the prototype (docs/design.md) disagreement on the gripper
 command (open/closed on more than 4 of 16 steps) did nearly all the triggering; a generous
 position threshold (15 cm) is a backstop for a policy that stalls with the gripper open.
 """
@@ -29,8 +29,8 @@ class InterventionRule:
     """Also take over when a waypoint is farther than this (m) from the expert's (None: off).
 
     A generous backstop for a policy that stalls or wanders with the gripper open: it fires
-    far less often than the gripper rule (the prototype's 90th percentile of plan deviation
-    was 12–15 cm)."""
+    far less often than the gripper rule (it lies above the plan deviation the prototype's
+    base policy showed nearly all the time)."""
     horizon: int = 16
     """Steps of each plan that are compared."""
     min_correction_steps: int = 16

@@ -25,10 +25,13 @@ from robopocket_ros.sim.world import CONTROL_DT
 from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,
     GRIPPER,
+    GRIPPER_JOINT,
     IMAGE,
     ROBOT_BASE,
     TCP_POSE,
+    WORLD_FRAME,
     device_topic,
+    optical_frame,
 )
 
 Message = tuple[str, str, bytes, int]
@@ -49,7 +52,7 @@ def _header(stamp_ns: int, frame_id: str) -> Any:
 def _pose_stamped(pose: npt.NDArray[np.float64], stamp_ns: int) -> bytes:
     x, y, z, qx, qy, qz, qw = (float(v) for v in matrix_to_pose7(pose))
     msg = _T[POSE_STAMPED](
-        header=_header(stamp_ns, 'world'),
+        header=_header(stamp_ns, WORLD_FRAME),
         pose=_T['geometry_msgs/msg/Pose'](
             position=_T['geometry_msgs/msg/Point'](x=x, y=y, z=z),
             orientation=_T['geometry_msgs/msg/Quaternion'](x=qx, y=qy, z=qz, w=qw)))
@@ -65,7 +68,7 @@ def _joint_state(names: list[str], positions: npt.ArrayLike, stamp_ns: int) -> b
 
 
 def _gripper(width: float, stamp_ns: int) -> bytes:
-    return _joint_state(['gripper_width'], [width], stamp_ns)
+    return _joint_state([GRIPPER_JOINT], [width], stamp_ns)
 
 
 def _extras(name: str, values: npt.NDArray[np.float32], stamp_ns: int) -> bytes:
@@ -74,7 +77,7 @@ def _extras(name: str, values: npt.NDArray[np.float32], stamp_ns: int) -> bytes:
 
 
 def _image(jpeg: bytes, stamp_ns: int, device: str) -> bytes:
-    msg = _T[COMPRESSED_IMAGE](header=_header(stamp_ns, f'{device}/camera_optical'),
+    msg = _T[COMPRESSED_IMAGE](header=_header(stamp_ns, optical_frame(device)),
                                format='jpeg', data=np.frombuffer(jpeg, np.uint8))
     return bytes(TYPESTORE.serialize_cdr(msg, COMPRESSED_IMAGE))
 

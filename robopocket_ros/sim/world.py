@@ -19,6 +19,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.geometry import check_matrix
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -26,8 +27,6 @@ BLOCK_NAMES: tuple[str, ...] = ('red', 'green', 'blue')
 """Blocks (and their boxes) in the task's order: block i belongs in box i."""
 N_BLOCKS = len(BLOCK_NAMES)
 
-MAX_WIDTH = 0.085
-"""Robotiq 2F-85 stroke, metres."""
 GRIP_THRESHOLD = 0.0625
 """A width command below this closes the gripper (midway between a held 4 cm block and open)."""
 CONTROL_DT = 0.1
@@ -234,7 +233,7 @@ class World:
         self.layout = layout
         self.record = EpisodeRecord()
         self._state = SceneState(
-            tcp=check_matrix(layout.tcp).copy(), width=MAX_WIDTH, closed=False,
+            tcp=check_matrix(layout.tcp).copy(), width=GRIPPER_STROKE_M, closed=False,
             blocks=blocks, boxes=boxes, held=-1,
             in_box=np.full(N_BLOCKS, -1, dtype=np.int64))
         self._held_offset = np.zeros(3)
@@ -282,7 +281,7 @@ class World:
         near = np.linalg.norm(blocks - tcp[:3, 3], axis=-1) <= geo.approach_radius
         for i in np.flatnonzero(near):
             self.record.approached[int(i)] = True
-        width = float(np.clip(width_command, 0.0, MAX_WIDTH))
+        width = float(np.clip(width_command, 0.0, GRIPPER_STROKE_M))
         if held >= 0:
             width = max(width, geo.block_size)
         self._state = SceneState(tcp=tcp, width=width, closed=closed, blocks=blocks,

@@ -23,16 +23,13 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.config_meta import setting
 from robopocket_ros.verdict import CheckResult, Level
+from robopocket_ros.wire.topics import TRACKING_STATES
 
 FloatArray = npt.NDArray[np.float64]
 
 NORMAL = 'normal'
-TRACKING_STATES: tuple[str, ...] = (
-    'normal', 'limited_initializing', 'limited_relocalizing', 'limited_excessive_motion',
-    'limited_insufficient_features', 'not_available',
-)
-"""ARKit tracking states as protocol v1 names them; the reason is ``tracking_<state>``."""
 
 LOW_FEATURES = 'low_features'
 POSITION_JUMP = 'position_jump'
@@ -55,17 +52,30 @@ class TrackingConfigError(ValueError):
 class TrackingConfig:
     """Thresholds of the tracking checks (docs/validator.md explains each one)."""
 
-    min_features: int = 30
-    features_clear: int = 45
-    max_position_jump_m: float = 0.02
-    max_acceleration: float = 15.0
-    max_speed: float = 2.5
-    max_angular_speed: float = 8.0
-    max_angular_velocity_jump: float = 10.0
-    speed_clear_ratio: float = 0.8
-    max_frame_gap_s: float = 0.1
-    enter_frames: int = 2
-    tracking_hold_frames: int = 3
+    min_features: int = setting(30, 'feature count below which tracking is flagged',
+                                range=(0, 100000))
+    features_clear: int = setting(45, 'feature count that clears a low-feature flag',
+                                  range=(0, 100000))
+    max_position_jump_m: float = setting(
+        0.02, 'distance from the constant-velocity prediction that is a jump (m)',
+        range=(1e-4, 10.0))
+    max_acceleration: float = setting(
+        15.0, 'acceleration between adjacent frames that is a spike (m/s²)', range=(0.1, 1e4))
+    max_speed: float = setting(2.5, 'TCP speed limit (m/s)', range=(0.01, 100.0))
+    max_angular_speed: float = setting(8.0, 'TCP angular speed limit (rad/s)',
+                                       range=(0.01, 1000.0))
+    max_angular_velocity_jump: float = setting(
+        10.0, 'change of angular velocity between adjacent frames that is a jump (rad/s)',
+        range=(0.01, 1e4))
+    speed_clear_ratio: float = setting(
+        0.8, 'a speed flag clears below this fraction of the limit', range=(0.01, 1.0))
+    max_frame_gap_s: float = setting(
+        0.1, 'stamp gap that counts as dropped frames (s)', range=(0.001, 60.0))
+    enter_frames: int = setting(
+        2, 'consecutive bad frames before low features or a speed limit is flagged',
+        range=(1, 1000))
+    tracking_hold_frames: int = setting(
+        3, 'frames still flagged after ARKit tracking is normal again', range=(0, 1000))
 
     def __post_init__(self) -> None:
         positive = {

@@ -1,4 +1,4 @@
-"""Online finetuning for instant policy iteration (ARCHITECTURE §6, facts/PAPER.md).
+"""Online finetuning for instant policy iteration (docs/training.md, docs/design.md).
 
 An :class:`OnlineFinetuner` starts from a base checkpoint and keeps training while
 correction episodes arrive. Every batch mixes offline demos and online corrections
@@ -29,9 +29,10 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from robopocket_ros.atomic import write_atomic
+from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.samples import SampleDataset
-from robopocket_ros.dataset.store import write_atomic
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.offline import version_name
 from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
@@ -45,19 +46,24 @@ _ENDLESS = 10**9
 
 @dataclass(frozen=True)
 class OnlineConfig:
-    """Online finetuning settings; defaults are the paper's instant PI (facts/PAPER.md)."""
+    """Online finetuning settings; defaults are the RoboPocket paper's instant PI."""
 
-    batch_size: int = 32
-    online_fraction: float = 0.5
-    lr: float = 1e-4
-    encoder_lr: float = 1e-5
-    sync_every: int = 100
-    seed: int = 0
-    rescan_s: float = 10.0
-    task: str = ''
-    device: str = 'cpu'
-    max_steps: int = 0
-    """Stop training (after a last publish) at this step; 0 trains for as long as it runs."""
+    batch_size: int = setting(32, 'samples per finetuning batch', range=(2, 4096))
+    online_fraction: float = setting(
+        0.5, 'share of each batch drawn from online corrections (the rest: demos)',
+        range=(0.01, 1.0))
+    lr: float = setting(1e-4, 'constant learning rate of the U-Net', range=(0.0, 1.0))
+    encoder_lr: float = setting(1e-5, 'constant learning rate of the image encoder',
+                                range=(0.0, 1.0))
+    sync_every: int = setting(100, 'publish new weights every this many steps',
+                              range=(1, 1000000))
+    seed: int = setting(0, 'seed of the batch sampler', range=(0, 2**31 - 1))
+    rescan_s: float = setting(10.0, 'how often to rescan the dataset index (s)',
+                              range=(0.1, 3600.0))
+    task: str = setting('', 'train only on episodes of this task; empty: all tasks')
+    device: str = setting('cpu', 'torch device: cpu, cuda or auto')
+    max_steps: int = setting(
+        0, 'stop finetuning at this step (after publishing it); 0: never', range=(0, 10**9))
 
     def __post_init__(self) -> None:
         if self.batch_size < 2:

@@ -31,7 +31,7 @@ class TrainingError(ValueError):
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimisation settings; defaults are the paper's offline IL (facts/PAPER.md).
+    """Optimisation settings; defaults are the RoboPocket paper's offline IL (docs/design.md).
 
     ``steps`` 0 means ``epochs`` passes over the dataset. Online finetuning uses
     ``schedule='constant'``, ``lr=1e-4``, ``encoder_lr=1e-5``, ``warmup_steps=0``.

@@ -1,0 +1,256 @@
+"""One phone's session after its hello: what each message does, with no network code.
+
+:class:`PhoneSession` takes the WebSocket messages of one phone with the time each arrived,
+checks them (rates, clock sync, stamp window, frame order, extras names), maps stamps into
+server time and poses into ROS world, and hands the result to a :class:`BridgeSink`. What it
+answers (pings, errors) goes out through the ``reply`` callable, so the server's transport
+and a test drive it alike (docs/phone-protocol.md).
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Protocol
+
+from robopocket_ros.bridge.poses import tcp_from_arkit_camera7
+from robopocket_ros.camera import CameraModel
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry import arkit_to_world
+from robopocket_ros.geometry.poses import FloatArray
+from robopocket_ros.protocol import (
+    ClockError,
+    ClockEstimator,
+    ClockSample,
+    Episode,
+    Error,
+    Frame,
+    FrameOrder,
+    Intervene,
+    Ping,
+    Pong,
+    Pose7,
+    ProtocolError,
+    RobotBase,
+    ServerMessage,
+    TokenBucket,
+    parse_client,
+    pose_matrix,
+    unpack,
+)
+from robopocket_ros.protocol import errors as codes
+
+MAX_PAST_S = 60.0
+"""A frame stamp that maps further than this into the past is refused (stale_frame)."""
+MAX_FUTURE_S = 5.0
+"""A frame stamp that maps further than this into the future is refused (stale_frame)."""
+MAX_EXTRAS_NAMES = 32
+"""Distinct extras names one device may publish (each one is a topic)."""
+ERROR_REPLIES_PER_S = 20.0
+"""Error replies per second and session; the errors beyond are dropped silently."""
+MAX_PENDING_PINGS = 256
+"""Pings remembered for their pongs; a pong to an older one is refused."""
+INTERNAL_ERROR = ('the bridge failed on this message (a bug: it is logged); '
+                  'the message was dropped')
+
+
+@dataclass(frozen=True)
+class SessionInfo:
+    """One phone's session, as its hello described it."""
+
+    device: str
+    session: str
+    camera: CameraModel
+    tcp_in_camera: Pose7           # TCP in the ARKit camera frame
+    rig: str
+    arm: str
+    user: str
+    connected_ns: int
+
+
+@dataclass(frozen=True)
+class WorldFrame:
+    """A checked frame in server time and ROS world, ready to publish."""
+
+    seq: int
+    stamp_ns: int                  # capture time, server clock
+    received_ns: int               # when the bridge received it, server clock
+    tcp_pose: Pose7                # <device>/tcp in world
+    camera_pose: Pose7             # ARKit camera pose in ARKit world (as sent)
+    tracking: str
+    features: int
+    gripper_width: float
+    image: bytes | None
+    extras: dict[str, tuple[float, ...]]
+
+
+class BridgeSink(Protocol):
+    """Where the bridge's checked input goes (called in the server's thread)."""
+
+    def session_started(self, info: SessionInfo) -> None:
+        """A phone passed its hello (create its publishers, latch its CameraInfo)."""
+
+    def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
+        """One frame of a session."""
+
+    def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
+        """An episode transition (also ``abort`` when a phone drops mid-episode)."""
+
+    def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
+        """The physical button, at a server-time stamp."""
+
+    def robot_base(self, info: SessionInfo, pose_world: FloatArray, stamp_ns: int) -> None:
+        """The virtual robot's base pose in world."""
+
+    def session_ended(self, info: SessionInfo, reason: str) -> None:
+        """The session is gone."""
+
+
+class PhoneSession:
+    """The per-message rules of one phone's session (after the hello, before the close).
+
+    ``reply`` queues a message for the phone; ``model_version`` says which model is in
+    service when an episode event is made. Not thread-safe: the server's loop owns it.
+    """
+
+    def __init__(self, info: SessionInfo, sink: BridgeSink,
+                 reply: Callable[[ServerMessage], None], *, max_frames_per_s: float,
+                 max_messages_per_s: float,
+                 model_version: Callable[[], str | None] = lambda: None) -> None:
+        self.info = info
+        self._sink = sink
+        self._reply = reply
+        self._model_version = model_version
+        self._frames = TokenBucket(max_frames_per_s, max(1.0, max_frames_per_s))
+        self._messages = TokenBucket(max_messages_per_s, max(1.0, max_messages_per_s))
+        self._error_replies = TokenBucket(ERROR_REPLIES_PER_S, ERROR_REPLIES_PER_S)
+        self.clock = ClockEstimator()
+        self._order = FrameOrder()
+        self._pings: OrderedDict[int, int] = OrderedDict()
+        self._next_ping = 1
+        self.last_pong_ns = info.connected_ns
+        """When the phone last answered a ping (the connect time before the first pong)."""
+        self.active_episode: Episode | None = None
+        self._extras_names: set[str] = set()
+
+    # ---- to the phone --------------------------------------------------------------------
+
+    def ping(self, now_ns: int) -> None:
+        """Send the next clock ping, stamped ``now_ns``."""
+        ping_id = self._next_ping
+        self._next_ping += 1
+        self._pings[ping_id] = now_ns
+        while len(self._pings) > MAX_PENDING_PINGS:
+            self._pings.popitem(last=False)
+        self._reply(Ping(id=ping_id, server_ns=now_ns))
+
+    def reply_error(self, code: str, message: str, seq: int | None, now_ns: int) -> None:
+        """Answer with an ``error`` (at most ERROR_REPLIES_PER_S; the rest are dropped)."""
+        if self._error_replies.take(now_ns):
+            self._reply(Error(code=code, message=message, seq=seq))
+
+    # ---- from the phone ------------------------------------------------------------------
+
+    def receive(self, data: bytes | str, rx_ns: int) -> None:
+        """Apply one WebSocket message received at ``rx_ns``.
+
+        A message that breaks the protocol is dropped and answered with an ``error``; the
+        session lives on. Any other exception is a bug and propagates.
+        """
+        try:
+            self._apply(data, rx_ns)
+        except ProtocolError as exc:
+            self.reply_error(exc.code, exc.message, exc.seq, rx_ns)
+
+    def close(self, reason: str, now_ns: int) -> None:
+        """The phone is gone: abort its open episode (if any), then end the session."""
+        active = self.active_episode
+        if active is not None:
+            self.active_episode = None
+            info = self.info
+            self._sink.episode(info, EpisodeEvent(
+                action='abort', episode=active.episode, device=info.device, stamp_ns=now_ns,
+                kind=active.kind, task=active.task, scene=active.scene, user=info.user,
+                rig=info.rig, arm=info.arm, model_version=self._model_version(),
+                reason='disconnected'))
+        self._sink.session_ended(self.info, reason)
+
+    def _apply(self, data: bytes | str, rx_ns: int) -> None:
+        if isinstance(data, str):
+            raise ProtocolError(codes.MALFORMED, 'text frames are not part of protocol v1: '
+                                'send one binary frame holding msgpack')
+        self._messages.check(rx_ns, 'messages')
+        message = parse_client(unpack(data))
+        if isinstance(message, Frame):
+            self._frame(message, rx_ns)
+        elif isinstance(message, Pong):
+            self._pong(message, rx_ns)
+        elif isinstance(message, Episode):
+            self._episode(message, rx_ns)
+        elif isinstance(message, Intervene):
+            self._sink.intervene(self.info, self._map_event(message.stamp_ns, rx_ns))
+        elif isinstance(message, RobotBase):
+            stamp = (rx_ns if message.stamp_ns is None
+                     else self._map_event(message.stamp_ns, rx_ns))
+            self._sink.robot_base(self.info, arkit_to_world(pose_matrix(message.pose)), stamp)
+        else:
+            raise ProtocolError(codes.MALFORMED, 'hello was already received in this session')
+
+    def _frame(self, frame: Frame, rx_ns: int) -> None:
+        self._frames.check(rx_ns, 'frames', frame.seq)
+        if self.clock.estimate is None:
+            raise ProtocolError(codes.NOT_SYNCED, 'frame before the first pong: answer the '
+                                'server pings before streaming', frame.seq)
+        stamp = self.clock.to_server_ns(frame.stamp_ns)
+        _check_fresh(stamp, rx_ns, frame.seq)
+        new_names = set(frame.extras) - self._extras_names
+        if new_names and len(self._extras_names | new_names) > MAX_EXTRAS_NAMES:
+            raise ProtocolError(codes.MALFORMED, f'a device may use at most {MAX_EXTRAS_NAMES} '
+                                'extras names', frame.seq)
+        self._order.check(frame)
+        self._extras_names |= new_names
+        self._sink.frame(self.info, WorldFrame(
+            seq=frame.seq, stamp_ns=stamp, received_ns=rx_ns,
+            tcp_pose=tcp_from_arkit_camera7(frame.camera_pose, self.info.tcp_in_camera),
+            camera_pose=frame.camera_pose, tracking=frame.tracking, features=frame.features,
+            gripper_width=frame.gripper_width, image=frame.image, extras=dict(frame.extras)))
+
+    def _map_event(self, stamp_ns: int, rx_ns: int) -> int:
+        """An event's phone stamp in server time (the receive time before the first pong)."""
+        if self.clock.estimate is None:
+            return rx_ns
+        stamp = self.clock.to_server_ns(stamp_ns)
+        _check_fresh(stamp, rx_ns, None)
+        return stamp
+
+    def _pong(self, pong: Pong, rx_ns: int) -> None:
+        sent = self._pings.pop(pong.id, None)
+        if sent is None or sent != pong.server_ns:
+            raise ProtocolError(codes.MALFORMED, f'pong {pong.id} answers no ping of this '
+                                'session (id and server_ns must be echoed)')
+        try:
+            self.clock.add(ClockSample(sent, pong.client_rx_ns, pong.client_tx_ns, rx_ns))
+        except ClockError as exc:
+            raise ProtocolError(codes.MALFORMED, f'pong {pong.id}: {exc}') from exc
+        self.last_pong_ns = rx_ns
+
+    def _episode(self, episode: Episode, rx_ns: int) -> None:
+        stamp = (rx_ns if episode.stamp_ns is None
+                 else self._map_event(episode.stamp_ns, rx_ns))
+        if episode.action == 'start':
+            self.active_episode = episode
+        elif (self.active_episode is not None
+              and self.active_episode.episode == episode.episode):
+            self.active_episode = None
+        info = self.info
+        self._sink.episode(info, EpisodeEvent(
+            action=episode.action, episode=episode.episode, device=info.device,
+            stamp_ns=stamp, kind=episode.kind, task=episode.task, scene=episode.scene,
+            user=info.user, rig=info.rig, arm=info.arm, model_version=self._model_version()))
+
+
+def _check_fresh(stamp: int, rx_ns: int, seq: int | None) -> None:
+    if stamp < rx_ns - MAX_PAST_S * 1e9 or stamp > rx_ns + MAX_FUTURE_S * 1e9:
+        raise ProtocolError(codes.STALE_FRAME, f'stamp maps to {(stamp - rx_ns) / 1e9:+.3f} '
+                            f's from now; allowed -{MAX_PAST_S:g} s … +{MAX_FUTURE_S:g} s', seq)

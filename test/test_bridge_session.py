@@ -1,0 +1,190 @@
+"""The bridge's per-message rules (PhoneSession) driven directly, without any socket."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from robopocket_ros.bridge import PhoneSession, SessionInfo, WorldFrame
+from robopocket_ros.bridge.session import ERROR_REPLIES_PER_S, MAX_EXTRAS_NAMES
+from robopocket_ros.camera import CameraModel
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry.poses import FloatArray
+from robopocket_ros.protocol import (
+    Episode,
+    Error,
+    Frame,
+    Hello,
+    Ping,
+    Pong,
+    Pose7,
+    RobotBase,
+    ServerMessage,
+    encode,
+)
+from robopocket_ros.protocol import errors as codes
+
+CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))
+POSE: Pose7 = (0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0)
+T0 = 1_800_000_000_000_000_000
+OFFSET_NS = 3_700_000_000
+"""The phone's clock runs this far ahead of the server's."""
+INFO = SessionInfo(device='pocket_left', session='s1', camera=CAMERA,
+                   tcp_in_camera=(0.0, -0.05, -0.12, 0.0, 0.0, 0.0, 1.0), rig='',
+                   arm='single', user='ana', connected_ns=T0)
+
+
+@dataclass
+class Sink:
+    """Records what the session hands on."""
+
+    frames: list[WorldFrame] = field(default_factory=list)
+    episodes: list[EpisodeEvent] = field(default_factory=list)
+    interventions: list[int] = field(default_factory=list)
+    bases: list[tuple[FloatArray, int]] = field(default_factory=list)
+    ended: list[str] = field(default_factory=list)
+
+    def session_started(self, info: SessionInfo) -> None:
+        raise AssertionError('the server, not the session, starts a session')
+
+    def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
+        self.frames.append(frame)
+
+    def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
+        self.episodes.append(event)
+
+    def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
+        self.interventions.append(stamp_ns)
+
+    def robot_base(self, info: SessionInfo, pose_world: FloatArray, stamp_ns: int) -> None:
+        self.bases.append((pose_world, stamp_ns))
+
+    def session_ended(self, info: SessionInfo, reason: str) -> None:
+        self.ended.append(reason)
+
+
+def _session() -> tuple[PhoneSession, Sink, list[ServerMessage]]:
+    sink, replies = Sink(), list[ServerMessage]()
+    session = PhoneSession(INFO, sink, replies.append, max_frames_per_s=120.0,
+                           max_messages_per_s=400.0, model_version=lambda: 'v7')
+    return session, sink, replies
+
+
+def _sync(session: PhoneSession, replies: list[ServerMessage], now_ns: int) -> None:
+    """One ping/pong round trip of 2 ms with the phone's clock OFFSET_NS ahead."""
+    session.ping(now_ns)
+    ping = replies.pop()
+    assert isinstance(ping, Ping)
+    phone_ns = ping.server_ns + 1_000_000 + OFFSET_NS
+    session.receive(encode(Pong(id=ping.id, server_ns=ping.server_ns, client_rx_ns=phone_ns,
+                                client_tx_ns=phone_ns)), now_ns + 2_000_000)
+
+
+def _frame(seq: int, server_ns: int,
+           extras: dict[str, tuple[float, ...]] | None = None) -> bytes:
+    return encode(Frame(seq=seq, stamp_ns=server_ns + OFFSET_NS, camera_pose=POSE,
+                        tracking='normal', features=300, gripper_width=0.04,
+                        extras=extras or {}))
+
+
+def _errors(replies: list[ServerMessage]) -> list[str]:
+    return [r.code for r in replies if isinstance(r, Error)]
+
+
+def test_a_frame_before_the_first_pong_is_refused_as_not_synced() -> None:
+    session, sink, replies = _session()
+    session.receive(_frame(1, T0), T0)
+    assert _errors(replies) == [codes.NOT_SYNCED]
+    assert sink.frames == []
+
+
+def test_a_synced_frame_reaches_the_sink_in_server_time_and_world() -> None:
+    session, sink, replies = _session()
+    _sync(session, replies, T0)
+    rx = T0 + 10_000_000
+    session.receive(_frame(1, T0 + 5_000_000, extras={'force': (1.0, 2.0)}), rx)
+    assert replies == []
+    (frame,) = sink.frames
+    assert (frame.seq, frame.received_ns) == (1, rx)
+    assert abs(frame.stamp_ns - (T0 + 5_000_000)) < 1_000  # float64 clock maths at 1.8e18
+    assert frame.camera_pose == POSE and frame.extras == {'force': (1.0, 2.0)}
+    assert session.last_pong_ns == T0 + 2_000_000
+
+
+def test_frame_order_stamp_window_and_extras_names_are_enforced() -> None:
+    session, sink, replies = _session()
+    _sync(session, replies, T0)
+    rx = T0 + 10_000_000
+    session.receive(_frame(5, rx), rx)
+    session.receive(_frame(5, rx), rx)                       # seq not above the last
+    session.receive(_frame(6, rx + 6_000_000_000), rx)       # 6 s in the future
+    names = {f'x{i}': (0.0,) for i in range(MAX_EXTRAS_NAMES + 1)}
+    session.receive(_frame(7, rx, extras=dict(list(names.items())[:MAX_EXTRAS_NAMES])), rx)
+    session.receive(_frame(8, rx, extras={f'x{MAX_EXTRAS_NAMES}': (0.0,)}), rx)
+    assert _errors(replies) == [codes.STALE_FRAME, codes.STALE_FRAME, codes.MALFORMED]
+    assert [f.seq for f in sink.frames] == [5, 7]
+
+
+def test_a_pong_must_echo_a_ping_of_this_session() -> None:
+    session, _, replies = _session()
+    session.receive(encode(Pong(id=9, server_ns=T0, client_rx_ns=T0, client_tx_ns=T0)), T0)
+    session.ping(T0)
+    ping = replies.pop()
+    assert isinstance(ping, Ping)
+    session.receive(encode(Pong(id=ping.id, server_ns=ping.server_ns + 1, client_rx_ns=T0,
+                                client_tx_ns=T0)), T0 + 1)
+    assert _errors(replies) == [codes.MALFORMED, codes.MALFORMED]
+    assert session.clock.estimate is None
+
+
+def test_text_frames_and_a_second_hello_are_malformed_and_the_session_lives_on() -> None:
+    session, sink, replies = _session()
+    hello = Hello(protocol=1, token='t', device='pocket_left', camera=CAMERA,
+                  tcp_in_camera=POSE)
+    session.receive('{"type": "frame"}', T0)
+    session.receive(encode(hello), T0)
+    session.receive(b'\xc1', T0)
+    assert _errors(replies) == [codes.MALFORMED] * 3
+    _sync(session, replies, T0)
+    session.receive(_frame(1, T0), T0 + 3_000_000)
+    assert len(sink.frames) == 1
+
+
+def test_error_replies_are_rate_limited() -> None:
+    session, _, replies = _session()
+    for _ in range(3 * int(ERROR_REPLIES_PER_S)):
+        session.receive(b'\xc1', T0)
+    assert len(replies) == int(ERROR_REPLIES_PER_S)
+
+
+def test_an_open_episode_is_aborted_when_the_phone_goes() -> None:
+    session, sink, replies = _session()
+    session.receive(encode(Episode(action='start', episode='e1', kind='correction',
+                                   task='sort')), T0)
+    session.close('disconnected', T0 + 1)
+    assert replies == []
+    start, abort = sink.episodes
+    assert (start.action, start.stamp_ns, start.model_version) == ('start', T0, 'v7')
+    assert (abort.action, abort.episode, abort.kind, abort.task, abort.reason) == (
+        'abort', 'e1', 'correction', 'sort', 'disconnected')
+    assert sink.ended == ['disconnected']
+
+
+def test_a_stopped_episode_is_not_aborted() -> None:
+    session, sink, _ = _session()
+    for action in ('start', 'stop'):
+        session.receive(encode(Episode(action=action, episode='e1')), T0 + 5_000_000)
+    session.close('closed', T0 + 6_000_000)
+    assert [e.action for e in sink.episodes] == ['start', 'stop']
+    assert sink.ended == ['closed']
+
+
+def test_robot_base_is_converted_to_world_and_stamped_on_receipt_before_sync() -> None:
+    session, sink, _ = _session()
+    session.receive(encode(RobotBase(pose=(1.0, 2.0, 3.0, 0.0, 0.0, 0.0, 1.0),
+                                     stamp_ns=T0 - 10**12)), T0)
+    ((pose, stamp),) = sink.bases
+    assert stamp == T0
+    # ARKit (x right, y up, z back) → ROS world (x forward, y left, z up)
+    np.testing.assert_allclose(pose[:3, 3], [-3.0, -1.0, 2.0])
