@@ -224,8 +224,8 @@ def _bridge(token: str) -> tuple[Any, Any, list[tuple[float, float]], threading.
 
     rclpy.init()
     node = TimedBridge(parameter_overrides=[
-        Parameter('host', value='127.0.0.1'), Parameter('port', value=0),
-        Parameter('token', value=token)])
+        Parameter('bridge.host', value='127.0.0.1'), Parameter('bridge.port', value=0),
+        Parameter('bridge.token', value=token)])
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     stop = threading.Event()

@@ -167,10 +167,10 @@ def start_nodes(ckpt: Path, port: int, threads: int, log_dir: Path, domain_id: i
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     env.setdefault('ROS_LOG_DIR', str(log_dir))
     cmds = {
-        'phone_bridge': ['-p', 'host:=127.0.0.1', '-p', f'port:={port}', '-p',
-                         f'token:={TOKEN}'],
+        'phone_bridge': ['-p', 'bridge.host:=127.0.0.1', '-p', f'bridge.port:={port}', '-p',
+                         f'bridge.token:={TOKEN}'],
         'inference': ['-p', f'checkpoint:={ckpt}', '-p', f'device:={device}', '-p',
-                      'query_policy:=pose', '-p', 'reach_distance_m:=1.0', '-p',
+                      'rules.policy:=pose', '-p', 'rules.reach_distance_m:=1.0', '-p',
                       f'torch_threads:={threads}', '-p', 'discovery_period_s:=0.1'],
     }
     procs = []

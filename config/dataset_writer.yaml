@@ -1,12 +1,24 @@
 # dataset_writer: one rosbag2 (MCAP) per episode under data_root (docs/dataset.md).
+# Defaults equal DatasetWriterConfig in nodes/dataset_writer.py (test/test_parameters.py keeps them
+# equal); nested keys are the dotted parameter names. (live): applied while running
+# (ros2 param set); every other parameter is read-only.
 dataset_writer:
   ros__parameters:
+    # Dataset directory: episodes/, index.jsonl, quarantine/ (created if missing)
     data_root: ~/robopocket_data
+    # How often the graph is searched for new device topics (s)
     discovery_period_s: 0.5
+    # How long messages are kept back in case a start event published before them arrives after them (s)
     preroll_s: 1.0
+    # After a stop, how long the episode stays open for messages published before it and late verdicts (s)
     stop_grace_s: 0.3
+    # Recorded data is handed to the OS at least this often: what a crash of the writer can lose (s)
     flush_period_s: 1.0
+    # Period of the replay trajectory sent to the phone after a save (s)
     replay_dt: 0.1
+    # An episode with no stop after this long is saved incomplete (s)
     max_episode_s: 1800.0
+    # Starts are refused below this much free disk; a recording is saved incomplete below half of it (MB)
     min_free_mb: 1000
+    # Messages waiting for the disk thread before new ones are dropped (and counted in the log)
     max_queue: 20000

@@ -1,27 +1,29 @@
-# Inference node parameters (docs/policy.md). Defaults equal InferenceConfig in
-# nodes/inference.py; test/test_parameters.py keeps them equal.
+# Inference node parameters (docs/policy.md).
+# Defaults equal InferenceConfig in nodes/inference.py (test/test_parameters.py keeps them
+# equal); nested keys are the dotted parameter names. (live): applied while running
+# (ros2 param set); every other parameter is read-only.
 inference:
   ros__parameters:
     # checkpoint file served at start-up; '' waits for the trainer on /model/checkpoint
     checkpoint: ''
     # torch device: auto (CUDA if available), cpu or cuda
-    device: 'auto'
-    # end of the execution horizon: time, pose or either (whichever comes first)
-    query_policy: 'either'
-    # pose rule: TCP within this distance (m) of the exec_horizon-th waypoint
-    reach_distance_m: 0.02
-    # also serve foresight while no episode is recording (a device's first frame fires)
-    query_outside_episodes: true
+    device: auto
     # most queries in one forward pass
     max_batch: 8
     # seconds between looks for new devices
     discovery_period_s: 0.5
     # serve only these devices ([] = every device that appears)
     devices: []
-    # publish camera/foresight_overlay (image with the foresight drawn in)
+    # publish camera/foresight_overlay (the image with the foresight drawn in, for RViz / Foxglove)
     publish_overlay: false
-    # overlay only: TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw] (hello tcp_in_camera)
+    # overlay only: the TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw], as the phone's hello tcp_in_camera (live)
     tcp_in_camera: [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]
-    # torch intra-op threads (0 = torch default); 1: on a CPU shared with other nodes,
-    # more threads made queries slower (docs/policy.md)
+    # torch intra-op threads (0 = torch default); 1 because on a CPU shared with other nodes more threads were slower
     torch_threads: 1
+    rules:
+      # when the operator reached the end of the execution horizon: time, pose or either (first of the two) (live)
+      policy: either
+      # pose rule: TCP within this distance (m) of the exec_horizon-th waypoint (live)
+      reach_distance_m: 0.02
+      # also serve foresight while no episode is recording (the first frame of a device fires) (live)
+      query_outside_episodes: true

@@ -141,7 +141,9 @@ class DatasetWriterNode(Node):
                     self.get_logger().error(f'disk queue full: {self._dropped} messages '
                                             'dropped so far')
 
-        self.create_subscription(message_class(msgtype), topic, callback,
+        # rclpy hands a two-argument callback the MessageInfo too; its hints omit that form.
+        self.create_subscription(message_class(msgtype), topic,
+                                 callback,  # type: ignore[arg-type]
                                  mirror(offered, RECORD_BACKLOG), raw=True)
         self._subscribed.add(topic)
         if device not in self._acks:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import functools
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
@@ -37,14 +37,15 @@ from msg_adapters.trajectory import (
     trajectory_to_markers,
     trajectory_to_path,
 )
-from nodes.parameters import declare_config, param
+from nodes.kit import watch_devices
+from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from nodes.runner import run_node
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.config_meta import setting
 from robopocket_ros.foresight import camera_optical_pose, render_overlay
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.inference import (
-    QUERY_POLICIES,
     DeviceSession,
     InferenceServer,
     ModelEvent,
@@ -67,29 +68,29 @@ NODE_NAME = 'inference'
 class InferenceConfig:
     """Parameters of the inference node (defaults also in config/inference.yaml)."""
 
-    checkpoint: str = param('', "checkpoint file served at start-up; '' waits for the trainer "
-                                'on /model/checkpoint', read_only=True)
-    device: str = param('auto', 'torch device: auto (CUDA if available), cpu or cuda',
-                        read_only=True)
-    query_policy: str = param('either', 'when the operator reached the end of the execution '
-                                        'horizon: time, pose or either (first of the two)')
-    reach_distance_m: float = param(0.02, 'pose rule: TCP within this distance (m) of the '
-                                          'exec_horizon-th waypoint', range=(0.0, 1.0))
-    query_outside_episodes: bool = param(True, 'also serve foresight while no episode is '
-                                               'recording (the first frame of a device fires)')
-    max_batch: int = param(8, 'most queries in one forward pass', range=(1, 64))
-    discovery_period_s: float = param(0.5, 'seconds between looks for new devices',
-                                      range=(0.05, 10.0))
-    devices: list[str] = param([], "serve only these devices ([] = every device that appears)")
-    publish_overlay: bool = param(False, 'publish camera/foresight_overlay (the image with '
-                                         'the foresight drawn in, for RViz / Foxglove)')
-    tcp_in_camera: list[float] = param(
+    checkpoint: str = setting('', "checkpoint file served at start-up; '' waits for the "
+                              'trainer on /model/checkpoint')
+    device: str = setting('auto', 'torch device: auto (CUDA if available), cpu or cuda')
+    max_batch: int = setting(8, 'most queries in one forward pass', range=(1, 64))
+    discovery_period_s: float = setting(0.5, 'seconds between looks for new devices',
+                                        range=(0.05, 10.0))
+    devices: list[str] = setting([], 'serve only these devices ([] = every device that '
+                                 'appears)')
+    publish_overlay: bool = setting(False, 'publish camera/foresight_overlay (the image with '
+                                    'the foresight drawn in, for RViz / Foxglove)')
+    tcp_in_camera: list[float] = setting(
         [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
         'overlay only: the TCP pose in the ARKit camera frame [x, y, z, qx, qy, qz, qw], as '
         "the phone's hello tcp_in_camera")
-    torch_threads: int = param(1, 'torch intra-op threads (0 = torch default); 1 because '
-                                  'on a CPU shared with other nodes more threads were slower',
-                               range=(0, 256), read_only=True)
+    torch_threads: int = setting(1, 'torch intra-op threads (0 = torch default); 1 because '
+                                 'on a CPU shared with other nodes more threads were slower',
+                                 range=(0, 256))
+    rules: QueryRules = field(default_factory=QueryRules)
+
+
+LIVE = frozenset({'rules', 'tcp_in_camera'})
+"""Parameters applied while running: the query rules (every device's next frame) and the
+overlay's camera offset (the next overlay)."""
 
 
 class _Device:
@@ -265,15 +266,12 @@ class InferenceNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        self.config = declare_config(self, InferenceConfig)
+        self.config = declare_config(self, InferenceConfig, live=LIVE, apply=self._reconfigure)
         cfg = self.config
-        if cfg.query_policy not in QUERY_POLICIES:
-            raise ValueError(f'query_policy {cfg.query_policy!r} not in {QUERY_POLICIES}')
         if cfg.torch_threads > 0:
             torch.set_num_threads(cfg.torch_threads)
         resolve_device(cfg.device)  # fails now, clearly, if cuda is asked for and absent
-        self.rules = QueryRules(cfg.query_policy, cfg.reach_distance_m,  # type: ignore[arg-type]
-                                cfg.query_outside_episodes)
+        self.rules = cfg.rules
         self.tcp_in_camera = matrix_from_pose7(cfg.tcp_in_camera)
         self.lock = threading.Lock()
         self.need_image = True
@@ -296,21 +294,22 @@ class InferenceNode(Node):
         else:
             self.get_logger().info('no checkpoint: waiting for the trainer on '
                                    f'{topics.MODEL_CHECKPOINT}')
-        self.create_timer(cfg.discovery_period_s, self._discover)
-        self._discover()
+        watch_devices(self, cfg.discovery_period_s, self._on_topic, only=cfg.devices)
 
-    def _discover(self) -> None:
-        wanted = set(self.config.devices)
-        for name, _types in self.get_topic_names_and_types():
-            split = topics.split_device_topic(name)
-            if split is None or (wanted and split[0] not in wanted):
-                continue
-            device, rel = split
-            if rel == topics.TCP_POSE and device not in self.devices:
-                self.devices[device] = _Device(self, device)
-                self.get_logger().info(f'serving device {device}')
-            if rel.startswith(topics.EXTRAS_PREFIX) and device in self.devices:
-                self.devices[device].add_extras(rel[len(topics.EXTRAS_PREFIX):])
+    def _on_topic(self, device: str, name: str, _topic: str, _types: list[str]) -> None:
+        if name == topics.TCP_POSE and device not in self.devices:
+            self.devices[device] = _Device(self, device)
+            self.get_logger().info(f'serving device {device}')
+        if name.startswith(topics.EXTRAS_PREFIX) and device in self.devices:
+            self.devices[device].add_extras(name[len(topics.EXTRAS_PREFIX):])
+
+    def _reconfigure(self, config: InferenceConfig) -> None:
+        """Apply the LIVE parameters."""
+        tcp_in_camera = matrix_from_pose7(config.tcp_in_camera)
+        with self.lock:
+            self.config, self.rules, self.tcp_in_camera = config, config.rules, tcp_in_camera
+            for dev in self.devices.values():
+                dev.session.rules = config.rules
 
     def _on_checkpoint(self, msg: UInt8MultiArray) -> None:
         try:

@@ -27,7 +27,7 @@ from __future__ import annotations
 import dataclasses
 import typing
 from collections.abc import Callable, Collection
-from typing import Any, TypeVar
+from typing import Any, Literal, TypeVar
 
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -82,6 +82,14 @@ def leaves(config_type: type[Any], defaults: Any = None, prefix: str = '') -> li
     return found
 
 
+def _scalar_type(annotation: Any) -> Any:
+    """The type of a scalar field; a ``Literal`` of strings is a string."""
+    if typing.get_origin(annotation) is Literal:
+        kinds = {type(v) for v in typing.get_args(annotation)}
+        return kinds.pop() if len(kinds) == 1 else None
+    return annotation
+
+
 def _element_type(annotation: Any, name: str) -> Any:
     """The element type of a list/tuple field, None for a scalar field."""
     origin = typing.get_origin(annotation)
@@ -89,7 +97,7 @@ def _element_type(annotation: Any, name: str) -> Any:
         args = {a for a in typing.get_args(annotation) if a is not Ellipsis}
         if len(args) == 1 and next(iter(args)) in _ELEMENT_TYPES:
             return next(iter(args))
-    elif annotation in _ELEMENT_TYPES:
+    elif _scalar_type(annotation) in _ELEMENT_TYPES:
         return None
     raise ParameterError(f'{name}: a {annotation} field cannot be a ROS parameter')
 
@@ -106,7 +114,7 @@ def convert(value: Any, annotation: Any, name: str) -> Any:
     """A parameter value as the field's type: ints widened to float, arrays to list/tuple."""
     element = _element_type(annotation, name)
     if element is None:
-        return _convert_scalar(value, annotation, name)
+        return _convert_scalar(value, _scalar_type(annotation), name)
     if isinstance(value, (str, bytes)) or not hasattr(value, '__iter__'):
         raise ParameterError(f'parameter {name} must be a list of {element.__name__}, '
                              f'got {value!r}')

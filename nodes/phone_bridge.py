@@ -8,10 +8,9 @@ is thread-safe); what other nodes publish for a device goes back to its phone.
 from __future__ import annotations
 
 import json
-import logging
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -32,7 +31,7 @@ from msg_adapters.image import compressed_to_msg
 from msg_adapters.pose import pose7_to_msg, pose_stamped_to_msg
 from msg_adapters.time import to_time_msg
 from msg_adapters.trajectory import foresight_meta_from_msg, foresight_path_from_msg
-from nodes.parameters import declare_config, param
+from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from nodes.runner import run_node
 from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer, SessionInfo, WorldFrame
@@ -46,7 +45,6 @@ from robopocket_ros.bridge.relay import (
     foresight_message,
     replay_message,
 )
-from robopocket_ros.bridge.server import generate_token
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import Foresight, Model
@@ -60,35 +58,11 @@ NODE_NAME = 'phone_bridge'
 class PhoneBridgeConfig:
     """Parameters of the phone bridge (defaults also in config/phone_bridge.yaml)."""
 
-    host: str = param('0.0.0.0', 'interface to listen on (0.0.0.0: every interface, for '
-                      'phones on the lab Wi-Fi; 127.0.0.1: this machine only)', read_only=True)
-    port: int = param(8765, 'TCP port of ws://HOST:PORT/v1 (0: any free port)',
-                      range=(0, 65535), read_only=True)
-    token: str = param('', "pairing token phones must send in hello; '' generates a random "
-                       'one and logs it (there is no unauthenticated mode)', read_only=True)
-    max_message_bytes: int = param(8 * 1024 * 1024, 'largest message accepted (bigger: close '
-                                   '1009)', range=(1024, 256 * 1024 * 1024), read_only=True)
-    tls_cert: str = param('', 'PEM certificate file: serve wss:// (with tls_key)',
-                          read_only=True)
-    tls_key: str = param('', 'PEM private key file of tls_cert', read_only=True)
-    feedback_rate_hz: float = param(10.0, 'most validator feedbacks per second per phone '
-                                    '(a change of valid goes at once)', range=(0.1, 1000.0))
-    ping_interval_s: float = param(0.1, 'seconds between clock pings (every 0.02 s for the '
-                                   'first 2 s of a session)', range=(0.01, 10.0),
-                                   read_only=True)
-    ping_timeout_s: float = param(3.0, 'close a session (4010) whose phone answered no ping '
-                                  'for this long', range=(0.1, 600.0), read_only=True)
-    max_frames_per_s: float = param(120.0, 'frames per second a session may send (more: '
-                                    'rate_limited)', range=(1.0, 100000.0), read_only=True)
-    max_messages_per_s: float = param(400.0, 'messages of any type per second a session may '
-                                      'send (more: rate_limited)', range=(1.0, 1000000.0),
-                                      read_only=True)
-    pred_horizon: int = param(16, 'foresight waypoints per query (sent in welcome)',
-                              range=(1, 1024), read_only=True)
-    exec_horizon: int = param(8, 'waypoints executed per query (sent in welcome)',
-                              range=(1, 1024), read_only=True)
-    action_dt: float = param(0.1, 'seconds between foresight waypoints (sent in welcome)',
-                             range=(0.001, 10.0), read_only=True)
+    bridge: BridgeSettings = field(default_factory=lambda: BridgeSettings(host='0.0.0.0'))
+
+
+LIVE = frozenset({'bridge.feedback_rate_hz'})
+"""Parameters applied while running (the feedback rate: from every phone's next verdict)."""
 
 
 class _Device:
@@ -193,55 +167,29 @@ class _Device:
         self._relay('replay', lambda: replay_message(json.loads(msg.data)))
 
 
-class _RosLogHandler(logging.Handler):
-    """Forwards the server's Python log records to the node's ROS logger."""
-
-    def __init__(self, node: Node) -> None:
-        super().__init__()
-        self._node = node
-
-    def emit(self, record: logging.LogRecord) -> None:
-        logger = self._node.get_logger()
-        text = self.format(record)
-        if record.levelno >= logging.ERROR:
-            logger.error(text)
-        elif record.levelno >= logging.WARNING:
-            logger.warning(text)
-        else:
-            logger.info(text)
-
-
 class PhoneBridgeNode(Node):
     """Serves phones over WebSocket and publishes their topics under /<device>/."""
 
     def __init__(self, **node_kwargs: Any) -> None:
         super().__init__(NODE_NAME, **node_kwargs)
-        self.config = declare_config(self, PhoneBridgeConfig)
-        cfg = self.config
-        token = cfg.token
-        if not token:
-            token = generate_token()
-            self.get_logger().warning(f'no token configured: pairing token for this run is '
-                                      f'{token}')
+        self.config = declare_config(self, PhoneBridgeConfig, live=LIVE,
+                                     apply=self._reconfigure)
         self._devices: dict[str, _Device] = {}
         self._devices_lock = threading.Lock()
-        self.server = PhoneBridgeServer(BridgeSettings(
-            token=token, host=cfg.host, port=cfg.port, max_message_bytes=cfg.max_message_bytes,
-            tls_cert=cfg.tls_cert, tls_key=cfg.tls_key, ping_interval_s=cfg.ping_interval_s,
-            ping_timeout_s=cfg.ping_timeout_s, max_frames_per_s=cfg.max_frames_per_s,
-            max_messages_per_s=cfg.max_messages_per_s, feedback_rate_hz=cfg.feedback_rate_hz,
-            pred_horizon=cfg.pred_horizon, exec_horizon=cfg.exec_horizon,
-            action_dt=cfg.action_dt), self, self._python_logger())
+        self.server = PhoneBridgeServer(self.config.bridge, self)
+        if not self.config.bridge.token:
+            self.get_logger().warning('no token configured: pairing token for this run is '
+                                      f'{self.server.token}')
         self.create_subscription(String, topics.MODEL_VERSION, self._on_model_version, LATCHED)
         self.server.start()
         self.get_logger().info(f'serving phones at {self.server.url}')
 
-    def _python_logger(self) -> logging.Logger:
-        log = logging.getLogger(f'robopocket_ros.bridge.{self.get_name()}.{id(self)}')
-        log.propagate = False
-        log.setLevel(logging.INFO)
-        log.addHandler(_RosLogHandler(self))
-        return log
+    def _reconfigure(self, config: PhoneBridgeConfig) -> None:
+        """Apply the LIVE parameters."""
+        with self._devices_lock:
+            self.config = config
+            for dev in self._devices.values():
+                dev.throttle = FeedbackThrottle(config.bridge.feedback_rate_hz)
 
     def destroy_node(self) -> None:
         """Close every phone session, then the node."""
@@ -252,7 +200,7 @@ class PhoneBridgeNode(Node):
         with self._devices_lock:
             dev = self._devices.get(device)
             if dev is None:
-                dev = _Device(self, device, self.config.feedback_rate_hz)
+                dev = _Device(self, device, self.config.bridge.feedback_rate_hz)
                 self._devices[device] = dev
             return dev
 

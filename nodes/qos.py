@@ -93,5 +93,5 @@ def qos_from_rosbags(recorded: Qos) -> QoSProfile:
     """The reliability and durability of a QoS recorded in a rosbag2 (what :func:`mirror`
     looks at)."""
     return QoSProfile(depth=max(int(recorded.depth), 1),
-                      reliability=ReliabilityPolicy(int(recorded.reliability)),
-                      durability=DurabilityPolicy(int(recorded.durability)))
+                      reliability=ReliabilityPolicy(recorded.reliability.value),
+                      durability=DurabilityPolicy(recorded.durability.value))

@@ -8,6 +8,7 @@ from contextlib import ExitStack
 import rclpy
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.utilities import try_shutdown
 
 from nodes.kit import core_logs_to
 
@@ -32,4 +33,4 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
         finally:
             if node is not None:
                 node.destroy_node()
-            rclpy.try_shutdown()
+            try_shutdown()

@@ -9,7 +9,7 @@ filesystem needed) and its state on ``/trainer/status`` (JSON, once a second).
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from rclpy.node import Node
@@ -17,9 +17,10 @@ from std_msgs.msg import String, UInt8MultiArray
 
 from msg_adapters.events import json_from_msg, json_to_msg
 from msg_adapters.model import checkpoint_to_msg
-from nodes.parameters import declare_config, param
+from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED
 from nodes.runner import run_node
+from robopocket_ros.config_meta import setting
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import (
     LATEST_CHECKPOINT,
@@ -36,28 +37,17 @@ NODE_NAME = 'trainer'
 class TrainerConfig:
     """Parameters of the trainer node (defaults also in config/trainer.yaml)."""
 
-    data_root: str = param('~/robopocket_data', 'dataset directory the dataset_writer fills')
-    base_checkpoint: str = param('', 'checkpoint to finetune from (robopocket train output)')
-    state_dir: str = param('', 'where the trainer keeps its resume state; empty: '
-                           '<data_root>/trainer')
-    sync_every: int = param(100, 'publish new weights every this many steps',
-                            range=(1, 1000000))
-    batch_size: int = param(32, 'samples per finetuning batch', range=(2, 4096))
-    online_fraction: float = param(
-        0.5, 'share of each batch drawn from online corrections (the rest: demos)',
-        range=(0.01, 1.0))
-    lr: float = param(1e-4, 'constant learning rate of the U-Net', range=(0.0, 1.0))
-    encoder_lr: float = param(1e-5, 'constant learning rate of the image encoder',
-                              range=(0.0, 1.0))
-    task: str = param('', 'train only on episodes of this task; empty: all tasks')
-    rescan_s: float = param(10.0, 'how often to rescan the dataset index (s)',
-                            range=(0.1, 3600.0))
-    max_steps: int = param(0, 'stop finetuning at this step (after publishing it); 0: never',
-                           range=(0, 10**9))
-    device: str = param('cpu', 'torch device: cpu, cuda or auto')
-    torch_threads: int = param(1, 'torch CPU threads for training (0: torch default)',
-                               range=(0, 256))
-    seed: int = param(0, 'seed of the batch sampler', range=(0, 2**31 - 1))
+    data_root: str = setting('~/robopocket_data', 'dataset directory the dataset_writer fills')
+    base_checkpoint: str = setting('', 'checkpoint to finetune from (robopocket train output)')
+    state_dir: str = setting('', 'where the trainer keeps its resume state; empty: '
+                             '<data_root>/trainer')
+    torch_threads: int = setting(1, 'torch CPU threads for training (0: torch default)',
+                                 range=(0, 256))
+    online: OnlineConfig = field(default_factory=OnlineConfig)
+
+
+LIVE = frozenset({'online.sync_every', 'online.rescan_s', 'online.max_steps'})
+"""Parameters applied while running, from the next training step or index scan."""
 
 
 class TrainerNode(Node):
@@ -65,7 +55,7 @@ class TrainerNode(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)  # type: ignore[arg-type]
-        self.config = declare_config(self, TrainerConfig)
+        self.config = declare_config(self, TrainerConfig, live=LIVE, apply=self._reconfigure)
         cfg = self.config
         import torch
 
@@ -78,11 +68,7 @@ class TrainerNode(Node):
         self._base = Path(cfg.base_checkpoint).expanduser() if cfg.base_checkpoint else None
         self._state_dir = (Path(cfg.state_dir).expanduser() if cfg.state_dir
                            else data_root / 'trainer')
-        self._online = OnlineConfig(
-            batch_size=cfg.batch_size, online_fraction=cfg.online_fraction, lr=cfg.lr,
-            encoder_lr=cfg.encoder_lr, sync_every=cfg.sync_every, seed=cfg.seed,
-            rescan_s=cfg.rescan_s, task=cfg.task, device=cfg.device,
-            max_steps=cfg.max_steps)
+        self._online = cfg.online
         self._data_root = data_root
         self.finetuner: OnlineFinetuner | None = None
         self._waiting = OnlineStatus(state='starting')
@@ -91,6 +77,13 @@ class TrainerNode(Node):
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._train, name='trainer', daemon=True)
         self._thread.start()
+
+    def _reconfigure(self, config: TrainerConfig) -> None:
+        """Apply the LIVE parameters: the finetuner reads them at every step and scan."""
+        self.config, self._online = config, config.online
+        if self.finetuner is not None:
+            self.finetuner.config = config.online
+            self.finetuner.wake()
 
     def _resumable(self) -> bool:
         return (self._state_dir / LATEST_CHECKPOINT).is_file()

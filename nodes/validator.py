@@ -2,9 +2,10 @@
 
 One node serves the whole fleet: a timer looks for ``/<device>/tcp_pose`` topics and
 subscribes each new device's tcp_pose, tracking, gripper and robot_base (or only the devices
-in the ``devices`` parameter). Callbacks only convert, join a frame's pose, tracking and
-gripper by their common stamp (the frame contract's ``exact`` join) and queue; a frame given
-up incomplete gets an ``incomplete_frame`` verdict. A worker thread runs the checks and
+in the ``devices`` parameter). Callbacks only convert, join a frame's pose, gripper and
+tracking by their common stamp (the frame contract's ``exact`` join; tracking once the device
+has sent one, so a source without tracking, such as a simulated recording, is still checked)
+and queue; a frame given up incomplete gets an ``incomplete_frame`` verdict. A worker thread runs the checks and
 publishes ``/<device>/validity`` (one DiagnosticStatus per frame) and
 ``/<device>/robot/joint_states`` (the IK solution).
 """
@@ -27,10 +28,12 @@ from sensor_msgs.msg import JointState
 
 from msg_adapters.diagnostics import verdicts_to_array
 from msg_adapters.gripper import joints_to_msg
-from nodes.parameters import declare_config, param
+from nodes.kit import watch_devices
+from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
+from robopocket_ros.config_meta import setting
 from robopocket_ros.geometry import matrix_from_pose7
-from robopocket_ros.kinematics import FeasibilityConfig, IkConfig, RobotModel
+from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import TrackingConfig
@@ -39,6 +42,7 @@ from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import gripper_of, pose_of, stamp_of, tracking_of
 from robopocket_ros.wire.join import FrameJoin
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 NODE_NAME = 'validator'
 POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
@@ -46,91 +50,38 @@ WRONG_FRAME = 'wrong_frame'
 OVERLOADED = 'validator_overloaded'
 INCOMPLETE = 'incomplete_frame'
 DEFAULT_URDF = 'rizon4_robotiq.urdf'
-RIZON4_HOME = [0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0]
+RIZON4_HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
 
 
 @dataclass
 class ValidatorConfig:
     """Parameters of the validator node (defaults also in config/validator.yaml)."""
 
-    devices: list[str] = param(
+    devices: list[str] = setting(
         [], 'check only these devices; empty: every device that publishes /<device>/tcp_pose')
-    discovery_period_s: float = param(
+    discovery_period_s: float = setting(
         1.0, 'how often to look for new devices (s)', range=(0.05, 60.0))
-    queue_size: int = param(
+    queue_size: int = setting(
         480, 'frames waiting for the worker, all devices together; beyond it a frame gets a '
         'validator_overloaded verdict without checks', range=(1, 100000))
-    urdf_path: str = param('', f'robot description; empty: config/{DEFAULT_URDF}')
-    base_frame: str = param('base_link', 'URDF frame of the robot base (fixed to the root)')
-    tip_frame: str = param('tcp', 'URDF frame of the tool centre point')
-    tip_offset: list[float] = param(
+    urdf_path: str = setting('', f'robot description; empty: config/{DEFAULT_URDF}')
+    base_frame: str = setting('base_link', 'URDF frame of the robot base (fixed to the root)')
+    tip_frame: str = setting('tcp', 'URDF frame of the tool centre point')
+    tip_offset: list[float] = setting(
         [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
         'extra TCP pose in tip_frame, [x, y, z, qx, qy, qz, qw] (e.g. a longer adapter)')
-    seed_joints: list[float] = param(
-        list(RIZON4_HOME), 'joints a cold IK solve starts from (rad); empty: zeros')
-    robot_base: list[float] = param(
+    robot_base: list[float] = setting(
         [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
         'robot base pose in world [x, y, z, qx, qy, qz, qw] until the phone sends robot_base')
-    min_features: int = param(30, 'feature count below which tracking is flagged',
-                              range=(0, 100000))
-    features_clear: int = param(45, 'feature count that clears a low-feature flag',
-                                range=(0, 100000))
-    max_position_jump_m: float = param(
-        0.02, 'distance from the constant-velocity prediction that is a jump (m)',
-        range=(1e-4, 10.0))
-    max_acceleration: float = param(
-        15.0, 'acceleration between adjacent frames that is a spike (m/s²)', range=(0.1, 1e4))
-    max_speed: float = param(2.5, 'TCP speed limit (m/s)', range=(0.01, 100.0))
-    max_angular_speed: float = param(8.0, 'TCP angular speed limit (rad/s)',
-                                     range=(0.01, 1000.0))
-    max_angular_velocity_jump: float = param(
-        10.0, 'change of angular velocity between adjacent frames that is a jump (rad/s)',
-        range=(0.01, 1e4))
-    speed_clear_ratio: float = param(
-        0.8, 'a speed flag clears below this fraction of the limit', range=(0.01, 1.0))
-    max_frame_gap_s: float = param(
-        0.1, 'stamp gap that counts as dropped frames (s)', range=(0.001, 60.0))
-    enter_frames: int = param(
-        2, 'consecutive bad frames before low features or a speed limit is flagged',
-        range=(1, 1000))
-    tracking_hold_frames: int = param(
-        3, 'frames still flagged after ARKit tracking is normal again', range=(0, 1000))
-    workspace_center: list[float] = param(
-        [0.0, 0.0, 0.365], 'centre of the reach sphere in the base frame (m)')
-    workspace_radius: float = param(
-        0.89, 'reach sphere radius (m) for workspace_frame; 0 disables', range=(0.0, 100.0))
-    workspace_frame: str = param('flange', 'frame whose origin must lie in the reach sphere')
-    unreachable_position_m: float = param(
-        0.005, 'IK position residual above which a pose is unreachable (m)',
-        range=(1e-5, 1.0))
-    unreachable_rotation_rad: float = param(
-        0.035, 'IK rotation residual above which a pose is unreachable (rad)',
-        range=(1e-5, 3.2))
-    joint_limit_margin: float = param(
-        0.1, 'distance to a joint limit that is flagged (rad or m)', range=(0.0, 3.2))
-    singularity_warn: float = param(
-        17.0, 'Jacobian condition number that warns (near_singularity)', range=(1.0, 1e9))
-    singularity_error: float = param(
-        30.0, 'Jacobian condition number that invalidates (singularity)', range=(1.0, 1e9))
-    characteristic_length: float = param(
-        0.4, 'length (m) scaling the rotation rows of the Jacobian and of the IK error',
-        range=(1e-3, 100.0))
-    velocity_scale: float = param(
-        1.0, 'fraction of the URDF joint velocity limits that consecutive solutions may use',
-        range=(0.01, 10.0))
-    max_velocity_dt_s: float = param(
-        0.2, 'joint velocities are not checked across a longer stamp gap (s)',
-        range=(0.001, 60.0))
-    ik_max_iterations: int = param(10, 'DLS iterations per warm-started frame',
-                                   range=(1, 1000))
-    ik_cold_iterations: int = param(
-        100, 'DLS iterations from the seed (first frame, or retry)', range=(1, 10000))
-    ik_cold_retry_every: int = param(
-        10, 'while a pose stays unreachable, retry from the seed every this many frames',
-        range=(1, 10000))
-    ik_damping: float = param(1e-3, 'DLS damping λ (m)', range=(0.0, 1.0))
-    gripper_max_width: float = param(0.085, 'gripper stroke (m); wider is flagged',
-                                     range=(0.0, 1.0))
+    gripper_max_width: float = setting(GRIPPER_STROKE_M, 'gripper stroke (m); wider is flagged',
+                                       range=(0.0, 1.0))
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    feasibility: FeasibilityConfig = field(
+        default_factory=lambda: FeasibilityConfig(seed=RIZON4_HOME))
+
+
+LIVE = frozenset({'tracking', 'feasibility', 'gripper_max_width'})
+"""Parameters applied while running: the thresholds, from the next frame of every device."""
 
 
 def load_model(config: ValidatorConfig) -> RobotModel:
@@ -142,30 +93,8 @@ def load_model(config: ValidatorConfig) -> RobotModel:
 
 def device_validator(device: str, model: RobotModel, config: ValidatorConfig) -> DeviceValidator:
     """The core validator of one device, configured from the node parameters."""
-    c = config
-    tracking = TrackingConfig(
-        min_features=c.min_features, features_clear=c.features_clear,
-        max_position_jump_m=c.max_position_jump_m, max_acceleration=c.max_acceleration,
-        max_speed=c.max_speed, max_angular_speed=c.max_angular_speed,
-        max_angular_velocity_jump=c.max_angular_velocity_jump,
-        speed_clear_ratio=c.speed_clear_ratio, max_frame_gap_s=c.max_frame_gap_s,
-        enter_frames=c.enter_frames, tracking_hold_frames=c.tracking_hold_frames)
-    if len(c.workspace_center) != 3:
-        raise ValueError(f'workspace_center must be [x, y, z], got {c.workspace_center}')
-    x, y, z = (float(v) for v in c.workspace_center)
-    feasibility = FeasibilityConfig(
-        workspace_center=(x, y, z), workspace_radius=c.workspace_radius,
-        workspace_frame=c.workspace_frame, position_tolerance=c.unreachable_position_m,
-        rotation_tolerance=c.unreachable_rotation_rad,
-        joint_limit_margin=c.joint_limit_margin, singularity_warn=c.singularity_warn,
-        singularity_error=c.singularity_error, velocity_scale=c.velocity_scale,
-        max_velocity_dt_s=c.max_velocity_dt_s, cold_iterations=c.ik_cold_iterations,
-        cold_retry_every=c.ik_cold_retry_every,
-        seed=tuple(c.seed_joints),
-        ik=IkConfig(max_iterations=c.ik_max_iterations, damping=c.ik_damping,
-                    characteristic_length=c.characteristic_length))
-    return DeviceValidator(device, model, tracking, feasibility,
-                           matrix_from_pose7(c.robot_base), c.gripper_max_width)
+    return DeviceValidator(device, model, config.tracking, config.feasibility,
+                           matrix_from_pose7(config.robot_base), config.gripper_max_width)
 
 
 def _stamp_or_zero(header: object) -> int:
@@ -212,7 +141,7 @@ class _Device:
     joints_pub: Publisher
     subscriptions: list[Subscription] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    join: FrameJoin = field(default_factory=lambda: FrameJoin('exact', need_tracking=True))
+    join: FrameJoin = field(default_factory=lambda: FrameJoin('exact'))
 
 
 class ValidatorNode(Node):
@@ -220,7 +149,8 @@ class ValidatorNode(Node):
 
     def __init__(self, **kwargs: object) -> None:
         super().__init__(NODE_NAME, **kwargs)  # type: ignore[arg-type]
-        self.config = declare_config(self, ValidatorConfig)
+        self.config = declare_config(self, ValidatorConfig, live=LIVE,
+                                     apply=self._reconfigure)
         self.model = load_model(self.config)
         device_validator('probe', self.model, self.config)  # fail fast on a bad config
         self._devices: dict[str, _Device] = {}
@@ -230,7 +160,8 @@ class ValidatorNode(Node):
         self._worker.start()
         for device in self.config.devices:
             self._add_device(device)
-        self._timer = self.create_timer(self.config.discovery_period_s, self._discover)
+        if not self.config.devices:
+            watch_devices(self, self.config.discovery_period_s, self._on_topic)
         self.get_logger().info(
             f'validating {self.config.devices or "every device"} with {self.model.urdf_path} '
             f'({self.config.base_frame} -> {self.config.tip_frame}, '
@@ -241,15 +172,18 @@ class ValidatorNode(Node):
         """The devices being checked."""
         return tuple(self._devices)
 
-    def _discover(self) -> None:
-        if self.config.devices:
-            return
-        for name, types in self.get_topic_names_and_types():
-            split = topics.split_device_topic(name)
-            if split is None or split[1] != topics.TCP_POSE or POSE_TYPE not in types:
-                continue
-            if split[0] not in self._devices:
-                self._add_device(split[0])
+    def _on_topic(self, device: str, name: str, _topic: str, types: list[str]) -> None:
+        if name == topics.TCP_POSE and POSE_TYPE in types and device not in self._devices:
+            self._add_device(device)
+
+    def _reconfigure(self, config: ValidatorConfig) -> None:
+        """Apply new thresholds (LIVE) from every device's next frame."""
+        device_validator('probe', self.model, config)  # refuses what the checks cannot use
+        self.config = config
+        for entry in list(self._devices.values()):
+            with entry.lock:
+                entry.validator.configure(config.tracking, config.feasibility,
+                                          config.gripper_max_width)
 
     def _add_device(self, device: str) -> None:
         validity = self.create_publisher(
@@ -299,8 +233,9 @@ class ValidatorNode(Node):
             self.get_logger().warning(f'{device}: unusable tracking status ({exc})',
                                       throttle_duration_sec=5.0)
             return
-        self._joined(device, self._devices[device].join.add_tracking(stamp_ns, state,
-                                                                     features))
+        join = self._devices[device].join
+        join.need_tracking = True    # from the first one on, a frame waits for its tracking
+        self._joined(device, join.add_tracking(stamp_ns, state, features))
 
     def _on_gripper(self, device: str, msg: JointState) -> None:
         try:

@@ -15,8 +15,13 @@ PhoneAction = Literal['start', 'stop', 'discard']
 EpisodeAction = Literal[PhoneAction, 'abort']
 """An episode transition: the phone's actions, and ``abort`` when a phone vanishes."""
 EpisodeKind = Literal['demo', 'correction']
+"""A demonstration, or a correction recorded while a policy runs."""
+Arm = Literal['single', 'left', 'right']
+"""Which arm of a rig a phone is (``single``: no rig)."""
+PHONE_ACTIONS: tuple[PhoneAction, ...] = get_args(PhoneAction)
 ACTIONS: tuple[EpisodeAction, ...] = get_args(EpisodeAction)
 KINDS: tuple[EpisodeKind, ...] = get_args(EpisodeKind)
+ARMS: tuple[Arm, ...] = get_args(Arm)
 
 
 class EventError(ValueError):
@@ -36,7 +41,7 @@ class EpisodeEvent:
     scene: str = ''
     user: str = ''
     rig: str = ''
-    arm: str = 'single'
+    arm: Arm = 'single'
     model_version: str | None = None
     reason: str = ''
 
@@ -62,6 +67,8 @@ class EpisodeEvent:
             raise EventError(f"episode action {data['action']!r} not in {ACTIONS}")
         if data.get('kind', 'demo') not in KINDS:
             raise EventError(f"episode kind {data['kind']!r} not in {KINDS}")
+        if data.get('arm', 'single') not in ARMS:
+            raise EventError(f"episode arm {data['arm']!r} not in {ARMS}")
         if not isinstance(data['stamp_ns'], int):
             raise EventError('episode stamp_ns must be an integer')
         return cls(**data)

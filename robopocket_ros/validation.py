@@ -52,6 +52,14 @@ class DeviceValidator:
         self._base_inv = invert(base)
         self._feasibility.reset()
 
+    def configure(self, tracking: TrackingConfig, feasibility: FeasibilityConfig,
+                  gripper_max_width: float) -> None:
+        """New thresholds from the next frame on; both checkers start afresh (as after a new
+        robot base), the frame numbering and the robot base stay."""
+        self._tracking = TrackingChecker(tracking)
+        self._feasibility = FeasibilityChecker(self.model, feasibility)
+        self._gripper_max = gripper_max_width
+
     def check(self, tcp_world: npt.ArrayLike, stamp_ns: int, tracking_state: str | None = None,
               features: int | None = None, gripper_width: float | None = None) -> Verdict:
         """The verdict on one frame: TCP pose in the world (4×4) and what came with it."""

@@ -48,7 +48,8 @@ class Collector:
 def running_bridge(context: Context, executor: Executor, port: int,
                    **overrides: Any) -> Iterator[PhoneBridgeNode]:
     """The bridge node on 127.0.0.1:port, spun with the executor in a background thread."""
-    params = {'host': '127.0.0.1', 'port': port, 'token': TOKEN, **overrides}
+    params = {f'bridge.{k}': v for k, v in
+              {'host': '127.0.0.1', 'port': port, 'token': TOKEN, **overrides}.items()}
     node = PhoneBridgeNode(context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in params.items()])
     try:

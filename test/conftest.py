@@ -9,7 +9,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 
 import pytest
 
@@ -20,6 +20,8 @@ import rclpy
 from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
+
+from nodes.kit import core_logs_to
 
 _RNG = random.SystemRandom()
 
@@ -99,9 +101,12 @@ def free_port() -> int:
 
 @contextmanager
 def spinning(executor: Executor, *nodes: Node) -> Iterator[None]:
-    """Spin ``executor`` (with ``nodes`` added) in a background thread for the block."""
+    """Spin ``executor`` (with ``nodes`` added) in a background thread for the block; the
+    core's logging goes to the nodes' ROS loggers meanwhile, as under ``run_node``."""
+    logs = ExitStack()
     for node in nodes:
         executor.add_node(node)
+        logs.enter_context(core_logs_to(node))
     stop = threading.Event()
 
     def spin() -> None:
@@ -111,7 +116,8 @@ def spinning(executor: Executor, *nodes: Node) -> Iterator[None]:
     thread = threading.Thread(target=spin, daemon=True)
     thread.start()
     try:
-        yield
+        with logs:
+            yield
     finally:
         stop.set()
         thread.join(5)

@@ -10,7 +10,6 @@ from strategies import stamps
 
 from msg_adapters import AdapterError
 from msg_adapters.diagnostics import (
-    TRACKING_STATES,
     tracking_from_status,
     tracking_to_status,
     verdict_from_status,
@@ -21,6 +20,7 @@ from msg_adapters.diagnostics import (
 from msg_adapters.time import from_time_msg
 from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.topics import TRACKING_STATES
 
 SETTINGS = settings(deadline=None, max_examples=60)
 devices = st.from_regex(r'[a-z][a-z0-9_]{0,8}', fullmatch=True)

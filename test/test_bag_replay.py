@@ -29,7 +29,7 @@ from rclpy.parameter import Parameter
 from rclpy.serialization import deserialize_message
 
 from nodes.bag_replay import BagReplayNode, remap_stamps
-from nodes.dataset_writer import message_class
+from nodes.kit import message_class
 from nodes.qos import LATCHED, RECORD_SUB
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 

@@ -62,8 +62,8 @@ def test_one_lost_meta_costs_its_own_foresight_only():
     for query in range(1, 21):
         frames.add(query * S, 100 + query)
         path, meta = _halves(query)
-        if query == 3:
-            arrivals: list = [path]                   # its meta is lost
+        if query == 4:
+            arrivals: list = [path]                   # its meta is lost (then 5's comes first)
         elif query % 2:
             arrivals = [meta, path]
         else:
@@ -73,7 +73,7 @@ def test_one_lost_meta_costs_its_own_foresight_only():
                     else pairer.add_meta(half))
             if pair is not None:
                 sent.append(foresight_message(*pair, frames.seq_of(pair[0].stamp_ns)))
-    assert [f.query for f in sent] == [q for q in range(1, 21) if q != 3]
+    assert [f.query for f in sent] == [q for q in range(1, 21) if q != 4]
     for f in sent:
         path, meta = _halves(f.query)
         assert f.frame_seq == 100 + f.query
@@ -81,7 +81,7 @@ def test_one_lost_meta_costs_its_own_foresight_only():
         np.testing.assert_allclose(matrix_from_pose7(np.array(f.poses)),
                                    world_to_arkit(path.poses), atol=1e-9)
     assert (pairer.dropped, pairer.last_dropped) == (
-        1, 'the path of stamp 3000000000: the foresight of stamp 4000000000 came whole after it')
+        1, 'the path of stamp 4000000000: the foresight of stamp 5000000000 came whole after it')
 
 
 def test_a_newer_half_of_the_same_key_replaces_the_unmatched_one():

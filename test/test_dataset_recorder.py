@@ -12,7 +12,7 @@ from std_msgs.msg import String
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.recorder import Ack, Incoming, Recorder, Saved
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.events import EpisodeAction, EpisodeEvent
 from robopocket_ros.wire.topics import split_device_topic
 
 DEV = 'pocket_left'
@@ -40,8 +40,9 @@ def frame(i: int, pub_ns: int) -> list[Incoming]:
             frame_messages(DEV, T0 + i * 33 * MS, pose_at(0.01 * i), 0.001 * i)]
 
 
-def event(action: str, pub_ns: int, episode: str = 'e1') -> tuple[EpisodeEvent, Incoming]:
-    ev = EpisodeEvent(action=action, episode=episode, device=DEV, stamp_ns=pub_ns)  # type: ignore[arg-type]
+def event(action: EpisodeAction, pub_ns: int, episode: str = 'e1',
+          ) -> tuple[EpisodeEvent, Incoming]:
+    ev = EpisodeEvent(action=action, episode=episode, device=DEV, stamp_ns=pub_ns)
     return ev, incoming(f'/{DEV}/episode', 'std_msgs/msg/String',
                         serialize_message(String(data=ev.to_json())), pub_ns)
 

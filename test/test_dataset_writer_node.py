@@ -196,7 +196,7 @@ def test_recorded_type_hashes_are_those_of_the_ros_types(ros_context: Context) -
     Foxglove would reject the types."""
     from rclpy.node import Node
 
-    from nodes.dataset_writer import message_class
+    from nodes.kit import message_class
     from robopocket_ros.dataset.cdr import TYPESTORE
 
     types = sorted({'sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/CameraInfo',

@@ -87,7 +87,8 @@ def system(tmp_path: Path, ros_env: dict[str, str]) -> Iterator[tuple[Supervisor
     base = _base_checkpoint(tmp_path / 'base.ckpt')
     port = free_port()
     specs = [
-        default_spec('phone_bridge', {'host': '127.0.0.1', 'port': str(port), 'token': TOKEN}),
+        default_spec('phone_bridge', {'bridge.host': '127.0.0.1', 'bridge.port': str(port),
+                                      'bridge.token': TOKEN}),
         default_spec('dataset_writer', {'data_root': str(data_root)}),
         default_spec('inference', {'device': 'cpu'}),
         default_spec('trainer', {'data_root': str(data_root), 'base_checkpoint': str(base),

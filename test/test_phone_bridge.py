@@ -270,32 +270,50 @@ def _publisher(bridge, msg_type, topic, qos=EVENTS):
     return bridge.create_publisher(msg_type, topic, qos)
 
 
+def _halves(query: int, stamp: int, world: np.ndarray, widths: list[float],
+            version: str = 'v3', latency_ms: float = 95.5) -> tuple[Path, String]:
+    """The path and meta of a foresight predicted from the frame at ``stamp``."""
+    path = trajectory_to_path(Trajectory(world, np.zeros(len(world)), 0.1, stamp + 100_000_000),
+                              stamp_ns=stamp)
+    return path, foresight_meta_to_msg(ForesightMeta(
+        query=query, stamp_ns=stamp, model_version=version, widths=widths, dt=0.1,
+        exec_horizon=8, server_latency_ms=latency_ms))
+
+
+def _relay_foresights(ros_context, executor, port, frames, answer, count):
+    """Send ``frames`` phone frames through a bridge, publish the messages ``answer(i,
+    stamp)`` gives for frame i, in order, and let the phone take ``count`` foresights.
+    Returns the phone's frame seqs, its foresights and the halves the bridge dropped."""
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port) as bridge:
+        pubs = {Path: _publisher(bridge, Path, '/pocket_left/foresight/path'),
+                String: _publisher(bridge, String, '/pocket_left/foresight/meta')}
+
+        async def go():
+            async with phone(port) as p:
+                sent = [await p.send_frame(CAMERA_POSE) for _ in range(frames)]
+                await asyncio.to_thread(wait_until, lambda: len(poses) == frames and all(
+                    pub.get_subscription_count() for pub in pubs.values()), 10.0, 'relay')
+                for i, msg in enumerate(poses):
+                    for half in answer(i, from_time_msg(msg.header.stamp)):
+                        pubs[type(half)].publish(half)
+                got = [await asyncio.wait_for(p.foresight.get(), 10) for _ in range(count)]
+                return [f.seq for f in sent], got
+        seqs, got = _run(go())
+        return seqs, got, bridge._device('pocket_left').pairer.dropped
+
+
 def test_foresight_is_relayed_in_arkit_world_for_the_phone_frame_it_was_predicted_from(
         ros_context, executor, port):
     world = np.stack([matrix_from_pose7([0.1 * i, 0.2, 0.3, 0.0, 0.0, 0.3826834, 0.9238795])
                       for i in range(4)])
-    col = Collector(ros_context, executor)
-    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
-    with running_bridge(ros_context, executor, port) as bridge:
-        pub_path = _publisher(bridge, Path, '/pocket_left/foresight/path')
-        pub_meta = _publisher(bridge, String, '/pocket_left/foresight/meta')
-
-        async def go():
-            async with phone(port) as p:
-                frames = [await p.send_frame(CAMERA_POSE) for _ in range(3)]
-                await asyncio.to_thread(wait_until, lambda: len(poses) == 3 and
-                                        pub_path.get_subscription_count() and
-                                        pub_meta.get_subscription_count(), 10.0, 'relay')
-                stamp = from_time_msg(poses[1].header.stamp)
-                meta = ForesightMeta(query=7, stamp_ns=stamp, model_version='v3',
-                                     widths=[0.01, 0.02, 0.03, 0.04], dt=0.1, exec_horizon=8,
-                                     server_latency_ms=95.5)
-                pub_path.publish(trajectory_to_path(
-                    Trajectory(world, np.zeros(4), 0.1, stamp + 100_000_000), stamp_ns=stamp))
-                pub_meta.publish(foresight_meta_to_msg(meta))
-                return frames[1].seq, await asyncio.wait_for(p.foresight.get(), 10)
-        seq, got = _run(go())
-    assert (got.query, got.frame_seq, got.model_version, got.exec_horizon) == (7, seq, 'v3', 8)
+    widths = [0.01, 0.02, 0.03, 0.04]
+    seqs, (got,), _ = _relay_foresights(
+        ros_context, executor, port, 3,
+        lambda i, stamp: _halves(7, stamp, world, widths) if i == 1 else (), 1)
+    assert (got.query, got.frame_seq, got.model_version, got.exec_horizon) == (
+        7, seqs[1], 'v3', 8)
     assert got.gripper == (0.01, 0.02, 0.03, 0.04)
     assert got.server_latency_ms == 95.5
     np.testing.assert_allclose(matrix_from_pose7(np.array(got.poses)), world_to_arkit(world),
@@ -308,35 +326,14 @@ def _query_poses(query: int) -> np.ndarray:
 
 
 def test_a_lost_foresight_meta_costs_that_foresight_only(ros_context, executor, port):
-    col = Collector(ros_context, executor)
-    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
-    lost = 2
-    with running_bridge(ros_context, executor, port) as bridge:
-        pub_path = _publisher(bridge, Path, '/pocket_left/foresight/path')
-        pub_meta = _publisher(bridge, String, '/pocket_left/foresight/meta')
+    def answer(query, stamp):
+        path, meta = _halves(query, stamp, _query_poses(query), [query / 100] * 4,
+                             version=f'v{query}')
+        if query == 2:
+            return [path]                            # its meta is lost
+        return [meta, path] if query % 2 else [path, meta]
 
-        async def go():
-            async with phone(port) as p:
-                frames = [await p.send_frame(CAMERA_POSE) for _ in range(6)]
-                await asyncio.to_thread(wait_until, lambda: len(poses) == 6 and
-                                        pub_path.get_subscription_count() and
-                                        pub_meta.get_subscription_count(), 10.0, 'relay')
-                for query, msg in enumerate(poses):
-                    stamp = from_time_msg(msg.header.stamp)
-                    path = trajectory_to_path(Trajectory(_query_poses(query), np.zeros(4), 0.1,
-                                                         stamp + 100_000_000), stamp_ns=stamp)
-                    meta = foresight_meta_to_msg(ForesightMeta(
-                        query=query, stamp_ns=stamp, model_version=f'v{query}',
-                        widths=[query / 100] * 4, dt=0.1, exec_horizon=8,
-                        server_latency_ms=1.0))
-                    halves = [(pub_path, path), (pub_meta, meta)]
-                    for pub, msg in halves[::-1] if query % 2 else halves:
-                        if not (query == lost and pub is pub_meta):
-                            pub.publish(msg)
-                got = [await asyncio.wait_for(p.foresight.get(), 10) for _ in range(5)]
-                return [f.seq for f in frames], got
-        seqs, got = _run(go())
-        dropped = bridge._device('pocket_left').pairer.dropped
+    seqs, got, dropped = _relay_foresights(ros_context, executor, port, 6, answer, 5)
     assert [f.query for f in got] == [0, 1, 3, 4, 5]
     for f in got:
         assert (f.frame_seq, f.model_version) == (seqs[f.query], f'v{f.query}')
@@ -425,18 +422,6 @@ def test_frame_before_first_pong_is_not_synced(ros_context, executor, port):
                     if msg.type == 'error':
                         return msg.code
         assert _run(go()) == codes.NOT_SYNCED
-
-
-def test_config_yaml_holds_the_dataclass_defaults():
-    import yaml
-
-    from nodes.parameters import config_defaults
-    from nodes.phone_bridge import PhoneBridgeConfig
-    from robopocket_ros.paths import config_file
-
-    yaml_params = yaml.safe_load(config_file('phone_bridge.yaml').read_text())
-    assert yaml_params == {'phone_bridge': {'ros__parameters': config_defaults(
-        PhoneBridgeConfig)}}
 
 
 def test_bridge_with_a_certificate_serves_wss(ros_context, executor, port, tmp_path):

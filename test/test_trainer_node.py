@@ -45,8 +45,8 @@ def test_announced_correction_is_trained_on_and_new_weights_are_published(
     trainer = TrainerNode(context=ros_context, parameter_overrides=[
         Parameter('data_root', value=str(root.root)),
         Parameter('base_checkpoint', value=str(base)),
-        Parameter('sync_every', value=5), Parameter('batch_size', value=8),
-        Parameter('rescan_s', value=60.0)])
+        Parameter('online.sync_every', value=5), Parameter('online.batch_size', value=8),
+        Parameter('online.rescan_s', value=60.0)])
     probe = Node('probe', context=ros_context)
     versions: list[str] = []
     statuses: list[dict[str, object]] = []
@@ -70,6 +70,15 @@ def test_announced_correction_is_trained_on_and_new_weights_are_published(
         spin_until(executor, lambda: statuses[-1]['step'] >= 5, 30, 'status after training')
         drawn = statuses[-1]['drawn']
         assert isinstance(drawn, dict) and drawn['fix_1'] >= 5 * 4
+        # online.sync_every is live: the next models come every 3 steps, not every 5.
+        assert trainer.set_parameters([Parameter('online.sync_every', value=3)])[0].successful
+        assert not trainer.set_parameters([Parameter('online.lr', value=0.1)])[0].successful
+
+        def step(version: str) -> int:
+            return int(version.rsplit('-s', 1)[1])
+
+        spin_until(executor, lambda: any(step(v) % 3 == 0 and step(v) % 5 for v in versions[2:]),
+                   60, 'a model at a multiple of 3 steps')
     finally:
         executor.remove_node(trainer)
         trainer.destroy_node()

@@ -2,14 +2,12 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import defaultdict
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
-import yaml
 from conftest import spin_until
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import PoseStamped
@@ -22,9 +20,8 @@ from sensor_msgs.msg import JointState
 from msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
 from msg_adapters.gripper import gripper_to_msg, joints_from_msg
 from msg_adapters.pose import pose_stamped_to_msg
-from nodes.parameters import config_defaults
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
-from nodes.validator import RIZON4_HOME, ValidatorConfig, ValidatorNode
+from nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.kinematics import RobotModel
 from robopocket_ros.paths import config_file
 from robopocket_ros.verdict import Verdict
@@ -227,8 +224,43 @@ def test_pose_outside_the_world_frame_gets_a_wrong_frame_verdict(
     assert bridge.joints['pocket_left'] == []
 
 
-def test_config_yaml_equals_the_dataclass_defaults() -> None:
-    with open(config_file('validator.yaml')) as f:
-        loaded = yaml.safe_load(f)['validator']['ros__parameters']
-    assert loaded == config_defaults(ValidatorConfig)
-    assert [f.name for f in dataclasses.fields(ValidatorConfig)] == list(loaded)
+def test_tracking_of_the_same_stamp_is_used_and_a_frame_missing_it_is_answered_incomplete(
+        ros_context: Context, executor: SingleThreadedExecutor, model: RobotModel,
+        validator_factory: object) -> None:
+    """Frame k's tracking arrives after its pose, and frame k's pose is checked with frame
+    k's state (not the state last received); a frame whose tracking never comes gets an
+    incomplete_frame verdict once a newer frame completes."""
+    validator = validator_factory(devices=['pocket_left'])  # type: ignore[operator]
+    bridge = FakeBridge(ros_context, ['pocket_left'])
+    executor.add_node(validator)
+    executor.add_node(bridge.node)
+    dev = 'pocket_left'
+    stamps = [T0_NS + k * DT_NS for k in range(4)]
+    states = ['normal', 'limited_relocalizing', None, 'normal']   # frame 2: tracking lost
+
+    def publish_all() -> None:
+        for k, (stamp, state) in enumerate(zip(stamps, states, strict=True)):
+            bridge.gripper[dev].publish(gripper_to_msg(0.04, stamp))
+            bridge.poses[dev].publish(pose_stamped_to_msg(circle(model, k), stamp, 'world'))
+            if state is not None:
+                bridge.tracking[dev].publish(tracking_to_status(dev, state, 300, stamp))
+
+    # Warm up until the device's tracking has been seen (from then on a frame waits for its
+    # tracking status), then send the frames once.
+    warm = T0_NS - DT_NS
+
+    def warmed_up() -> bool:
+        if not bridge.verdicts[dev]:
+            bridge.send(dev, circle(model, 0), warm)
+        return bool(bridge.verdicts[dev]) and validator._devices[dev].join.need_tracking
+
+    spin_until(executor, warmed_up, timeout=20.0, what='a first verdict')
+    publish_all()
+    spin_until(executor, lambda: len({v.stamp_ns for v in bridge.verdicts[dev]} - {warm}) == 4,
+               timeout=20.0, what='a verdict for each of the four frames')
+    by_stamp = {v.stamp_ns: v for v in bridge.verdicts[dev] if v.stamp_ns != warm}
+    assert set(by_stamp) == set(stamps)
+    assert by_stamp[stamps[0]].valid and by_stamp[stamps[0]].reasons == ()
+    assert by_stamp[stamps[1]].reasons == ('tracking_limited_relocalizing',)
+    assert by_stamp[stamps[2]].reasons == ('incomplete_frame',)
+    assert not by_stamp[stamps[2]].valid

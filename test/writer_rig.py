@@ -25,7 +25,7 @@ from msg_adapters.pose import pose_stamped_to_msg
 from nodes.dataset_writer import DatasetWriterNode
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.events import EpisodeAction, EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire import topics
@@ -89,10 +89,10 @@ class FakeBridge:
         self.robot_base.publish(pose_stamped_to_msg(
             matrix_from_pose7([0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]), stamp_ns, 'world'))
 
-    def event(self, action: str, episode: str, stamp_ns: int, **kw: Any) -> None:
+    def event(self, action: EpisodeAction, episode: str, stamp_ns: int, **kw: Any) -> None:
         """An episode event."""
         self.episode.publish(event_to_msg(EpisodeEvent(
-            action=action, episode=episode, device=self.device, stamp_ns=stamp_ns, **kw)))  # type: ignore[arg-type]
+            action=action, episode=episode, device=self.device, stamp_ns=stamp_ns, **kw)))
 
     def frame(self, stamp_ns: int, x: float, width: float) -> None:
         """One phone frame: image, pose, gripper, tracking, extras (the bridge's order)."""

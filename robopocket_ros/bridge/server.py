@@ -31,6 +31,7 @@ from robopocket_ros.bridge.session import (
     SessionInfo,
     WorldFrame,
 )
+from robopocket_ros.config_meta import setting
 from robopocket_ros.protocol import (
     PATH,
     PROTOCOL_VERSION,
@@ -63,25 +64,36 @@ BAD_TOKEN_DELAY_S = 0.5
 class BridgeSettings:
     """Everything the server needs to know (the node fills it from ROS parameters)."""
 
-    token: str
-    host: str = '127.0.0.1'
-    port: int = 8765
-    max_message_bytes: int = 8 * 1024 * 1024
-    tls_cert: str = ''
-    tls_key: str = ''
-    ping_interval_s: float = 0.1
-    ping_timeout_s: float = 3.0
-    max_frames_per_s: float = 120.0
-    max_messages_per_s: float = 400.0
-    feedback_rate_hz: float = 10.0
-    pred_horizon: int = 16
-    exec_horizon: int = 8
-    action_dt: float = 0.1
-    hello_timeout_s: float = HELLO_TIMEOUT_S
+    token: str = setting('', "pairing token phones must send in hello; '' makes the server "
+                         'generate a random one (there is no unauthenticated mode)')
+    host: str = setting('127.0.0.1', 'interface to listen on (0.0.0.0: every interface, for '
+                        'phones on the lab Wi-Fi; 127.0.0.1: this machine only)')
+    port: int = setting(8765, 'TCP port of ws://HOST:PORT/v1 (0: any free port)',
+                        range=(0, 65535))
+    max_message_bytes: int = setting(8 * 1024 * 1024, 'largest message accepted (bigger: '
+                                     'close 1009)', range=(1024, 256 * 1024 * 1024))
+    tls_cert: str = setting('', 'PEM certificate file: serve wss:// (with tls_key)')
+    tls_key: str = setting('', 'PEM private key file of tls_cert')
+    ping_interval_s: float = setting(0.1, 'seconds between clock pings (every 0.02 s for the '
+                                     'first 2 s of a session)', range=(0.01, 10.0))
+    ping_timeout_s: float = setting(3.0, 'close a session (4010) whose phone answered no '
+                                    'ping for this long', range=(0.1, 600.0))
+    max_frames_per_s: float = setting(120.0, 'frames per second a session may send (more: '
+                                      'rate_limited)', range=(1.0, 100000.0))
+    max_messages_per_s: float = setting(400.0, 'messages of any type per second a session '
+                                        'may send (more: rate_limited)', range=(1.0, 1e6))
+    feedback_rate_hz: float = setting(10.0, 'most validator feedbacks per second per phone '
+                                      '(a change of valid goes at once)', range=(0.1, 1000.0))
+    pred_horizon: int = setting(16, 'foresight waypoints per query (sent in welcome)',
+                                range=(1, 1024))
+    exec_horizon: int = setting(8, 'waypoints executed per query (sent in welcome)',
+                                range=(1, 1024))
+    action_dt: float = setting(0.1, 'seconds between foresight waypoints (sent in welcome)',
+                               range=(0.001, 10.0))
+    hello_timeout_s: float = setting(HELLO_TIMEOUT_S, 'close a connection that sent no hello '
+                                     'for this long (s)', range=(0.1, 600.0))
 
     def __post_init__(self) -> None:
-        if not self.token:
-            raise ValueError('the bridge needs a token: there is no unauthenticated mode')
         if bool(self.tls_cert) != bool(self.tls_key):
             raise ValueError('tls_cert and tls_key go together: set both or neither')
 
@@ -123,7 +135,9 @@ class PhoneBridgeServer:
         self.settings = settings
         self._sink = sink
         self._log = log or LOG
-        self._token = settings.token.encode()
+        self.token = settings.token or generate_token()
+        """The pairing token: the settings' one, or a random one if they have none."""
+        self._token = self.token.encode()
         self._connections: dict[str, _Connection] = {}
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None

@@ -16,7 +16,7 @@ from typing import Protocol
 
 from robopocket_ros.bridge.poses import tcp_from_arkit_camera7
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.events import Arm, EpisodeEvent
 from robopocket_ros.geometry import arkit_to_world
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import (
@@ -64,7 +64,7 @@ class SessionInfo:
     camera: CameraModel
     tcp_in_camera: Pose7           # TCP in the ARKit camera frame
     rig: str
-    arm: str
+    arm: Arm
     user: str
     connected_ns: int
 

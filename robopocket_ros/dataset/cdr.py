@@ -1,8 +1,7 @@
 """Decoding recorded CDR bytes without ROS: the rosbags type store, header stamps, verdicts.
 
-Verdicts are read from ``validity`` DiagnosticArrays in the convention that
-``msg_adapters/diagnostics.py`` writes (a status ``<device>/frame`` with key/values ``seq``,
-``stamp_ns``, ``valid``, ``reasons``); a test keeps the two in agreement.
+Verdicts are read from ``validity`` DiagnosticArrays with the frame contract's decoder
+(robopocket_ros.wire.decode), the one the live nodes use.
 """
 
 from __future__ import annotations
@@ -13,7 +12,8 @@ from typing import Any
 
 from rosbags.typesys import Stores, get_typestore
 
-from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.verdict import Verdict
+from robopocket_ros.wire.decode import recorded_verdicts
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
 """Standard Jazzy message definitions: what every recorded topic uses (no custom .msg)."""
@@ -68,29 +68,6 @@ def header_stamp_ns(data: bytes | memoryview) -> int:
     return int(sec) * 1_000_000_000 + int(nanosec)
 
 
-def verdicts_of(array: Any) -> list[Verdict]:
-    """The frame verdicts of a deserialised DiagnosticArray (statuses that are not frame
-    verdicts, and malformed ones, are skipped: a bad status never loses the episode)."""
-    out: list[Verdict] = []
-    for status in array.status:
-        device = str(status.hardware_id)
-        if status.name != f'{device}/frame':
-            continue
-        values = {str(kv.key): str(kv.value) for kv in status.values}
-        try:
-            level_raw = status.level
-            level = Level(level_raw[0] if isinstance(level_raw, bytes) else int(level_raw))
-            verdict = Verdict(
-                device=device, seq=int(values['seq']), stamp_ns=int(values['stamp_ns']),
-                valid=values['valid'] == 'true', level=level,
-                reasons=tuple(r for r in values.get('reasons', '').split(',') if r),
-            )
-        except (KeyError, ValueError):
-            continue
-        out.append(verdict)
-    return out
-
-
 def verdicts_of_cdr(data: bytes | memoryview) -> list[Verdict]:
     """The frame verdicts of a recorded ``validity`` message."""
-    return verdicts_of(deserialize(data, DIAGNOSTIC_ARRAY))
+    return recorded_verdicts(deserialize(data, DIAGNOSTIC_ARRAY))

@@ -8,12 +8,12 @@ import re
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, get_args, get_origin, get_type_hints
 
-from robopocket_ros.events import KINDS
+from robopocket_ros.events import ARMS, KINDS, Arm, EpisodeKind
 
 EpisodeStatus = Literal['complete', 'incomplete']
-STATUSES: tuple[str, ...] = ('complete', 'incomplete')
+STATUSES: tuple[EpisodeStatus, ...] = get_args(EpisodeStatus)
 FORMAT_VERSION = 1
 """Version of the robopocket episode layout written into every bag's ``custom_data``."""
 
@@ -62,11 +62,11 @@ class EpisodeMeta:
     client_episode: str = ''
     devices: tuple[str, ...] = ()
     rig: str = ''
-    arm: str = 'single'
+    arm: Arm = 'single'
     user: str = ''
     task: str = ''
     scene: str = ''
-    kind: str = 'demo'
+    kind: EpisodeKind = 'demo'
     model_version: str | None = None
     status: str = 'incomplete'
     reason: str = ''
@@ -82,6 +82,8 @@ class EpisodeMeta:
         check_episode_id(self.episode_id)
         if self.kind not in KINDS:
             raise DatasetError(f'episode kind {self.kind!r} not in {KINDS}')
+        if self.arm not in ARMS:
+            raise DatasetError(f'episode arm {self.arm!r} not in {ARMS}')
         if self.status not in STATUSES:
             raise DatasetError(f'episode status {self.status!r} not in {STATUSES}')
         if not self.devices:
@@ -127,15 +129,15 @@ class EpisodeMeta:
     @classmethod
     def from_custom_data(cls, custom: Mapping[str, str]) -> EpisodeMeta:
         """Inverse of :meth:`to_custom_data`; raises DatasetError if it is not our bag."""
-        types = {f.name: f.type for f in dataclasses.fields(cls)}
+        hints = get_type_hints(cls)
         data: dict[str, Any] = {}
         for key, text in custom.items():
             if not key.startswith(_PREFIX):
                 continue
             name = key[len(_PREFIX):]
-            if name not in types:
+            if name not in hints:
                 continue
-            if types[name] in ('str', 'str | None'):
+            if _is_text(hints[name]):
                 data[name] = text
                 continue
             try:
@@ -145,3 +147,11 @@ class EpisodeMeta:
         if not data:
             raise DatasetError('bag has no robopocket metadata in custom_data')
         return cls.from_dict(data)
+
+
+def _is_text(hint: Any) -> bool:
+    """Whether a field holds text (``str``, ``str | None``, a Literal of strings)."""
+    if hint is str or get_origin(hint) is Literal:
+        return True
+    args = get_args(hint)
+    return bool(args) and all(a is str or a is type(None) for a in args)

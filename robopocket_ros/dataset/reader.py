@@ -28,7 +28,7 @@ from robopocket_ros.wire.decode import (
     jpeg_of,
     pose_matrix_of,
     pose_of,
-    verdict_of,
+    recorded_verdicts,
 )
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import (
@@ -164,7 +164,8 @@ def align_frames(messages: Iterable[RawMessage], device: str,
         msg = deserialize(raw.data, raw.msgtype)
         try:
             if raw.topic == validity_topic:
-                verdicts.update((v.stamp_ns, v) for v in _frame_verdicts(msg, dev))
+                verdicts.update((v.stamp_ns, v) for v in recorded_verdicts(msg)
+                                if v.device == dev)
             elif raw.topic == pose_topic:
                 pose, stamp, _ = pose_of(msg)
                 parts.append((stamp, 1, TCP_POSE, pose))
@@ -207,18 +208,6 @@ def align_frames(messages: Iterable[RawMessage], device: str,
             frame, seq=verdict.seq if verdict is not None else len(frames),
             valid=verdict.valid if verdict is not None else True))
     return frames
-
-
-def _frame_verdicts(array: Any, device: str) -> Iterator[Verdict]:
-    """The device's frame verdicts of a recorded ``validity`` array; statuses that are not
-    frame verdicts, or are malformed, are skipped."""
-    for status in array.status:
-        try:
-            verdict = verdict_of(status)
-        except WireError:
-            continue
-        if verdict.device == device:
-            yield verdict
 
 
 def replay_trajectory(episode_id: str, frames: Sequence[TimedFrame],

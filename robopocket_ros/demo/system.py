@@ -79,17 +79,19 @@ class SystemSettings:
     def overrides(self) -> dict[str, dict[str, str]]:
         """Parameter overrides per node (everything else from config/<node>.yaml)."""
         return {
-            'phone_bridge': {'host': '127.0.0.1', 'port': str(self.port), 'token': self.token},
+            'phone_bridge': {'bridge.host': '127.0.0.1', 'bridge.port': str(self.port),
+                             'bridge.token': self.token},
             'validator': {},
             'inference': {'torch_threads': '1'},
             'trainer': {
                 'data_root': str(self.data_root), 'base_checkpoint': str(self.base_checkpoint),
-                'state_dir': str(self.state_dir), 'max_steps': str(self.max_steps),
-                'sync_every': str(self.sync_every), 'batch_size': str(self.batch_size),
-                'lr': repr(float(self.lr)), 'encoder_lr': repr(float(self.encoder_lr)),
-                'online_fraction': repr(float(self.online_fraction)),
-                'seed': str(self.seed), 'torch_threads': '1', 'rescan_s': '2.0',
-                'device': 'auto',
+                'state_dir': str(self.state_dir), 'online.max_steps': str(self.max_steps),
+                'online.sync_every': str(self.sync_every),
+                'online.batch_size': str(self.batch_size), 'online.lr': repr(float(self.lr)),
+                'online.encoder_lr': repr(float(self.encoder_lr)),
+                'online.online_fraction': repr(float(self.online_fraction)),
+                'online.seed': str(self.seed), 'torch_threads': '1', 'online.rescan_s': '2.0',
+                'online.device': 'auto',
             },
             'dataset_writer': {'data_root': str(self.data_root)},
         }

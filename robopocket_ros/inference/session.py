@@ -24,6 +24,7 @@ from typing import Literal, get_args
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.config_meta import setting
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.trajectory import Trajectory
@@ -38,9 +39,12 @@ Trigger = Literal['start', 'horizon', 'intervene']
 class QueryRules:
     """When a frame fires a query (module docstring)."""
 
-    policy: QueryPolicy = 'either'
-    reach_distance_m: float = 0.02
-    query_outside_episodes: bool = True
+    policy: QueryPolicy = setting('either', 'when the operator reached the end of the '
+                                  'execution horizon: time, pose or either (first of the two)')
+    reach_distance_m: float = setting(0.02, 'pose rule: TCP within this distance (m) of the '
+                                      'exec_horizon-th waypoint', range=(0.0, 1.0))
+    query_outside_episodes: bool = setting(True, 'also serve foresight while no episode is '
+                                           'recording (the first frame of a device fires)')
 
     def __post_init__(self) -> None:
         if self.policy not in QUERY_POLICIES:

@@ -22,6 +22,7 @@ import websockets
 from websockets.asyncio.client import ClientConnection, connect
 
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.events import Arm, EpisodeKind
 from robopocket_ros.protocol import (
     PROTOCOL_VERSION,
     Episode,
@@ -64,7 +65,7 @@ class PhoneClient:
     """One phone session. Use ``async with PhoneClient(...) as phone:`` or connect/close."""
 
     def __init__(self, url: str, token: str, device: str, camera: CameraModel,
-                 tcp_in_camera: Pose7 = IDENTITY_POSE, *, rig: str = '', arm: str = 'single',
+                 tcp_in_camera: Pose7 = IDENTITY_POSE, *, rig: str = '', arm: Arm = 'single',
                  user: str = '', clock_offset_ns: int = 0,
                  link_delay: Callable[[], float] | None = None,
                  ssl_context: ssl.SSLContext | None = None,
@@ -200,7 +201,7 @@ class PhoneClient:
         await self.send(frame)
         return frame
 
-    async def start_episode(self, kind: str = 'demo', task: str = '', scene: str = '',
+    async def start_episode(self, kind: EpisodeKind = 'demo', task: str = '', scene: str = '',
                             episode: str | None = None) -> str:
         """Start recording; returns the episode id (a new uuid unless given)."""
         episode = episode or uuid.uuid4().hex
@@ -208,12 +209,12 @@ class PhoneClient:
                                 scene=scene, stamp_ns=self.now_ns()))
         return episode
 
-    async def stop_episode(self, episode: str, kind: str = 'demo') -> None:
+    async def stop_episode(self, episode: str, kind: EpisodeKind = 'demo') -> None:
         """Stop recording and ask the server to save."""
         await self.send(Episode(action='stop', episode=episode, kind=kind,
                                 stamp_ns=self.now_ns()))
 
-    async def discard_episode(self, episode: str, kind: str = 'demo') -> None:
+    async def discard_episode(self, episode: str, kind: EpisodeKind = 'demo') -> None:
         """Stop recording and throw the take away."""
         await self.send(Episode(action='discard', episode=episode, kind=kind,
                                 stamp_ns=self.now_ns()))

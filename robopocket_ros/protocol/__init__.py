@@ -21,6 +21,7 @@ from robopocket_ros.protocol.errors import ERROR_CODES, ProtocolError
 from robopocket_ros.protocol.messages import (
     PATH,
     PROTOCOL_VERSION,
+    AckStatus,
     ClientMessage,
     Episode,
     EpisodeAck,
@@ -48,6 +49,7 @@ __all__ = [
     'ERROR_CODES',
     'PATH',
     'PROTOCOL_VERSION',
+    'AckStatus',
     'ClientMessage',
     'ClockError',
     'ClockEstimate',

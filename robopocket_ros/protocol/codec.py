@@ -17,7 +17,7 @@ from typing import Any, Final, TypeVar, get_args
 import msgpack
 
 from robopocket_ros.camera import CameraKind, CameraModel, CameraModelError
-from robopocket_ros.events import ACTIONS
+from robopocket_ros.events import ACTIONS, ARMS, KINDS, PHONE_ACTIONS
 from robopocket_ros.protocol.errors import (
     BAD_IMAGE,
     BAD_POSE,
@@ -27,10 +27,7 @@ from robopocket_ros.protocol.errors import (
 )
 from robopocket_ros.protocol.messages import (
     ACK_STATUSES,
-    ARMS,
-    EPISODE_ACTIONS,
     EPISODE_ID_PATTERN,
-    EPISODE_KINDS,
     JPEG_MAGIC,
     MAX_DISTORTION,
     MAX_EXTRAS,
@@ -221,7 +218,8 @@ class _Fields:
         value = self.raw.get(key)
         if value is None:
             return None
-        return self.text(key, max_length=max_length)  # type: ignore[no-any-return]
+        text: str = self.text(key, max_length=max_length)
+        return text
 
     def choice(self, key: str, options: tuple[_Choice, ...], default: Any = _MISSING,
                ) -> _Choice:
@@ -337,9 +335,9 @@ def _frame(f: _Fields) -> Frame:
 
 def _episode(f: _Fields) -> Episode:
     return Episode(
-        action=f.choice('action', EPISODE_ACTIONS),
+        action=f.choice('action', PHONE_ACTIONS),
         episode=f.text('episode', EPISODE_ID_PATTERN, MAX_NAME_LENGTH),
-        kind=f.choice('kind', EPISODE_KINDS, default='demo'),
+        kind=f.choice('kind', KINDS, default='demo'),
         task=f.text('task', default=''),
         scene=f.text('scene', default=''),
         stamp_ns=f.integer('stamp_ns', default=None),

@@ -2,7 +2,8 @@
 
 Every message is a frozen dataclass with a literal ``type``; its fields are already checked
 (:mod:`robopocket_ros.protocol.codec` packs and unpacks them). The value sets of the choice
-fields are Literals; the tuples the codec checks against are derived from them.
+fields are Literals (the episode vocabulary comes from :mod:`robopocket_ros.events`); the
+tuples the codec checks against are derived from them.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Final, Literal, TypeAlias, get_args
 import numpy as np
 
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeAction, EpisodeKind, PhoneAction
+from robopocket_ros.events import Arm, EpisodeAction, EpisodeKind, PhoneAction
 from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.geometry.poses import FloatArray
 
@@ -43,13 +44,8 @@ RIG_PATTERN = re.compile(r'([a-z][a-z0-9_]*)?')
 EPISODE_ID_PATTERN = re.compile(r'[A-Za-z0-9][A-Za-z0-9_-]{0,63}')
 """Client episode ids (a uuid fits); they become directory names, so no dots or slashes."""
 
-Arm = Literal['single', 'left', 'right']
-"""Which arm of a rig a phone is (``single``: no rig)."""
 AckStatus = Literal['recording', 'saved', 'discarded', 'rejected']
 """The dataset writer's answer to an episode action."""
-ARMS: tuple[Arm, ...] = get_args(Arm)
-EPISODE_ACTIONS: tuple[PhoneAction, ...] = get_args(PhoneAction)
-EPISODE_KINDS: tuple[EpisodeKind, ...] = get_args(EpisodeKind)
 ACK_STATUSES: tuple[AckStatus, ...] = get_args(AckStatus)
 
 Pose7: TypeAlias = tuple[float, float, float, float, float, float, float]
@@ -62,8 +58,9 @@ def pose_matrix(pose: Pose7) -> FloatArray:
 
 def poses_to_wire(matrices: FloatArray) -> tuple[Pose7, ...]:
     """(N, 4, 4) poses as wire poses (helper for the bridge's foresight and replay)."""
-    flat = np.asarray(matrix_to_pose7(matrices), dtype=np.float64).reshape(-1, 7)
-    return tuple(tuple(float(v) for v in row) for row in flat)  # type: ignore[misc]
+    rows: list[list[float]] = (
+        np.asarray(matrix_to_pose7(matrices), dtype=np.float64).reshape(-1, 7).tolist())
+    return tuple((r[0], r[1], r[2], r[3], r[4], r[5], r[6]) for r in rows)
 
 
 # ---- client → server -------------------------------------------------------------------

@@ -25,6 +25,7 @@ from types import TracebackType
 import numpy as np
 
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.events import EpisodeKind
 from robopocket_ros.geometry import (
     arkit_to_world,
     matrix_from_pose7,
@@ -262,7 +263,7 @@ class SimPhone:
     def _reset(self, seed: int) -> None:
         self.world = World.from_seed(seed, self.config.sim)
 
-    async def record_demo(self, seed: int, kind: str = 'demo') -> DemoResult:
+    async def record_demo(self, seed: int, kind: EpisodeKind = 'demo') -> DemoResult:
         """The expert solves the layout of ``seed`` (for at most ``max_steps``) inside an
         episode of ``kind`` (``demo``; ``correction`` records the expert as a correction)."""
         cfg = self.config

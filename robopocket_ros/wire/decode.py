@@ -171,3 +171,15 @@ def verdicts_of(array: Any) -> list[Verdict]:
     """The verdicts of a ``validity`` DiagnosticArray, in order (strict: any malformed
     status raises)."""
     return [verdict_of(s) for s in array.status]
+
+
+def recorded_verdicts(array: Any) -> list[Verdict]:
+    """The frame verdicts of a recorded ``validity`` array; statuses that are not frame
+    verdicts, or are malformed, are skipped (a bad status never loses an episode)."""
+    out = []
+    for status in array.status:
+        try:
+            out.append(verdict_of(status))
+        except WireError:
+            continue
+    return out

@@ -1,0 +1,144 @@
+"""The episode index (``index.jsonl``): one EpisodeMeta per line, rebuildable from the bags.
+
+The bags in ``episodes/`` are the truth; the index is a cache of their metadata that a
+reader trusts only while it lists exactly the episodes on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from robopocket_ros.atomic import write_atomic
+from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+
+LOG = logging.getLogger(__name__)
+
+INDEX_NAME = 'index.jsonl'
+
+
+def read_bag_meta(bag: Path) -> EpisodeMeta:
+    """The EpisodeMeta in a finished bag's metadata.yaml ``custom_data``."""
+    meta_path = bag / 'metadata.yaml'
+    try:
+        doc = yaml.safe_load(meta_path.read_text(encoding='utf8'))
+        info = doc['rosbag2_bagfile_information']
+        custom = info.get('custom_data') or {}
+    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
+        raise DatasetError(f'cannot read episode metadata {meta_path}: {exc}') from exc
+    for rel in info.get('relative_file_paths') or []:
+        if not (bag / rel).is_file():
+            raise DatasetError(f'bag {bag} lacks its storage file {rel}')
+    return EpisodeMeta.from_custom_data(custom)
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """A finished episode: its metadata and its bag directory."""
+
+    meta: EpisodeMeta
+    path: Path
+
+    def announcement(self) -> dict[str, Any]:
+        """The JSON of a ``/dataset/episodes`` message (docs/topics.md)."""
+        data = self.meta.to_dict()
+        data['episode'] = self.meta.episode_id
+        data['path'] = str(self.path)
+        return data
+
+
+class EpisodeIndex:
+    """The index file of a data root and the finished bags it lists.
+
+    Reading is open to anyone; :meth:`ensure`, :meth:`rebuild` and :meth:`add` write the
+    file and are for the writer-lock holder only (the data root checks that).
+    """
+
+    def __init__(self, path: Path, episodes_dir: Path) -> None:
+        self.path = path
+        self.episodes_dir = episodes_dir
+
+    def episode_dirs(self) -> list[Path]:
+        """The finished bags on disk, sorted by name."""
+        if not self.episodes_dir.is_dir():
+            return []
+        return sorted(p for p in self.episodes_dir.iterdir()
+                      if p.is_dir() and not p.name.startswith('.'))
+
+    def scan_bags(self) -> list[EpisodeMeta]:
+        """Every finished episode's metadata, read from the bags alone, in index order."""
+        metas = []
+        for bag in self.episode_dirs():
+            try:
+                metas.append(read_bag_meta(bag))
+            except DatasetError as exc:
+                LOG.error('skipping unreadable episode %s: %s', bag, exc)
+        return sorted(metas, key=index_key)
+
+    def load(self) -> list[EpisodeMeta]:
+        """The index as written; rebuilt in memory from the bags if it is missing or stale."""
+        current = self._current()
+        if current is not None:
+            return current
+        if self.path.is_file():
+            LOG.warning('index %s does not match %s: reading the bags', self.path,
+                        self.episodes_dir)
+        return self.scan_bags()
+
+    def ensure(self) -> list[EpisodeMeta]:
+        """Rewrite the index from the bags if it does not list exactly the episodes on disk."""
+        current = self._current()
+        return self.rebuild() if current is None else current
+
+    def rebuild(self) -> list[EpisodeMeta]:
+        """Write the index from the bags alone (atomically) and return it."""
+        metas = self.scan_bags()
+        self._write(metas)
+        return metas
+
+    def add(self, meta: EpisodeMeta) -> None:
+        """Add a just-committed episode; rebuild from the bags only if the index was off."""
+        on_disk = {p.name for p in self.episode_dirs()}
+        metas = parse_index(self.path) if self.path.is_file() else []
+        metas = [m for m in metas if m.episode_id != meta.episode_id]
+        if {m.episode_id for m in metas} | {meta.episode_id} != on_disk:
+            metas = [m for m in self.rebuild() if m.episode_id != meta.episode_id]
+        self._write([*metas, meta])
+
+    def _current(self) -> list[EpisodeMeta] | None:
+        """The index file's entries if it lists exactly the bags on disk, else None."""
+        if not self.path.is_file():
+            return None
+        metas = parse_index(self.path)
+        on_disk = {p.name for p in self.episode_dirs()}
+        return metas if {m.episode_id for m in metas} == on_disk else None
+
+    def _write(self, metas: Iterable[EpisodeMeta]) -> None:
+        lines = [json.dumps(m.to_dict(), sort_keys=True, separators=(',', ':'))
+                 for m in sorted(metas, key=index_key)]
+        write_atomic(self.path, ''.join(line + '\n' for line in lines))
+
+
+def index_key(meta: EpisodeMeta) -> tuple[int, str]:
+    """The index order: by start time, then id."""
+    return meta.start_ns, meta.episode_id
+
+
+def parse_index(path: Path) -> list[EpisodeMeta]:
+    """The entries of an index file; raises DatasetError naming a bad line."""
+    metas = []
+    for number, line in enumerate(path.read_text(encoding='utf8').splitlines(), 1):
+        if not line.strip():
+            continue
+        try:
+            metas.append(EpisodeMeta.from_dict(json.loads(line)))
+        except (json.JSONDecodeError, DatasetError) as exc:
+            raise DatasetError(f'{path}:{number}: bad index line ({exc}); '
+                               'rebuild it with DataRoot.rebuild_index()') from exc
+    return metas
