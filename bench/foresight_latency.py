@@ -49,6 +49,7 @@ from robopocket_ros.policy import (  # noqa: E402
     Normalizer,
     PolicyConfig,
 )
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M  # noqa: E402
 
 TOKEN = 'bench-token'
 CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))
@@ -80,7 +81,7 @@ def default_checkpoint(path: Path, device: str) -> tuple[Checkpoint, DiffusionPo
     model = DiffusionModel(cfg)
     low, high = np.full(10, -0.1), np.full(10, 0.1)
     low[3:9], high[3:9] = -1.0, 1.0
-    low[9], high[9] = 0.0, 0.085
+    low[9], high[9] = 0.0, GRIPPER_STROKE_M
     norm = Normalizer.fit(low, high, np.zeros(cfg.low_dim_size), np.ones(cfg.low_dim_size))
     ckpt = Checkpoint(cfg, norm, model.state_dict(), 'bench-default')
     ckpt.save(path, include_training=False)

@@ -164,13 +164,13 @@ def main() -> None:
         rates = step_rates(data, base, args.bare_steps)
         port = free_port()
         supervisor = Supervisor([
-            default_spec('phone_bridge', {'host': '127.0.0.1', 'port': str(port),
-                                          'token': TOKEN}),
+            default_spec('phone_bridge', {'bridge.host': '127.0.0.1',
+                                          'bridge.port': str(port), 'bridge.token': TOKEN}),
             default_spec('dataset_writer', {'data_root': str(data)}),
             default_spec('validator'),
             default_spec('inference', {'device': 'cpu'}),
             default_spec('trainer', {'data_root': str(data), 'base_checkpoint': str(base),
-                                     'sync_every': str(args.sync_every)}),
+                                     'online.sync_every': str(args.sync_every)}),
         ], env=env, log_dir=out / 'logs')
         supervisor.start()
         try:

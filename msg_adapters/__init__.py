@@ -8,7 +8,7 @@ decoded by the frame contract (:mod:`robopocket_ros.wire.decode`), which the dat
 shares; the ``*_from_msg`` functions of those families call it and raise its ``WireError``.
 """
 
-from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.errors import WireError
 
 
 class AdapterError(WireError):

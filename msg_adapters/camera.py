@@ -1,7 +1,8 @@
 """CameraModel ↔ sensor_msgs/CameraInfo.
 
 fisheye (OpenCV's equidistant model, k1..k4) is ``equidistant``; pinhole is ``plumb_bob``
-(k1, k2, p1, p2[, k3]), or ``rational_polynomial`` when it has 8 coefficients.
+(k1, k2, p1, p2[, k3]), or ``rational_polynomial`` when it has 8 coefficients. Decoding is
+the frame contract's (robopocket_ros.wire.decode.camera_of).
 """
 
 from __future__ import annotations
@@ -10,13 +11,11 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from msg_adapters import AdapterError
 from msg_adapters.time import to_time_msg
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.camera import CameraKind, CameraModel
+from robopocket_ros.wire.decode import camera_of
 
-_TO_ROS = {'fisheye': 'equidistant', 'pinhole': 'plumb_bob'}
-_FROM_ROS = {'equidistant': 'fisheye', 'fisheye': 'fisheye', 'plumb_bob': 'pinhole',
-             'rational_polynomial': 'pinhole', '': 'pinhole'}
+_TO_ROS: dict[CameraKind, str] = {'fisheye': 'equidistant', 'pinhole': 'plumb_bob'}
 
 
 def camera_info_to_msg(model: CameraModel, stamp_ns: int, frame_id: str) -> CameraInfo:
@@ -37,19 +36,4 @@ def camera_info_to_msg(model: CameraModel, stamp_ns: int, frame_id: str) -> Came
 
 def camera_info_from_msg(msg: CameraInfo) -> CameraModel:
     """The camera model of a CameraInfo (intrinsics from K; raises on skew or unknown models)."""
-    kind = _FROM_ROS.get(msg.distortion_model)
-    if kind is None:
-        raise AdapterError(
-            f'camera distortion model {msg.distortion_model!r} is not one of {sorted(_FROM_ROS)}'
-        )
-    k = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
-    if not k.any():
-        raise AdapterError('CameraInfo is uncalibrated (K is all zeros)')
-    if k[0, 1] != 0.0 or k[1, 0] != 0.0 or not np.array_equal(k[2], [0.0, 0.0, 1.0]):
-        raise AdapterError(f'camera K must be [fx 0 cx; 0 fy cy; 0 0 1], got {k.tolist()}')
-    return CameraModel(
-        model=kind,  # type: ignore[arg-type]
-        width=int(msg.width), height=int(msg.height),
-        fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]), cy=float(k[1, 2]),
-        distortion=tuple(float(c) for c in msg.d),
-    )
+    return camera_of(msg)

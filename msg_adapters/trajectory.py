@@ -18,6 +18,7 @@ from msg_adapters import AdapterError
 from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
 from msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath, Trajectory
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 COIN_DIAMETER = 0.02
@@ -96,7 +97,7 @@ def foresight_meta_from_msg(msg: String) -> ForesightMeta:
     """The ForesightMeta of a String; raises AdapterError when the JSON does not fit."""
     try:
         return ForesightMeta.from_json(msg.data)
-    except (ValueError, KeyError, TypeError) as exc:
+    except WireError as exc:
         raise AdapterError(f'foresight meta is malformed: {exc}') from exc
 
 

@@ -22,7 +22,7 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 
 from nodes.kit import message_class
-from nodes.parameters import declare_config
+from nodes.parameters import ParameterError, declare_config
 from nodes.qos import LATCHED, STREAM_PUB, mirror, qos_from_rosbags
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
@@ -96,11 +96,11 @@ class BagReplayNode(Node):
         self.config = cfg = declare_config(self, BagReplayConfig, live={'loop'},
                                            apply=self._reconfigure)
         if not cfg.path:
-            raise ValueError('bag_replay needs the parameter path (an episode bag or a '
-                             'directory of them)')
+            raise ParameterError('bag_replay needs the parameter path (an episode bag or a '
+                                 'directory of them)')
         self.sources = replay_sources(cfg.path)
         if not self.sources:
-            raise ValueError(f'no episode bags under {cfg.path}')
+            raise ParameterError(f'no episode bags under {cfg.path}')
         self._pubs: dict[str, Publisher] = {}
         for bag in self.sources:
             with EpisodeReader(bag) as reader:

@@ -43,6 +43,7 @@ from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from nodes.runner import run_node
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.config_meta import setting
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.foresight import camera_optical_pose, render_overlay
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.inference import (
@@ -59,6 +60,7 @@ from robopocket_ros.policy import resolve_device
 from robopocket_ros.trajectory import ForesightMeta
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import extras_of, gripper_of, jpeg_of, pose_of
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
 
 NODE_NAME = 'inference'
@@ -147,7 +149,7 @@ class _Device:
     def _on_pose(self, msg: PoseStamped) -> None:
         try:
             pose, stamp, _ = pose_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self._warn('tcp_pose', exc)
             return
         with self._node.lock:
@@ -156,7 +158,7 @@ class _Device:
     def _on_gripper(self, msg: JointState) -> None:
         try:
             width, stamp = gripper_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self._warn('gripper', exc)
             return
         with self._node.lock:
@@ -165,7 +167,7 @@ class _Device:
     def _on_image(self, msg: CompressedImage) -> None:
         try:
             jpeg, stamp = jpeg_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self._warn('image', exc)
             return
         with self._node.lock:
@@ -174,7 +176,7 @@ class _Device:
     def _on_extras(self, name: str, msg: JointState) -> None:
         try:
             values, stamp = extras_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self._warn(f'extras {name}', exc)
             return
         with self._node.lock:
@@ -183,7 +185,7 @@ class _Device:
     def _on_robot_base(self, msg: PoseStamped) -> None:
         try:
             pose, _, _ = pose_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self._warn('robot_base', exc)
             return
         with self._node.lock:
@@ -192,13 +194,13 @@ class _Device:
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
             self.camera = camera_info_from_msg(msg)
-        except ValueError as exc:
+        except RobopocketError as exc:
             self._warn('camera_info', exc)
 
     def _on_episode(self, msg: String) -> None:
         try:
             event = event_from_msg(msg)
-        except ValueError as exc:
+        except RobopocketError as exc:
             self._warn('episode event', exc)
             return
         with self._node.lock:
@@ -254,7 +256,7 @@ class _Device:
             optical = camera_optical_pose(request.frame.tcp_pose, self._node.tcp_in_camera)
             try:
                 jpeg = render_overlay(request.frame.jpeg, self.camera, optical, traj)
-            except ValueError as exc:
+            except RobopocketError as exc:
                 self._warn('overlay', exc)
                 return
             self.overlay_pub.publish(compressed_to_msg(
@@ -314,7 +316,7 @@ class InferenceNode(Node):
     def _on_checkpoint(self, msg: UInt8MultiArray) -> None:
         try:
             data = checkpoint_from_msg(msg)
-        except ValueError as exc:
+        except RobopocketError as exc:
             self.get_logger().error(f'checkpoint message rejected: {exc}')
             return
         self.server.load(data, topics.MODEL_CHECKPOINT)

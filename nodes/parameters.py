@@ -39,6 +39,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from robopocket_ros.config_meta import DESCRIPTION, RANGE
+from robopocket_ros.errors import RobopocketError
 
 T = TypeVar('T')
 
@@ -50,7 +51,7 @@ _ELEMENT_TYPES: dict[Any, Parameter.Type] = {
 }
 
 
-class ParameterError(ValueError):
+class ParameterError(RobopocketError):
     """A parameter value of the wrong type, or a config field that cannot be a parameter."""
 
 

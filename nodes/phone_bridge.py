@@ -35,21 +35,23 @@ from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from nodes.runner import run_node
 from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer, SessionInfo, WorldFrame
+from robopocket_ros.bridge.errors import RelayError
 from robopocket_ros.bridge.relay import (
     FeedbackThrottle,
     ForesightPairer,
     FrameIndex,
-    RelayError,
     episode_ack_message,
     feedback_message,
     foresight_message,
     replay_message,
 )
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import Foresight, Model
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.wire import topics
+from robopocket_ros.wire.errors import WireError
 
 NODE_NAME = 'phone_bridge'
 
@@ -115,7 +117,7 @@ class _Device:
     def _relay(self, what: str, build: Any) -> None:
         try:
             message = build()
-        except ValueError as exc:       # AdapterError, RelayError, GeometryError
+        except (RobopocketError, ValueError) as exc:     # ours, or an ack that is not JSON
             self._node.get_logger().warning(f'{self.device}: {what} not relayed: {exc}')
             return
         if message is not None:
@@ -145,7 +147,7 @@ class _Device:
     def _on_validity(self, msg: DiagnosticArray) -> None:
         try:
             verdicts = verdicts_from_array(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self._node.get_logger().warning(f'{self.device}: validity not relayed: {exc}')
             return
         now = time.time_ns()

@@ -15,6 +15,7 @@ from pathlib import Path
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
+from msg_adapters import AdapterError
 from msg_adapters.events import json_from_msg, json_to_msg
 from msg_adapters.model import checkpoint_to_msg
 from nodes.parameters import declare_config
@@ -109,7 +110,7 @@ class TrainerNode(Node):
     def _on_episode(self, msg: String) -> None:
         try:
             episode_id = str(json_from_msg(msg)['episode'])
-        except (ValueError, KeyError, TypeError) as exc:
+        except (AdapterError, KeyError, TypeError) as exc:
             self.get_logger().warning(f'ignoring a malformed /dataset/episodes message: {exc}')
             return
         if self.finetuner is not None:

@@ -5,9 +5,9 @@ subscribes each new device's tcp_pose, tracking, gripper and robot_base (or only
 in the ``devices`` parameter). Callbacks only convert, join a frame's pose, gripper and
 tracking by their common stamp (the frame contract's ``exact`` join; tracking once the device
 has sent one, so a source without tracking, such as a simulated recording, is still checked)
-and queue; a frame given up incomplete gets an ``incomplete_frame`` verdict. A worker thread runs the checks and
-publishes ``/<device>/validity`` (one DiagnosticStatus per frame) and
-``/<device>/robot/joint_states`` (the IK solution).
+and queue; a frame given up incomplete gets an ``incomplete_frame`` verdict. A worker
+thread runs the checks and publishes ``/<device>/validity`` (one DiagnosticStatus per frame)
+and ``/<device>/robot/joint_states`` (the IK solution).
 """
 
 from __future__ import annotations
@@ -32,6 +32,7 @@ from nodes.kit import watch_devices
 from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.config_meta import setting
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.observation import TimedFrame
@@ -41,6 +42,7 @@ from robopocket_ros.validation import BAD_POSE, DeviceValidator
 from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import gripper_of, pose_of, stamp_of, tracking_of
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
@@ -101,7 +103,7 @@ def _stamp_or_zero(header: object) -> int:
     """The stamp of a header, or 0 where the stamp itself is unusable."""
     try:
         return stamp_of(header)
-    except ValueError:
+    except WireError:
         return 0
 
 
@@ -213,7 +215,7 @@ class ValidatorNode(Node):
     def _on_pose(self, device: str, msg: PoseStamped) -> None:
         try:
             pose, stamp_ns, frame_id = pose_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self.get_logger().warning(f'{device}: unusable tcp_pose ({exc})',
                                       throttle_duration_sec=5.0)
             self._put(_Reject(device, _stamp_or_zero(msg.header), BAD_POSE))
@@ -229,7 +231,7 @@ class ValidatorNode(Node):
     def _on_tracking(self, device: str, msg: DiagnosticStatus) -> None:
         try:
             state, features, stamp_ns = tracking_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self.get_logger().warning(f'{device}: unusable tracking status ({exc})',
                                       throttle_duration_sec=5.0)
             return
@@ -240,7 +242,7 @@ class ValidatorNode(Node):
     def _on_gripper(self, device: str, msg: JointState) -> None:
         try:
             width, stamp_ns = gripper_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self.get_logger().warning(f'{device}: unusable gripper state ({exc})',
                                       throttle_duration_sec=5.0)
             return
@@ -257,7 +259,7 @@ class ValidatorNode(Node):
     def _on_robot_base(self, device: str, msg: PoseStamped) -> None:
         try:
             pose, _, frame_id = pose_of(msg)
-        except ValueError as exc:
+        except WireError as exc:
             self.get_logger().error(f'{device}: unusable robot_base, keeping the old one ({exc})')
             return
         if frame_id != topics.WORLD_FRAME:
@@ -326,7 +328,7 @@ def main(args: list[str] | None = None) -> None:
 
     try:
         run_node(ValidatorNode, args)
-    except (ValueError, FileNotFoundError) as exc:  # KinematicsError, config errors
+    except (RobopocketError, FileNotFoundError) as exc:
         print(f'validator: {exc}', file=sys.stderr)
         raise SystemExit(2) from None
 

@@ -7,6 +7,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.geometry import pose9_from_matrix, pose9_to_matrix, relative
+from robopocket_ros.observation import ObservationError
 
 ACTION_DIM = 10
 """x, y, z, r6d (6), gripper width."""
@@ -30,6 +31,6 @@ def decode_actions(
     """World poses (T, 4, 4) and widths (T,) of (T, 10) actions taken from ``current``."""
     a = np.asarray(actions, dtype=np.float64)
     if a.shape[-1] != ACTION_DIM:
-        raise ValueError(f'actions must have {ACTION_DIM} values per step, got {a.shape}')
+        raise ObservationError(f'actions must have {ACTION_DIM} values per step, got {a.shape}')
     poses = np.asarray(current, dtype=np.float64) @ pose9_to_matrix(a[..., :9])
     return poses, a[..., 9].copy()

@@ -10,6 +10,8 @@ import json
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
 
+from robopocket_ros.errors import RobopocketError
+
 PhoneAction = Literal['start', 'stop', 'discard']
 """What a phone asks for in a protocol v1 ``episode`` message."""
 EpisodeAction = Literal[PhoneAction, 'abort']
@@ -24,7 +26,7 @@ KINDS: tuple[EpisodeKind, ...] = get_args(EpisodeKind)
 ARMS: tuple[Arm, ...] = get_args(Arm)
 
 
-class EventError(ValueError):
+class EventError(RobopocketError):
     """An episode event that cannot be parsed."""
 
 

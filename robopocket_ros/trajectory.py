@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.geometry import GeometryError, check_matrix
+from robopocket_ros.wire.errors import WireError
 
 
 @dataclass(frozen=True)
@@ -93,17 +94,23 @@ class ForesightMeta:
 
     @classmethod
     def from_json(cls, text: str) -> ForesightMeta:
-        """Parse foresight metadata (raises ValueError / KeyError / TypeError when malformed).
+        """Parse foresight metadata (raises WireError when malformed).
 
         The ``frame_seq`` that metadata recorded before the keyed pairing carried is ignored.
         """
-        obj = json.loads(text)
+        try:
+            obj = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise WireError(f'foresight meta is not JSON: {exc}') from exc
         if not isinstance(obj, dict):
-            raise TypeError(f'foresight meta must be a JSON object, got {type(obj).__name__}')
+            raise WireError(f'foresight meta must be a JSON object, got {type(obj).__name__}')
         obj.pop('frame_seq', None)
-        meta = cls(**obj)
+        try:
+            meta = cls(**obj)
+        except TypeError as exc:
+            raise WireError(f'foresight meta fields do not fit: {exc}') from exc
         for key in ('query', 'stamp_ns'):
             value = getattr(meta, key)
             if not isinstance(value, int) or isinstance(value, bool):
-                raise TypeError(f'foresight meta {key} must be an integer, got {value!r}')
+                raise WireError(f'foresight meta {key} must be an integer, got {value!r}')
         return meta

@@ -9,10 +9,10 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import CameraInfo
 from strategies import stamps
 
-from msg_adapters import AdapterError
 from msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
 from msg_adapters.time import from_time_msg
-from robopocket_ros.camera import CameraModel, CameraModelError
+from robopocket_ros.camera import CameraModel
+from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
 coeff = st.floats(min_value=-1.0, max_value=1.0)
@@ -62,14 +62,14 @@ def test_k_p_and_r_are_filled() -> None:
 def test_unknown_distortion_model_rejected() -> None:
     msg = camera_info_to_msg(CameraModel('pinhole', 4, 4, 1.0, 1.0, 2.0, 2.0), 0, 'c')
     msg.distortion_model = 'kannala_brandt'
-    with pytest.raises(AdapterError, match="'kannala_brandt' is not one of"):
+    with pytest.raises(WireError, match="'kannala_brandt' is not one of"):
         camera_info_from_msg(msg)
 
 
 def test_skewed_k_rejected() -> None:
     msg = camera_info_to_msg(CameraModel('pinhole', 4, 4, 1.0, 1.0, 2.0, 2.0), 0, 'c')
     msg.k[1] = 0.5
-    with pytest.raises(AdapterError, match='K must be'):
+    with pytest.raises(WireError, match='K must be'):
         camera_info_from_msg(msg)
 
 
@@ -77,10 +77,10 @@ def test_camera_info_with_wrong_distortion_count_rejected() -> None:
     msg = camera_info_to_msg(CameraModel('fisheye', 4, 4, 1.0, 1.0, 2.0, 2.0,
                                          (0.0, 0.0, 0.0, 0.0)), 0, 'c')
     msg.d = [0.0] * 5
-    with pytest.raises(CameraModelError, match='fisheye distortion needs'):
+    with pytest.raises(WireError, match='fisheye distortion needs'):
         camera_info_from_msg(msg)
 
 
 def test_uncalibrated_camera_info_rejected() -> None:
-    with pytest.raises(AdapterError, match='uncalibrated'):
+    with pytest.raises(WireError, match='uncalibrated'):
         camera_info_from_msg(CameraInfo())

@@ -19,7 +19,7 @@ from msg_adapters.diagnostics import (
 )
 from msg_adapters.time import from_time_msg
 from robopocket_ros.verdict import Level, Verdict
-from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import TRACKING_STATES
 
 SETTINGS = settings(deadline=None, max_examples=60)

@@ -15,7 +15,7 @@ from msg_adapters import AdapterError
 from msg_adapters.events import event_from_msg, event_to_msg, json_from_msg, json_to_msg
 from msg_adapters.extras import extras_from_msg, extras_to_msg
 from robopocket_ros.events import ACTIONS, KINDS, EpisodeEvent, EventError
-from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
 float32s = st.floats(width=32, allow_nan=False, allow_infinity=False)

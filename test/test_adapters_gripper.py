@@ -17,7 +17,7 @@ from msg_adapters.gripper import (
     joints_from_msg,
     joints_to_msg,
 )
-from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
 positions = st.floats(min_value=-10.0, max_value=10.0, allow_nan=False)

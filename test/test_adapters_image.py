@@ -21,7 +21,7 @@ from msg_adapters.image import (
 )
 from msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.observation import encode_jpeg
-from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=40)
 

@@ -22,6 +22,7 @@ from msg_adapters.trajectory import (
     trajectory_to_markers,
     trajectory_to_path,
 )
+from robopocket_ros.geometry import GeometryError
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
 
 SETTINGS = settings(deadline=None, max_examples=40)
@@ -128,7 +129,7 @@ def test_empty_path_rejected() -> None:
 
 
 def test_widths_must_match_poses() -> None:
-    with pytest.raises(ValueError, match='widths of shape'):
+    with pytest.raises(GeometryError, match='widths of shape'):
         trajectory_from_path(_path([0, 100_000_000]), [0.0])
 
 

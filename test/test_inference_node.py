@@ -133,9 +133,13 @@ class FakePhoneTopics:
 @contextmanager
 def inference_node(context: Context, executor: Executor, **params: Any
                    ) -> Iterator[InferenceNode]:
+    """The inference node; ``policy``, ``reach_distance_m`` and ``query_outside_episodes``
+    are its ``rules.*`` parameters."""
     defaults: dict[str, Any] = {'device': 'cpu', 'discovery_period_s': 0.1}
+    rules = {'policy', 'reach_distance_m', 'query_outside_episodes'}
     node = InferenceNode(context=context, parameter_overrides=[
-        Parameter(k, value=v) for k, v in {**defaults, **params}.items()])
+        Parameter(f'rules.{k}' if k in rules else k, value=v)
+        for k, v in {**defaults, **params}.items()])
     executor.add_node(node)
     try:
         yield node
@@ -159,7 +163,7 @@ def test_frames_in_give_foresight_of_16_world_waypoints_for_the_first_frame_of_a
         ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
     fake = FakePhoneTopics(ros_context, executor)
     with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
-                        query_outside_episodes=False, query_policy='time') as node, \
+                        query_outside_episodes=False, policy='time') as node, \
             spinning(executor):
         wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
                    'model loaded and device discovered')
@@ -187,7 +191,7 @@ def test_intervene_triggers_a_new_query_from_the_latest_frame_at_once(
     fake = FakePhoneTopics(ros_context, executor)
     # pose rule with a 0 m reach: the horizon never fires, only the button can
     with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
-                        query_policy='pose', reach_distance_m=0.0) as node, \
+                        policy='pose', reach_distance_m=0.0) as node, \
             spinning(executor):
         wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
                    'ready')
@@ -206,7 +210,7 @@ def test_a_checkpoint_published_mid_stream_is_swapped_in_without_losing_a_query(
         ros_context: Context, executor: Executor, ckpt_v1: FsPath) -> None:
     fake = FakePhoneTopics(ros_context, executor)
     with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
-                        query_policy='time') as node, spinning(executor):
+                        policy='time') as node, spinning(executor):
         wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
                    'ready')
         _stream_until(fake, lambda: len(fake.metas) >= 2, 'two v1 foresights')
@@ -229,7 +233,7 @@ def test_a_corrupted_checkpoint_is_rejected_and_the_old_version_keeps_serving(
     bad = bytearray(_checkpoint('v2', seed=1))
     bad[len(bad) // 2] ^= 0x01
     with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
-                        query_policy='time') as node, spinning(executor):
+                        policy='time') as node, spinning(executor):
         wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
                    'ready')
         fake.publish_checkpoint(bytes(bad))
@@ -273,7 +277,7 @@ def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_s
     paths = col.watch(f'/{DEVICE}/foresight/path', Path)
     metas = col.watch(f'/{DEVICE}/foresight/meta', String)
     ckpt_pub = col.node.create_publisher(UInt8MultiArray, '/model/checkpoint', LATCHED)
-    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1), query_policy='pose',
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1), policy='pose',
                         reach_distance_m=0.0) as node, \
             running_bridge(ros_context, executor, port):
         wait_until(lambda: node.server.version == 'v1', 20.0, 'model loaded')

@@ -92,8 +92,8 @@ def system(tmp_path: Path, ros_env: dict[str, str]) -> Iterator[tuple[Supervisor
         default_spec('dataset_writer', {'data_root': str(data_root)}),
         default_spec('inference', {'device': 'cpu'}),
         default_spec('trainer', {'data_root': str(data_root), 'base_checkpoint': str(base),
-                                 'sync_every': str(SYNC_EVERY), 'batch_size': '8',
-                                 'rescan_s': '60.0'}),
+                                 'online.sync_every': str(SYNC_EVERY),
+                                 'online.batch_size': '8', 'online.rescan_s': '60.0'}),
     ]
     supervisor = Supervisor(specs, env=ros_env, log_dir=tmp_path / 'logs')
     supervisor.start()

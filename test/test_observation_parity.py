@@ -94,8 +94,8 @@ def _live_observations(context: Context, executor: SingleThreadedExecutor, bag: 
             heard[result.request.frame.stamp_ns] = result.observation
 
     params: dict[str, Any] = {'device': 'cpu', 'discovery_period_s': 0.1,
-                              'checkpoint': str(ckpt), 'query_policy': 'time',
-                              'query_outside_episodes': True, 'devices': [DEV]}
+                              'checkpoint': str(ckpt), 'rules.policy': 'time',
+                              'rules.query_outside_episodes': True, 'devices': [DEV]}
     inference = InferenceNode(context=context, parameter_overrides=[
         Parameter(k, value=v) for k, v in params.items()])
     inference.server.add_listener(listen)

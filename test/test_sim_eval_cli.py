@@ -68,10 +68,10 @@ def test_eval_prints_the_scores_that_evaluate_gives(checkpoint: Path,
 
 
 def test_eval_of_a_missing_checkpoint_fails_with_its_path(tmp_path: Path,
-                                                          caplog: pytest.LogCaptureFixture
+                                                          capsys: pytest.CaptureFixture[str]
                                                           ) -> None:
     missing = tmp_path / 'nope.ckpt'
     with pytest.raises(SystemExit) as exit_info:
         main(['eval', '--checkpoint', str(missing)])
     assert exit_info.value.code == 2
-    assert str(missing) in caplog.text
+    assert str(missing) in capsys.readouterr().err

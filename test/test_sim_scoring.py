@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from robopocket_ros.sim import (
+    SimError,
     World,
     longest_increasing_subsequence,
     score_episode,
@@ -39,7 +40,7 @@ def test_longest_increasing_subsequence_is_strict() -> None:
 
 
 def test_score_points_rejects_repeated_blocks() -> None:
-    with pytest.raises(ValueError, match='distinct blocks'):
+    with pytest.raises(SimError, match='distinct blocks'):
         score_points([0, 0, 0], [R, R])
 
 

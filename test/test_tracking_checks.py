@@ -19,6 +19,7 @@ from robopocket_ros.tracking import (
     TrackingChecker,
     TrackingConfig,
     TrackingConfigError,
+    TrackingError,
     rotation_vector,
 )
 from robopocket_ros.verdict import Level
@@ -160,7 +161,7 @@ def test_repeated_stamp_is_an_error_and_does_not_disturb_the_stream() -> None:
 
 
 def test_unknown_tracking_state_is_rejected_with_the_known_ones() -> None:
-    with pytest.raises(ValueError, match='limited_relocalizing'):
+    with pytest.raises(TrackingError, match='limited_relocalizing'):
         TrackingChecker().check(np.eye(4), 0, 'lost')
 
 

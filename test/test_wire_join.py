@@ -18,8 +18,9 @@ from sensor_msgs.msg import CompressedImage, JointState
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.wire import topics
-from robopocket_ros.wire.decode import WireError, extras_of, gripper_of, pose_of
+from robopocket_ros.wire.decode import extras_of, gripper_of, pose_of
 from robopocket_ros.wire.decode import jpeg_of as decode_jpeg
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
 
 DEV = 'pocket_left'

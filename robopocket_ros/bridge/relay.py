@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from robopocket_ros.bridge.errors import BridgeError, RelayError
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7, world_to_arkit
 from robopocket_ros.protocol import (
     EpisodeAck,
@@ -21,10 +22,6 @@ from robopocket_ros.protocol import (
 )
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.verdict import Verdict
-
-
-class RelayError(ValueError):
-    """A message from another node that cannot be relayed to a phone (logged, dropped)."""
 
 
 def foresight_message(path: ForesightPath, meta: ForesightMeta, frame_seq: int) -> Foresight:
@@ -149,7 +146,7 @@ class ForesightPairer:
 
     def __init__(self, capacity: int = 16) -> None:
         if capacity < 1:
-            raise ValueError(f'capacity must be ≥ 1, got {capacity}')
+            raise BridgeError(f'capacity must be ≥ 1, got {capacity}')
         self._capacity = capacity
         self._waiting: OrderedDict[int, tuple[ForesightPath | None, ForesightMeta | None]] = (
             OrderedDict())

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import websockets
 from websockets.asyncio.server import Server, ServerConnection, serve
 
+from robopocket_ros.bridge.errors import BridgeError
 from robopocket_ros.bridge.session import (
     INTERNAL_ERROR,
     BridgeSink,
@@ -95,7 +96,7 @@ class BridgeSettings:
 
     def __post_init__(self) -> None:
         if bool(self.tls_cert) != bool(self.tls_key):
-            raise ValueError('tls_cert and tls_key go together: set both or neither')
+            raise BridgeError('tls_cert and tls_key go together: set both or neither')
 
 
 @dataclass
@@ -158,11 +159,11 @@ class PhoneBridgeServer:
         self._thread = threading.Thread(target=self._run, name='phone-bridge', daemon=True)
         self._thread.start()
         if not self._started.wait(timeout):
-            raise RuntimeError('phone bridge server did not start in time')
+            raise BridgeError('phone bridge server did not start in time')
         if self._start_error is not None:
-            raise RuntimeError(f'phone bridge cannot listen on {self.settings.host}:'
-                               f'{self.settings.port}: {self._start_error}'
-                               ) from self._start_error
+            raise BridgeError(f'phone bridge cannot listen on {self.settings.host}:'
+                              f'{self.settings.port}: {self._start_error}'
+                              ) from self._start_error
 
     def stop(self, timeout: float = 5.0) -> None:
         """Close every session (1001) and stop the thread."""

@@ -232,7 +232,7 @@ class PhoneSession:
         try:
             self.clock.add(ClockSample(sent, pong.client_rx_ns, pong.client_tx_ns, rx_ns))
         except ClockError as exc:
-            raise ProtocolError(codes.MALFORMED, f'pong {pong.id}: {exc}') from exc
+            raise ProtocolError(codes.MALFORMED, f'pong {pong.id}: {exc.message}') from exc
         self.last_pong_ns = rx_ns
 
     def _episode(self, episode: Episode, rx_ns: int) -> None:

@@ -1,17 +1,59 @@
 """The ``robopocket`` command: one subcommand module per verb in this package.
 
 Each subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
-``run(args) -> int``; heavy imports (torch, rclpy) stay inside ``run`` so ``--help`` is fast.
+``run(args) -> int``; heavy imports (torch, rclpy) stay inside ``run`` so ``--help`` is fast
+(option choices come from the core's Literals through :class:`LiteralChoices`, imported only
+when argparse needs them). Errors go to stderr; the exit code is 2 for bad input (argparse's
+own errors and :class:`UsageError`), 1 for any other RobopocketError or OSError (a failure
+while running), 130 on Ctrl-C.
 """
 
 from __future__ import annotations
 
 import argparse
+import functools
 import importlib
 import sys
+from collections.abc import Sequence
 from types import ModuleType
+from typing import get_args, overload
+
+from robopocket_ros.errors import RobopocketError
 
 SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train', 'phone', 'eval', 'episodes')
+BAD_INPUT = 2
+FAILURE = 1
+
+
+class UsageError(RobopocketError):
+    """Input a command cannot use: an argument, a missing or unusable file, a bad checkpoint
+    or config (the command exits 2)."""
+
+
+class LiteralChoices(Sequence[str]):
+    """The values of the Literal ``name`` of core module ``module``, as argparse choices;
+    the module is imported only when argparse checks a value or prints this option's help."""
+
+    def __init__(self, module: str, name: str) -> None:
+        self.module = module
+        self.name = name
+
+    @functools.cached_property
+    def values(self) -> tuple[str, ...]:
+        """The Literal's values."""
+        return tuple(get_args(getattr(importlib.import_module(self.module), self.name)))
+
+    @overload
+    def __getitem__(self, index: int) -> str: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[str]: ...
+
+    def __getitem__(self, index: int | slice) -> str | Sequence[str]:
+        return self.values[index]
+
+    def __len__(self) -> int:
+        return len(self.values)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,10 +72,13 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> None:
-    """Entry point of the ``robopocket`` console script."""
+    """Entry point of the ``robopocket`` console script (exit codes: module docstring)."""
     args = build_parser().parse_args(argv)
     try:
         code = int(args._run(args))
     except KeyboardInterrupt:
         code = 130
+    except (RobopocketError, OSError) as exc:
+        print(f'robopocket {args.command}: {exc}', file=sys.stderr)
+        code = BAD_INPUT if isinstance(exc, UsageError) else FAILURE
     sys.exit(code)

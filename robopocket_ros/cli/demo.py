@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
+from robopocket_ros.cli import LiteralChoices, UsageError
+
 HELP = ('the whole RoboPocket loop on this machine with simulated phones: base demos, base '
         'policy, instant PI through the real nodes, controls, report (docs/demo.md)')
 
@@ -17,21 +19,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='output directory (must not hold an earlier run\'s data)')
     parser.add_argument('--seed', type=int, default=0,
                         help='0..9: changes the demo and PI layouts and the torch seeds')
-    parser.add_argument('--obs', default='state', choices=('state', 'image'),
+    parser.add_argument('--obs', default='state', metavar='OBS',
+                        choices=LiteralChoices('robopocket_ros.demo.plan', 'ObsKind'),
                         help="policy input: 'state' (sim extras + TCP pose + gripper; CPU "
                              "minutes) or 'image' (camera + TCP pose + gripper; needs a GPU)")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the demo; print the report and one final JSON line. Ctrl-C stops every node."""
+    """Run the demo; print the report and one final JSON line. Ctrl-C stops every node.
+
+    A bad ``--seed`` is bad input (UsageError); a phase that fails raises its error (exit 1).
+    """
     import signal
     from pathlib import Path
 
     from robopocket_ros.demo import DemoError, DemoPlan, run_demo
     from robopocket_ros.demo.report import summary_line, table
-    from robopocket_ros.sim import SimError
-    from robopocket_ros.training import TrainingError
 
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt        # SIGTERM stops the nodes like Ctrl-C does
@@ -42,14 +46,14 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format='%(asctime)s [robopocket demo] %(message)s',
                         datefmt='%H:%M:%S')
     log = logging.getLogger('robopocket.demo')
+    preset = DemoPlan.quick if args.quick else DemoPlan.default
     try:
-        preset = DemoPlan.quick if args.quick else DemoPlan.default
         plan = preset(seed=args.seed, obs=args.obs)
+    except DemoError as exc:
+        raise UsageError(str(exc)) from exc
+    try:
         doc = run_demo(plan, Path(args.out).expanduser().resolve(),
                        progress=not args.no_progress)
-    except (DemoError, SimError, TrainingError) as exc:
-        log.error('%s', exc)
-        return 1
     except KeyboardInterrupt:
         log.info('Ctrl-C: every node was stopped; what was recorded stays in %s', args.out)
         return 130

@@ -6,6 +6,8 @@ import argparse
 import json
 import logging
 
+from robopocket_ros.cli import LiteralChoices, UsageError
+
 HELP = 'score a policy checkpoint in simulated block-sorting episodes (paper scoring)'
 HELD_OUT_SEED = 1_000_000
 """First layout seed of the default evaluation range, far from the seeds demos use."""
@@ -17,22 +19,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--episodes', type=int, default=50, help='episodes (layouts) to run')
     parser.add_argument('--seed', type=int, default=HELD_OUT_SEED,
                         help='layout seed of the first episode (then seed+1, ...)')
-    parser.add_argument('--difficulty', default='normal', choices=('easy', 'normal', 'hard'))
+    parser.add_argument('--difficulty', default='normal', metavar='DIFFICULTY',
+                        choices=LiteralChoices('robopocket_ros.sim', 'DifficultyName'),
+                        help='layout preset: %(choices)s (default %(default)s)')
     parser.add_argument('--max-steps', type=int, default=400,
                         help='control steps (10 Hz) before an episode is cut off')
-    parser.add_argument('--device', default='auto', help="torch device: auto, cpu, cuda, ...")
+    parser.add_argument('--device', default='auto', metavar='DEVICE',
+                        choices=LiteralChoices('robopocket_ros.policy', 'Device'),
+                        help='torch device: %(choices)s (default %(default)s)')
     parser.add_argument('--threads', type=int, default=1,
                         help='torch CPU threads (1: on a busy CPU more threads are slower)')
 
 
 def run(args: argparse.Namespace) -> int:
-    """Load the checkpoint, run the episodes batched, print a table and one JSON line."""
+    """Load the checkpoint, run the episodes batched, print a table and one JSON line.
+
+    A checkpoint that cannot be loaded, or whose policy does not fit the simulator (its
+    action step, the observations it asks for), is bad input (UsageError).
+    """
     import numpy as np
     import numpy.typing as npt
     import torch
 
     from robopocket_ros.observation import Observation, ObservationError
-    from robopocket_ros.policy import Checkpoint, CheckpointError, DiffusionPolicy
+    from robopocket_ros.policy import Checkpoint, DiffusionPolicy, PolicyError
     from robopocket_ros.sim import (
         BLOCK_NAMES,
         CONTROL_DT,
@@ -45,19 +55,16 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format='[robopocket eval] %(message)s')
     log = logging.getLogger('robopocket.eval')
     if args.episodes < 1 or args.max_steps < 1 or args.threads < 1:
-        log.error('--episodes, --max-steps and --threads must be at least 1')
-        return 2
+        raise UsageError('--episodes, --max-steps and --threads must be at least 1')
     torch.set_num_threads(args.threads)
     try:
         policy = DiffusionPolicy.from_checkpoint(Checkpoint.load(args.checkpoint), args.device)
-    except (OSError, CheckpointError) as exc:
-        log.error('cannot load %s: %s', args.checkpoint, exc)
-        return 2
+    except PolicyError as exc:
+        raise UsageError(f'cannot load {args.checkpoint}: {exc}') from exc
     cfg = policy.config
     if abs(cfg.action_dt - CONTROL_DT) > 1e-9:
-        log.error('the policy acts every %.3f s; the simulator steps every %.3f s',
-                  cfg.action_dt, CONTROL_DT)
-        return 2
+        raise UsageError(f'the policy acts every {cfg.action_dt:.3f} s; the simulator steps '
+                         f'every {CONTROL_DT:.3f} s')
     queries = 0
 
     def predict(observations: list[Observation]) -> npt.NDArray[np.float32]:
@@ -73,9 +80,8 @@ def run(args: argparse.Namespace) -> int:
                           SimConfig(difficulty=DIFFICULTIES[args.difficulty]),
                           exec_horizon=cfg.exec_horizon, max_steps=args.max_steps)
     except (ObservationError, SimError) as exc:
-        log.error('evaluation failed: %s (the simulator provides image, tcp_pose, gripper '
-                  "and the 'sim_state' extra)", exc)
-        return 2
+        raise UsageError(f'evaluation failed: {exc} (the simulator provides image, tcp_pose, '
+                         "gripper and the 'sim_state' extra)") from exc
     block_mean = [sum(s.block_points[i] for s in result.scores) / len(result.scores)
                   for i in range(len(BLOCK_NAMES))]
     print(f'{"episodes":<22}{len(result.scores):>8}')

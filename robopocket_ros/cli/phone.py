@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from robopocket_ros.cli import UsageError
+
 HELP = 'play a phone: stream a recorded episode to a phone bridge over protocol v1'
 
 
@@ -27,21 +29,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Connect, stream, stop; print what the bridge answered. Returns 0 on success."""
+    """Connect, stream, stop; print what the bridge answered. Returns 0 on success, 1 when
+    the bridge reported errors. An episode that cannot be replayed is bad input
+    (UsageError); a bridge that refuses the phone raises PhoneClientError (exit 1)."""
     import asyncio
 
     from robopocket_ros.dataset import DatasetError
-    from robopocket_ros.phone import PhoneClient, PhoneClientError
+    from robopocket_ros.phone import PhoneClient
     from robopocket_ros.phone.replay import load_replay, stream_replay
 
     if args.speed <= 0:
-        print('--speed must be positive')
-        return 2
+        raise UsageError('--speed must be positive')
     try:
         plan = load_replay(args.replay, args.source_device)
     except (DatasetError, OSError) as exc:
-        print(f'cannot replay {args.replay}: {exc}')
-        return 1
+        raise UsageError(f'cannot replay {args.replay}: {exc}') from exc
 
     async def go() -> int:
         phone = PhoneClient(args.url, args.token, args.device or plan.device, plan.camera,
@@ -71,8 +73,4 @@ def run(args: argparse.Namespace) -> int:
         finally:
             await phone.close()
 
-    try:
-        return asyncio.run(go())
-    except PhoneClientError as exc:
-        print(f'the bridge refused the phone: {exc}')
-        return 1
+    return asyncio.run(go())

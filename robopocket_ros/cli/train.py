@@ -3,7 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from robopocket_ros.cli import LiteralChoices, UsageError
 
 HELP = 'train a diffusion policy on the episodes under DATA_ROOT (offline IL)'
 
@@ -20,36 +21,41 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='continue from --out (weights, EMA, optimizer, step)')
     parser.add_argument('--config', metavar='YAML', default=None,
                         help='YAML with policy: and train: sections (docs/policy.md)')
-    parser.add_argument('--device', choices=('auto', 'cpu', 'cuda'), default='auto')
+    parser.add_argument('--device', default='auto', metavar='DEVICE',
+                        choices=LiteralChoices('robopocket_ros.policy', 'Device'),
+                        help='torch device: %(choices)s (default %(default)s)')
     parser.add_argument('--task', default=None, help='only episodes of this task')
-    parser.add_argument('--kind', choices=('demo', 'correction'), default=None,
-                        help='only demos or only corrections')
+    parser.add_argument('--kind', default=None, metavar='KIND',
+                        choices=LiteralChoices('robopocket_ros.events', 'EpisodeKind'),
+                        help='only this kind: %(choices)s')
     parser.add_argument('--include-incomplete', action='store_true',
                         help='also train on episodes marked incomplete')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
 def run(args: argparse.Namespace) -> int:
-    """Train; 0 on success, 2 on bad input, 130 when interrupted (a checkpoint is saved)."""
+    """Train; 0 on success, 130 when interrupted (a checkpoint is saved).
+
+    A config, data root or checkpoint the training cannot use is bad input (UsageError).
+    """
     import logging
 
-    from robopocket_ros.policy import CheckpointError, PolicyConfigError
+    from robopocket_ros.policy import PolicyError
     from robopocket_ros.training import TrainingError, load_config, train_data_root
 
     logging.basicConfig(level=logging.INFO, format='[robopocket train] %(message)s')
+    if args.steps is not None and args.steps < 1:
+        raise UsageError(f'--steps must be positive, got {args.steps}')
     try:
         policy_config, train_config = load_config(args.config)
         if args.steps is not None:
-            if args.steps < 1:
-                raise TrainingError(f'--steps must be positive, got {args.steps}')
             train_config = train_config.with_(steps=args.steps)
         result = train_data_root(
             args.data_root, args.out, policy_config, train_config, resume=args.resume,
             device=args.device, progress=not args.no_progress, task=args.task,
             kind=args.kind, include_incomplete=args.include_incomplete)
-    except (TrainingError, CheckpointError, PolicyConfigError) as exc:
-        print(f'robopocket train: {exc}', file=sys.stderr)
-        return 2
+    except (TrainingError, PolicyError) as exc:
+        raise UsageError(str(exc)) from exc
     print(f'checkpoint {result.checkpoint} (version {result.version}), {result.steps} steps, '
           f'loss {result.final_loss:.4f}; loss curve {result.loss_plot}')
     return 130 if result.interrupted else 0

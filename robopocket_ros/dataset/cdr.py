@@ -12,6 +12,7 @@ from typing import Any
 
 from rosbags.typesys import Stores, get_typestore
 
+from robopocket_ros.dataset.meta import DatasetError
 from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire.decode import recorded_verdicts
 
@@ -33,7 +34,7 @@ class RawMessage:
     data: bytes
 
 
-class CdrError(ValueError):
+class CdrError(DatasetError):
     """Recorded bytes that are not the message they claim to be."""
 
 

@@ -10,6 +10,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import ARMS, KINDS, Arm, EpisodeKind
 
 EpisodeStatus = Literal['complete', 'incomplete']
@@ -21,7 +22,7 @@ _PREFIX = 'robopocket.'
 _ID_PATTERN = re.compile(r'[A-Za-z0-9][A-Za-z0-9_.-]*')
 
 
-class DatasetError(RuntimeError):
+class DatasetError(RobopocketError):
     """A dataset operation failed: a bad episode, a bad data root, a bag that cannot be read."""
 
 

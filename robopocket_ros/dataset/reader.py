@@ -22,7 +22,6 @@ from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire.decode import (
-    WireError,
     extras_of,
     gripper_of,
     jpeg_of,
@@ -30,6 +29,7 @@ from robopocket_ros.wire.decode import (
     pose_of,
     recorded_verdicts,
 )
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,

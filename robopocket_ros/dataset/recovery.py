@@ -19,7 +19,6 @@ from typing import TYPE_CHECKING
 from rosbags.rosbag2.metadata import parse_qos
 
 from robopocket_ros.atomic import fsync_path
-from robopocket_ros.dataset.cdr import CdrError
 from robopocket_ros.dataset.index import EpisodeRecord, read_bag_meta
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 from robopocket_ros.dataset.salvage import salvage_mcap
@@ -61,7 +60,7 @@ def recover(root: DataRoot) -> RecoveryReport:
         sidecar = root.incoming / f'{episode_id}.json'
         try:
             record = _recover_one(root, episode_id, bag, sidecar)
-        except (DatasetError, OSError, CdrError) as exc:
+        except (DatasetError, OSError) as exc:     # a CdrError is a DatasetError
             where = _quarantine(root, episode_id, bag, sidecar, str(exc))
             LOG.error('episode %s could not be recovered (%s): moved to %s',
                       episode_id, exc, where)

@@ -12,6 +12,7 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal
 
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.policy import PolicyConfig
 from robopocket_ros.sim import SIM_STATE_DIM, SIM_STATE_EXTRA, SIM_STATE_SPEC
@@ -27,7 +28,7 @@ SEED_BLOCK = 100_000
 IMAGE_SPEC = ObservationSpec(image_size=96, tcp_pose=True, gripper=True, extras=())
 
 
-class DemoError(RuntimeError):
+class DemoError(RobopocketError):
     """The demo cannot start or a phase failed; the message says what to do."""
 
 

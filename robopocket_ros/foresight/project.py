@@ -7,6 +7,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.geometry import ARKIT_CAMERA_TO_OPTICAL, invert
 from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.trajectory import Trajectory
@@ -16,7 +17,7 @@ MIN_DEPTH_M = 1e-3
 """Points closer than this in front of the camera (or behind it) are not drawn."""
 
 
-class ProjectionError(ValueError):
+class ProjectionError(RobopocketError):
     """Points or poses that cannot be projected."""
 
 

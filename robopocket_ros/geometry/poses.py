@@ -7,12 +7,14 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.errors import RobopocketError
+
 FloatArray = npt.NDArray[np.float64]
 
 QUATERNION_MIN_NORM = 1e-6
 
 
-class GeometryError(ValueError):
+class GeometryError(RobopocketError):
     """A pose or rotation that cannot be used: NaN, infinite, zero-norm or wrong shape."""
 
 

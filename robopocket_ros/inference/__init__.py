@@ -10,6 +10,7 @@ from robopocket_ros.inference.server import (
 from robopocket_ros.inference.session import (
     QUERY_POLICIES,
     DeviceSession,
+    InferenceError,
     Plan,
     QueryRules,
 )
@@ -17,6 +18,7 @@ from robopocket_ros.inference.session import (
 __all__ = [
     'QUERY_POLICIES',
     'DeviceSession',
+    'InferenceError',
     'InferenceServer',
     'ModelEvent',
     'Plan',

@@ -22,10 +22,12 @@ import numpy.typing as npt
 import torch
 
 from robopocket_ros.actions import decode_actions
-from robopocket_ros.observation import Observation, ObservationError, TimedFrame, build_observation
+from robopocket_ros.errors import RobopocketError
+from robopocket_ros.observation import Observation, TimedFrame, build_observation
 from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
 from robopocket_ros.policy.config import PolicyConfig
-from robopocket_ros.policy.policy import DiffusionPolicy, PolicyError
+from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.policy import DiffusionPolicy
 from robopocket_ros.trajectory import Trajectory
 
 LOG = logging.getLogger(__name__)
@@ -240,7 +242,7 @@ class InferenceServer:
             try:
                 good.append((request, build_observation(cfg.observation, request.frame,
                                                         request.robot_base)))
-            except (ObservationError, ValueError) as exc:
+            except (RobopocketError, ValueError) as exc:  # ours, or cv2/numpy on odd data
                 self._fail(request, policy, f'bad observation: {exc}', None)
         if not good:
             return
@@ -256,7 +258,7 @@ class InferenceServer:
         for (request, obs), act in zip(good, actions, strict=True):
             try:
                 traj = foresight_trajectory(request.frame, act, cfg)
-            except ValueError as exc:
+            except RobopocketError as exc:
                 self._fail(request, policy, f'prediction cannot be decoded: {exc}', obs)
                 continue
             self._emit(QueryResult(

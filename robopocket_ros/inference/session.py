@@ -25,13 +25,19 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.config_meta import setting
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.trajectory import Trajectory
 from robopocket_ros.wire.join import FrameJoin
 
+
+class InferenceError(RobopocketError):
+    """The inference package's error: query rules that cannot work."""
+
+
 QueryPolicy = Literal['time', 'pose', 'either']
-QUERY_POLICIES: tuple[str, ...] = get_args(QueryPolicy)
+QUERY_POLICIES: tuple[QueryPolicy, ...] = get_args(QueryPolicy)
 Trigger = Literal['start', 'horizon', 'intervene']
 
 
@@ -48,9 +54,9 @@ class QueryRules:
 
     def __post_init__(self) -> None:
         if self.policy not in QUERY_POLICIES:
-            raise ValueError(f'query policy {self.policy!r} not in {QUERY_POLICIES}')
+            raise InferenceError(f'query policy {self.policy!r} not in {QUERY_POLICIES}')
         if self.reach_distance_m < 0:
-            raise ValueError('reach_distance_m must be ≥ 0')
+            raise InferenceError('reach_distance_m must be ≥ 0')
 
 
 @dataclass

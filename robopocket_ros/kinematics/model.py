@@ -8,13 +8,15 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
+from robopocket_ros.errors import RobopocketError
+
 FloatArray = npt.NDArray[np.float64]
 
 VALIDATOR_TIP = 'robopocket_tip'
 """The name of the frame the model adds at ``tip_frame · tip_offset``."""
 
 
-class KinematicsError(ValueError):
+class KinematicsError(RobopocketError):
     """A robot description or frame choice the kinematics cannot use."""
 
 

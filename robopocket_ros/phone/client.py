@@ -22,6 +22,7 @@ import websockets
 from websockets.asyncio.client import ClientConnection, connect
 
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import Arm, EpisodeKind
 from robopocket_ros.protocol import (
     PROTOCOL_VERSION,
@@ -53,7 +54,7 @@ IDENTITY_POSE: Pose7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 Callback = Callable[[Any], None]
 
 
-class PhoneClientError(RuntimeError):
+class PhoneClientError(RobopocketError):
     """The server refused or closed the session; ``code`` is the WebSocket close code."""
 
     def __init__(self, message: str, code: int | None = None) -> None:

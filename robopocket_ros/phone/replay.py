@@ -23,12 +23,13 @@ from robopocket_ros.geometry import invert, matrix_to_pose7, world_to_arkit
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.phone.client import PhoneClient
 from robopocket_ros.protocol import Pose7, pose_matrix
+from robopocket_ros.wire.decode import camera_of
+from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import CAMERA_INFO, device_topic
 
 DEFAULT_CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0,
                              (0.0, 0.0, 0.0, 0.0))
 """Used when the episode has no CameraInfo recorded."""
-_MODELS = {'equidistant': 'fisheye', 'plumb_bob': 'pinhole', 'rational_polynomial': 'pinhole'}
 
 
 @dataclass(frozen=True)
@@ -67,13 +68,10 @@ def _camera(reader: EpisodeReader, device: str) -> CameraModel:
         last = deserialize(raw.data, raw.msgtype)
     if last is None:
         return DEFAULT_CAMERA
-    model = _MODELS.get(str(last.distortion_model))
-    if model is None:
-        raise DatasetError(f'recorded CameraInfo has distortion model '
-                           f'{last.distortion_model!r}; expected one of {sorted(_MODELS)}')
-    k = [float(v) for v in last.k]
-    return CameraModel(model, int(last.width), int(last.height), k[0], k[4], k[2], k[5],  # type: ignore[arg-type]
-                       tuple(float(v) for v in last.d))
+    try:
+        return camera_of(last)
+    except WireError as exc:
+        raise DatasetError(f'recorded CameraInfo: {exc}') from exc
 
 
 def load_replay(episode_dir: Path | str, device: str | None = None,

@@ -3,13 +3,16 @@
 from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
 from robopocket_ros.policy.config import EncoderConfig, PolicyConfig, PolicyConfigError
 from robopocket_ros.policy.encoder import EncoderError
+from robopocket_ros.policy.errors import PolicyError
 from robopocket_ros.policy.model import DiffusionModel
 from robopocket_ros.policy.normalizer import Normalizer, NormalizerError
-from robopocket_ros.policy.policy import DiffusionPolicy, PolicyError, resolve_device
+from robopocket_ros.policy.policy import DEVICES, Device, DiffusionPolicy, resolve_device
 
 __all__ = [
+    'DEVICES',
     'Checkpoint',
     'CheckpointError',
+    'Device',
     'DiffusionModel',
     'DiffusionPolicy',
     'EncoderConfig',

@@ -28,6 +28,7 @@ import torch
 from robopocket_ros.atomic import write_atomic
 from robopocket_ros.policy.config import PolicyConfig, PolicyConfigError
 from robopocket_ros.policy.encoder import EncoderError
+from robopocket_ros.policy.errors import PolicyError
 from robopocket_ros.policy.normalizer import Normalizer, NormalizerError
 
 MAGIC = b'RPCKPT1\n'
@@ -38,7 +39,7 @@ HEADER_KEYS = ('format', 'format_version', 'version', 'created_ns', 'config', 'n
 MAX_HEADER_BYTES = 16 * 1024 * 1024
 
 
-class CheckpointError(ValueError):
+class CheckpointError(PolicyError):
     """A checkpoint that cannot be used; the message says what is wrong and what to do."""
 
 

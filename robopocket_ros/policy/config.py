@@ -8,19 +8,21 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from robopocket_ros.actions import ACTION_DIM
 from robopocket_ros.observation import ObservationError, ObservationSpec
+from robopocket_ros.policy.errors import PolicyError
 
 PredictionType = Literal['epsilon', 'sample']
 EncoderKind = Literal['resnet', 'timm', 'open_clip']
-PREDICTION_TYPES: tuple[str, ...] = ('epsilon', 'sample')
-ENCODER_KINDS: tuple[str, ...] = ('resnet', 'timm', 'open_clip')
-BETA_SCHEDULES: tuple[str, ...] = ('squaredcos_cap_v2', 'linear')
+BetaSchedule = Literal['squaredcos_cap_v2', 'linear']
+PREDICTION_TYPES: tuple[PredictionType, ...] = get_args(PredictionType)
+ENCODER_KINDS: tuple[EncoderKind, ...] = get_args(EncoderKind)
+BETA_SCHEDULES: tuple[BetaSchedule, ...] = get_args(BetaSchedule)
 
 
-class PolicyConfigError(ValueError):
+class PolicyConfigError(PolicyError):
     """A policy configuration that cannot build a model."""
 
 
@@ -66,7 +68,7 @@ class PolicyConfig:
     action_dt: float = 0.1
     train_steps: int = 50
     inference_steps: int = 16
-    beta_schedule: str = 'squaredcos_cap_v2'
+    beta_schedule: BetaSchedule = 'squaredcos_cap_v2'
     prediction_type: PredictionType = 'epsilon'
     clip_sample: bool = True
     action_dim: int = ACTION_DIM

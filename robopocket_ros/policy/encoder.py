@@ -14,6 +14,7 @@ import torch
 from torch import nn
 
 from robopocket_ros.policy.config import EncoderConfig
+from robopocket_ros.policy.errors import PolicyError
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -21,7 +22,7 @@ CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
 
 
-class EncoderError(RuntimeError):
+class EncoderError(PolicyError):
     """An encoder that cannot be built or whose pretrained weights cannot be loaded."""
 
 

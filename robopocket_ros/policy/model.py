@@ -7,6 +7,7 @@ from torch import nn
 
 from robopocket_ros.policy.config import PolicyConfig
 from robopocket_ros.policy.encoder import build_encoder
+from robopocket_ros.policy.errors import PolicyError
 from robopocket_ros.policy.schedulers import DDIMSampler, DDPMNoise
 from robopocket_ros.policy.unet import ConditionalUnet1D
 
@@ -47,7 +48,7 @@ class DiffusionModel(nn.Module):
         parts = []
         if self.encoder is not None:
             if image is None:
-                raise ValueError('this policy takes an image but none was given')
+                raise PolicyError('this policy takes an image but none was given')
             parts.append(self.encoder(image))
         parts.append(low_dim)
         return torch.cat(parts, dim=-1)

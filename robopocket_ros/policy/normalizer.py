@@ -10,13 +10,15 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from robopocket_ros.policy.errors import PolicyError
+
 RANGE_EPS = 1e-4
 """A dimension whose range (or std) is below this is constant: it maps to 0, not to noise."""
 
 FloatArray = npt.NDArray[np.float32]
 
 
-class NormalizerError(ValueError):
+class NormalizerError(PolicyError):
     """Statistics that cannot normalise (wrong shapes, non-finite values)."""
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import Literal, get_args
 
 import numpy as np
 import numpy.typing as npt
@@ -11,14 +12,12 @@ import torch
 from robopocket_ros.observation import Observation
 from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
 from robopocket_ros.policy.config import PolicyConfig
+from robopocket_ros.policy.errors import PolicyError
 from robopocket_ros.policy.model import DiffusionModel
 from robopocket_ros.policy.normalizer import Normalizer
 
-DEVICES: tuple[str, ...] = ('auto', 'cpu', 'cuda')
-
-
-class PolicyError(ValueError):
-    """A query the policy cannot answer (wrong observation shape, missing image...)."""
+Device = Literal['auto', 'cpu', 'cuda']
+DEVICES: tuple[Device, ...] = get_args(Device)
 
 
 def resolve_device(device: str) -> torch.device:

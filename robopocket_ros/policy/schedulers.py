@@ -12,11 +12,13 @@ import math
 
 import torch
 
+from robopocket_ros.policy.config import PREDICTION_TYPES, PolicyConfigError
+
 
 def make_betas(schedule: str, steps: int) -> torch.Tensor:
     """The β schedule: ``squaredcos_cap_v2`` (cosine, Nichol & Dhariwal) or ``linear``."""
     if steps < 1:
-        raise ValueError(f'diffusion steps must be positive, got {steps}')
+        raise PolicyConfigError(f'diffusion steps must be positive, got {steps}')
     if schedule == 'squaredcos_cap_v2':
         def alpha_bar(t: float) -> float:
             return math.cos((t + 0.008) / 1.008 * math.pi / 2) ** 2
@@ -26,7 +28,7 @@ def make_betas(schedule: str, steps: int) -> torch.Tensor:
         return torch.tensor(betas, dtype=torch.float64)
     if schedule == 'linear':
         return torch.linspace(1e-4, 2e-2, steps, dtype=torch.float64)
-    raise ValueError(f'unknown beta schedule {schedule!r}')
+    raise PolicyConfigError(f'unknown beta schedule {schedule!r}')
 
 
 class DDPMNoise:
@@ -57,9 +59,11 @@ class DDIMSampler:
                  schedule: str = 'squaredcos_cap_v2', prediction_type: str = 'epsilon',
                  clip_sample: bool = True) -> None:
         if not 1 <= inference_steps <= train_steps:
-            raise ValueError(f'inference_steps {inference_steps} must be in 1..{train_steps}')
-        if prediction_type not in ('epsilon', 'sample'):
-            raise ValueError(f'prediction_type {prediction_type!r} is not epsilon or sample')
+            raise PolicyConfigError(
+                f'inference_steps {inference_steps} must be in 1..{train_steps}')
+        if prediction_type not in PREDICTION_TYPES:
+            raise PolicyConfigError(
+                f'prediction_type {prediction_type!r} is not one of {PREDICTION_TYPES}')
         self.prediction_type = prediction_type
         self.clip_sample = clip_sample
         self.alphas_cumprod = torch.cumprod(1.0 - make_betas(schedule, train_steps), dim=0)

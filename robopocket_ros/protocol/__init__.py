@@ -1,13 +1,7 @@
 """Phone protocol v1 (docs/phone-protocol.md): message types, checked codec, per-session
 rules (order, rates), clock."""
 
-from robopocket_ros.protocol.clock import (
-    ClockError,
-    ClockEstimate,
-    ClockEstimator,
-    ClockSample,
-    marzullo,
-)
+from robopocket_ros.protocol.clock import ClockEstimate, ClockEstimator, ClockSample, marzullo
 from robopocket_ros.protocol.codec import (
     decode_client,
     decode_server,
@@ -17,7 +11,7 @@ from robopocket_ros.protocol.codec import (
     to_wire,
     unpack,
 )
-from robopocket_ros.protocol.errors import ERROR_CODES, ProtocolError
+from robopocket_ros.protocol.errors import ERROR_CODES, ClockError, ProtocolError
 from robopocket_ros.protocol.messages import (
     PATH,
     PROTOCOL_VERSION,

@@ -24,14 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.protocol.errors import INTERNAL, ClockError, ProtocolError
+
 FloatArray = npt.NDArray[np.float64]
 
 DRIFT_PASSES = 4
 """Drift passes: each de-trends the window with the slope found so far (it converges)."""
-
-
-class ClockError(ValueError):
-    """A ping/pong sample that cannot come from honest clocks (negative delay)."""
 
 
 @dataclass(frozen=True)
@@ -77,7 +75,8 @@ class ClockEstimator:
                  drift_min_span_s: float = 8.0, narrowest: int = 64,
                  max_drift: float = 500e-6) -> None:
         if window_s <= 0 or max_samples < 1 or narrowest < 1:
-            raise ValueError('clock window must be positive and hold at least one sample')
+            raise ProtocolError(INTERNAL, 'clock window must be positive and hold at least one '
+                                'sample')
         self._window_ns = int(window_s * 1e9)
         self._drift_min_span_ns = int(drift_min_span_s * 1e9)
         self._narrowest = narrowest

@@ -119,11 +119,7 @@ def decode_client(data: bytes | bytearray | memoryview) -> ClientMessage:
 
 def parse_client(raw: dict[str, Any]) -> ClientMessage:
     """Check one unpacked client → server message (see :func:`unpack`)."""
-    parser = _CLIENT_PARSERS.get(raw['type'])
-    if parser is None:
-        raise ProtocolError(UNKNOWN_TYPE, f"unknown client message type {raw['type']!r}; "
-                            f'known: {sorted(_CLIENT_PARSERS)}')
-    message: ClientMessage = parser(_Fields(raw))
+    message: ClientMessage = _parse(raw, _CLIENT_PARSERS, 'client')
     return message
 
 
@@ -134,11 +130,16 @@ def decode_server(data: bytes | bytearray | memoryview) -> ServerMessage:
 
 def parse_server(raw: dict[str, Any]) -> ServerMessage:
     """Check one unpacked server → client message."""
-    parser = _SERVER_PARSERS.get(raw['type'])
-    if parser is None:
-        raise ProtocolError(UNKNOWN_TYPE, f"unknown server message type {raw['type']!r}")
-    message: ServerMessage = parser(_Fields(raw))
+    message: ServerMessage = _parse(raw, _SERVER_PARSERS, 'server')
     return message
+
+
+def _parse(raw: dict[str, Any], parsers: Mapping[str, Any], side: str) -> Any:
+    parser = parsers.get(raw['type'])
+    if parser is None:
+        raise ProtocolError(UNKNOWN_TYPE, f"unknown {side} message type {raw['type']!r}; "
+                            f'known: {sorted(parsers)}')
+    return parser(_Fields(raw))
 
 
 def _kind(value: object) -> str:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from robopocket_ros.errors import RobopocketError
+
 # Recoverable errors: the bridge answers with an ``error`` message and the session lives on.
 BAD_IMAGE = 'bad_image'          # frame image is not JPEG (or empty)
 BAD_POSE = 'bad_pose'            # non-finite pose, quaternion not unit, position out of range
@@ -30,7 +32,7 @@ CLOSE_PING_TIMEOUT = 4010        # no pong within ping_timeout_s
 CLOSE_SHUTDOWN = 1001            # the bridge is stopping
 
 
-class ProtocolError(ValueError):
+class ProtocolError(RobopocketError):
     """A message that breaks protocol v1; ``code`` is the documented error or close code."""
 
     def __init__(self, code: str, message: str, seq: int | None = None) -> None:
@@ -38,3 +40,10 @@ class ProtocolError(ValueError):
         self.code = code
         self.message = message
         self.seq = seq
+
+
+class ClockError(ProtocolError):
+    """A ping/pong sample that cannot come from honest clocks (code ``malformed``)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(MALFORMED, message)

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robopocket_ros.protocol.errors import RATE_LIMITED, STALE_FRAME, ProtocolError
+from robopocket_ros.protocol.errors import INTERNAL, RATE_LIMITED, STALE_FRAME, ProtocolError
 from robopocket_ros.protocol.messages import Frame
 
 
@@ -33,7 +33,8 @@ class TokenBucket:
 
     def __init__(self, rate: float, burst: float) -> None:
         if rate <= 0 or burst < 1:
-            raise ValueError(f'rate {rate} must be positive and burst {burst} at least 1')
+            raise ProtocolError(INTERNAL, f'rate {rate} must be positive and burst {burst} '
+                                'at least 1')
         self.rate = rate
         self.burst = burst
         self._tokens = burst

@@ -13,7 +13,7 @@ import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from robopocket_ros.sim.world import N_BLOCKS, EpisodeRecord, SceneState
+from robopocket_ros.sim.world import N_BLOCKS, EpisodeRecord, SceneState, SimError
 
 MAX_POINTS = 3 * N_BLOCKS
 
@@ -37,10 +37,10 @@ def score_points(partial: Sequence[int], sorted_order: Sequence[int]) -> int:
     lists the sorted blocks (in their own box) in the order they were put there.
     """
     if len(partial) != N_BLOCKS or any(p not in (0, 1, 2) for p in partial):
-        raise ValueError(f'partial points must be {N_BLOCKS} values in 0..2, got {partial}')
+        raise SimError(f'partial points must be {N_BLOCKS} values in 0..2, got {partial}')
     if len(set(sorted_order)) != len(sorted_order) or any(
             not 0 <= b < N_BLOCKS for b in sorted_order):
-        raise ValueError(f'sorted order must list distinct blocks 0..2, got {sorted_order}')
+        raise SimError(f'sorted order must list distinct blocks 0..2, got {sorted_order}')
     unsorted = sum(p for i, p in enumerate(partial) if i not in sorted_order)
     return 3 * longest_increasing_subsequence(sorted_order) + unsorted
 

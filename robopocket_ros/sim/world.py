@@ -13,12 +13,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.geometry import check_matrix
+from robopocket_ros.errors import RobopocketError
+from robopocket_ros.geometry import GeometryError, check_matrix
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 FloatArray = npt.NDArray[np.float64]
@@ -38,7 +40,7 @@ TOP_DOWN: FloatArray = np.diag([-1.0, 1.0, -1.0])
 pose, which keeps the wrist joint far from its limits over the whole table."""
 
 
-class SimError(ValueError):
+class SimError(RobopocketError):
     """A simulation input that cannot be used (bad pose, impossible layout, bad config)."""
 
 
@@ -66,7 +68,8 @@ class Difficulty:
             raise SimError(f'difficulty values must be finite and non-negative: {self}')
 
 
-DIFFICULTIES: dict[str, Difficulty] = {
+DifficultyName = Literal['easy', 'normal', 'hard']
+DIFFICULTIES: dict[DifficultyName, Difficulty] = {
     'easy': Difficulty(spread=0.35, grasp_tolerance=0.03, grasp_height_tolerance=0.03,
                        place_tolerance=0.02, start_noise=0.03),
     'normal': Difficulty(),
@@ -253,7 +256,7 @@ class World:
         target = np.asarray(tcp_target, dtype=np.float64)
         try:
             target = check_matrix(target, tol=1e-3)
-        except ValueError as exc:
+        except GeometryError as exc:
             raise SimError(f'TCP target is not a rigid 4×4 pose: {exc}') from exc
         if not math.isfinite(width_command):
             raise SimError(f'gripper width command must be finite, got {width_command}')

@@ -14,6 +14,7 @@ from robopocket_ros.tracking.checks import (
     TrackingChecker,
     TrackingConfig,
     TrackingConfigError,
+    TrackingError,
     rotation_vector,
 )
 
@@ -31,5 +32,6 @@ __all__ = [
     'TrackingChecker',
     'TrackingConfig',
     'TrackingConfigError',
+    'TrackingError',
     'rotation_vector',
 ]

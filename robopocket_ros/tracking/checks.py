@@ -24,6 +24,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.config_meta import setting
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.verdict import CheckResult, Level
 from robopocket_ros.wire.topics import TRACKING_STATES
 
@@ -44,7 +45,11 @@ WARN_REASONS = frozenset({STAMP_GAP})
 """Reasons that warn but keep the frame valid; every other tracking reason invalidates it."""
 
 
-class TrackingConfigError(ValueError):
+class TrackingError(RobopocketError):
+    """The tracking package's error: input the checks cannot judge (an unknown state)."""
+
+
+class TrackingConfigError(TrackingError):
     """A tracking threshold that cannot work (negative, or clear beyond flag threshold)."""
 
 
@@ -196,7 +201,7 @@ class TrackingChecker:
 
         if state is not None:
             if state not in TRACKING_STATES:
-                raise ValueError(f'tracking state {state!r} is not one of {TRACKING_STATES}')
+                raise TrackingError(f'tracking state {state!r} is not one of {TRACKING_STATES}')
             if state != NORMAL:
                 self._bad_state = state
             if self._tracking.update(bad=state != NORMAL, clear=state == NORMAL):

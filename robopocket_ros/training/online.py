@@ -33,7 +33,8 @@ from robopocket_ros.atomic import write_atomic
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.samples import SampleDataset
-from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.errors import RobopocketError
+from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
 from robopocket_ros.training.offline import version_name
 from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
 
@@ -258,7 +259,7 @@ class OnlineFinetuner:
         if latest.is_file():
             try:
                 return Checkpoint.load(latest), True
-            except ValueError as exc:
+            except CheckpointError as exc:
                 LOG.error('cannot resume from %s (%s): starting again from %s',
                           latest, exc, base)
         return Checkpoint.load(base), False
@@ -281,7 +282,7 @@ class OnlineFinetuner:
             pool = self.corrections if record.meta.kind == 'correction' else self.demos
             try:
                 samples = pool.add(record)
-            except (DatasetError, ValueError) as exc:
+            except (RobopocketError, ValueError) as exc:  # ours, or numpy on odd data
                 LOG.error('not training on episode %s: %s', episode_id, exc)
                 self._refused.add(episode_id)      # reported once, not at every rescan
                 continue

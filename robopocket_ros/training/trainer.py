@@ -17,6 +17,7 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
+from robopocket_ros.errors import RobopocketError
 from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
 from robopocket_ros.policy.model import DiffusionModel
 from robopocket_ros.policy.normalizer import Normalizer
@@ -25,7 +26,7 @@ from robopocket_ros.policy.policy import DiffusionPolicy, resolve_device
 Schedule = Literal['cosine', 'constant']
 
 
-class TrainingError(ValueError):
+class TrainingError(RobopocketError):
     """Training that cannot start or go on (bad config, empty dataset, bad resume file)."""
 
 

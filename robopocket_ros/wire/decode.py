@@ -12,9 +12,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.camera import CameraModel, CameraModelError
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7
 from robopocket_ros.verdict import Level, Verdict
-from robopocket_ros.wire.topics import GRIPPER_JOINT, TRACKING_STATES
+from robopocket_ros.wire.errors import WireError
+from robopocket_ros.wire.topics import DISTORTION_MODELS, GRIPPER_JOINT, TRACKING_STATES
 
 NS_PER_S = 1_000_000_000
 JPEG_MAGIC = b'\xff\xd8\xff'
@@ -24,10 +26,6 @@ FEATURES_KEY = 'features'
 VERDICT_KEYS = ('seq', 'stamp_ns', 'valid', 'reasons')
 """Key/values every frame verdict status carries (plus ``metric.<name>`` and ``joints``)."""
 METRIC_PREFIX = 'metric.'
-
-
-class WireError(ValueError):
-    """A ROS message that does not follow the frame contract (docs/topics.md)."""
 
 
 def stamp_of(header: Any) -> int:
@@ -105,6 +103,26 @@ def jpeg_of(msg: Any) -> tuple[bytes, int]:
         raise WireError(f'compressed image says {msg.format!r} but its data is not JPEG '
                         f'(first bytes {data[:4].hex()})')
     return data, stamp_of(msg.header)
+
+
+def camera_of(msg: Any) -> CameraModel:
+    """The camera model of a CameraInfo (intrinsics from K; raises on skew or unknown
+    distortion models)."""
+    kind = DISTORTION_MODELS.get(str(msg.distortion_model))
+    if kind is None:
+        raise WireError(f'camera distortion model {msg.distortion_model!r} is not one of '
+                        f'{sorted(DISTORTION_MODELS)}')
+    k = np.asarray(msg.k, dtype=np.float64).reshape(3, 3)
+    if not k.any():
+        raise WireError('CameraInfo is uncalibrated (K is all zeros)')
+    if k[0, 1] != 0.0 or k[1, 0] != 0.0 or not np.array_equal(k[2], [0.0, 0.0, 1.0]):
+        raise WireError(f'camera K must be [fx 0 cx; 0 fy cy; 0 0 1], got {k.tolist()}')
+    try:
+        return CameraModel(model=kind, width=int(msg.width), height=int(msg.height),
+                           fx=float(k[0, 0]), fy=float(k[1, 1]), cx=float(k[0, 2]),
+                           cy=float(k[1, 2]), distortion=tuple(float(c) for c in msg.d))
+    except CameraModelError as exc:
+        raise WireError(f'unusable CameraInfo: {exc}') from exc
 
 
 def _values(status: Any) -> dict[str, str]:

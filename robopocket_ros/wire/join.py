@@ -30,7 +30,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.observation import TimedFrame
-from robopocket_ros.wire.decode import WireError
+from robopocket_ros.wire.errors import WireError
 
 JoinRule = Literal['exact', 'hold']
 JOIN_RULES: tuple[str, ...] = get_args(JoinRule)

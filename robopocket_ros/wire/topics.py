@@ -9,6 +9,9 @@ from __future__ import annotations
 import re
 from typing import Final
 
+from robopocket_ros.camera import CameraKind
+from robopocket_ros.wire.errors import WireError
+
 DEVICE_NAME_PATTERN = re.compile(r'[a-z][a-z0-9_]*')
 """Device names (use ``fullmatch``)."""
 EXTRAS_NAME_PATTERN = DEVICE_NAME_PATTERN
@@ -27,6 +30,11 @@ TRACKING_STATES: Final[tuple[str, ...]] = (
 """ARKit tracking states as protocol v1 names them (the ``tracking`` topic's message)."""
 EXTRAS_TYPE: Final = 'sensor_msgs/msg/JointState'
 """The message type of every ``extras/<name>`` stream (stamped; one joint per value)."""
+DISTORTION_MODELS: Final[dict[str, CameraKind]] = {
+    'equidistant': 'fisheye', 'fisheye': 'fisheye', 'plumb_bob': 'pinhole',
+    'rational_polynomial': 'pinhole', '': 'pinhole'}
+"""CameraInfo ``distortion_model`` → camera kind: fisheye is OpenCV's equidistant model
+(k1..k4), pinhole is ``plumb_bob`` (k1, k2, p1, p2[, k3]) or ``rational_polynomial`` (8)."""
 
 
 def optical_frame(device: str) -> str:
@@ -67,14 +75,14 @@ TRAINER_STATUS = '/trainer/status'         # std_msgs/String JSON, trainer
 def device_topic(device: str, name: str) -> str:
     """The absolute name of a per-device topic, e.g. ``/pocket_left/tcp_pose``."""
     if not DEVICE_NAME_PATTERN.fullmatch(device):
-        raise ValueError(f'invalid device name {device!r}: must match [a-z][a-z0-9_]*')
+        raise WireError(f'invalid device name {device!r}: must match [a-z][a-z0-9_]*')
     return f'/{device}/{name}'
 
 
 def extras_topic(device: str, extras_name: str) -> str:
     """The topic of one named extras stream of a device."""
     if not EXTRAS_NAME_PATTERN.fullmatch(extras_name):
-        raise ValueError(f'invalid extras name {extras_name!r}: must match [a-z][a-z0-9_]*')
+        raise WireError(f'invalid extras name {extras_name!r}: must match [a-z][a-z0-9_]*')
     return device_topic(device, EXTRAS_PREFIX + extras_name)
 
 

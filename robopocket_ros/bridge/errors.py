@@ -1,0 +1,13 @@
+"""The phone bridge's errors (their own module: the server and the relay both raise them)."""
+
+from __future__ import annotations
+
+from robopocket_ros.errors import RobopocketError
+
+
+class BridgeError(RobopocketError):
+    """The bridge cannot run as configured (TLS files, a port it cannot listen on)."""
+
+
+class RelayError(BridgeError):
+    """A message from another node that cannot be relayed to a phone (logged, dropped)."""
