@@ -46,6 +46,9 @@ class EpisodeEvent:
     arm: Arm = 'single'
     model_version: str | None = None
     reason: str = ''
+    frames: int | None = None
+    """On stop, discard and abort: how many frames of the take the bridge published (the
+    writer saves an episode that recorded fewer as incomplete); None from other sources."""
 
     def to_json(self) -> str:
         """Compact JSON for a std_msgs/String."""
@@ -73,4 +76,8 @@ class EpisodeEvent:
             raise EventError(f"episode arm {data['arm']!r} not in {ARMS}")
         if not isinstance(data['stamp_ns'], int):
             raise EventError('episode stamp_ns must be an integer')
+        frames = data.get('frames')
+        if frames is not None and (not isinstance(frames, int) or isinstance(frames, bool)
+                                   or frames < 0):
+            raise EventError(f'episode frames must be a non-negative integer, got {frames!r}')
         return cls(**data)

@@ -40,9 +40,10 @@ def frame(i: int, pub_ns: int) -> list[Incoming]:
             frame_messages(DEV, T0 + i * 33 * MS, pose_at(0.01 * i), 0.001 * i)]
 
 
-def event(action: EpisodeAction, pub_ns: int, episode: str = 'e1',
+def event(action: EpisodeAction, pub_ns: int, episode: str = 'e1', frames: int | None = None,
           ) -> tuple[EpisodeEvent, Incoming]:
-    ev = EpisodeEvent(action=action, episode=episode, device=DEV, stamp_ns=pub_ns)
+    ev = EpisodeEvent(action=action, episode=episode, device=DEV, stamp_ns=pub_ns,
+                      frames=frames)
     return ev, incoming(f'/{DEV}/episode', 'std_msgs/msg/String',
                         serialize_message(String(data=ev.to_json())), pub_ns)
 
@@ -87,6 +88,24 @@ def test_after_stop_earlier_messages_and_late_verdicts_are_kept_later_ones_are_n
     assert saved_xs(out) == [0.0, 0.01]
     (ack,) = [o for o in out if isinstance(o, Ack)]
     assert (ack.payload['frames'], ack.payload['invalid_frames']) == (2, 1)
+
+
+@pytest.mark.parametrize(('sent', 'status', 'reason'), [
+    (2, 'complete', ''),
+    (3, 'incomplete', '2 of the 3 frames the bridge published were recorded'),
+])
+def test_an_episode_missing_frames_the_bridge_published_is_saved_incomplete_saying_so(
+        root: DataRoot, sent: int, status: str, reason: str) -> None:
+    rec = Recorder(root, grace_ns=100 * MS)
+    rec.event(*event('start', T0), 0)
+    feed(rec, frame(0, T0 + 1 * MS), 0)
+    feed(rec, frame(1, T0 + 2 * MS), 0)          # frame 2 was published but never arrived
+    rec.event(*event('stop', T0 + 50 * MS, frames=sent), 0)
+    out = rec.poll(150 * MS)
+    (saved,) = [o for o in out if isinstance(o, Saved)]
+    (ack,) = [o for o in out if isinstance(o, Ack)]
+    assert (saved.record.meta.status, saved.record.meta.reason) == (status, reason)
+    assert (ack.payload['status'], ack.payload['reason']) == ('saved', reason)
 
 
 def test_latched_state_is_written_at_the_start_of_each_episode(root: DataRoot) -> None:

@@ -167,6 +167,10 @@ def test_correction_reaches_foresight_and_trainer_resumes_after_sigkill(
             picked_up_at = len(watch.statuses)
             new = await _foresight_from(
                 phone, lambda f: (f.model_version or '').startswith('online-'), 120)
+            # The trainer's status travels apart from the model: on a loaded machine it can
+            # reach us after the new model's foresight.
+            await asyncio.to_thread(_wait_for, lambda: any(
+                s['drawn'] for s in watch.statuses[picked_up_at:]), 60)
             after_pickup = watch.statuses[picked_up_at:]
             # Kill the trainer mid-run; the phone keeps getting foresight meanwhile.
             os.killpg(supervisor.processes['trainer'].pid, signal.SIGKILL)

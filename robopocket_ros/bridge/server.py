@@ -25,6 +25,7 @@ import websockets
 from websockets.asyncio.server import Server, ServerConnection, serve
 
 from robopocket_ros.bridge.errors import BridgeError
+from robopocket_ros.bridge.gate import MAX_CLOSE_REASON, HelloGate, RefusalLog, Ticket
 from robopocket_ros.bridge.session import (
     INTERNAL_ERROR,
     BridgeSink,
@@ -35,6 +36,7 @@ from robopocket_ros.bridge.session import (
 from robopocket_ros.config_meta import setting
 from robopocket_ros.protocol import (
     PATH,
+    PRE_AUTH_LIMITS,
     PROTOCOL_VERSION,
     Hello,
     ProtocolError,
@@ -45,6 +47,7 @@ from robopocket_ros.protocol import (
     unpack,
 )
 from robopocket_ros.protocol import errors as codes
+from robopocket_ros.protocol.errors import clip
 
 __all__ = ['BridgeSettings', 'BridgeSink', 'PhoneBridgeServer', 'SessionInfo', 'WorldFrame',
            'generate_token']
@@ -59,6 +62,10 @@ OUTBOX_DEPTH = 256
 """Messages queued for one phone; the oldest is dropped when the phone does not read."""
 BAD_TOKEN_DELAY_S = 0.5
 """A bad token is answered (4001) only after this long, to slow down guessing."""
+PRE_AUTH_MAX_BYTES = 64 * 1024
+"""Largest message of a connection whose hello has not passed yet (bigger: close 1009)."""
+CLOSE_TRY_AGAIN = 1013
+"""WebSocket close code "try again later": the bridge's unauthenticated budget is spent."""
 
 
 @dataclass(frozen=True)
@@ -140,6 +147,8 @@ class PhoneBridgeServer:
         """The pairing token: the settings' one, or a random one if they have none."""
         self._token = self.token.encode()
         self._connections: dict[str, _Connection] = {}
+        self._gate = HelloGate()
+        self._refusals = RefusalLog(self._log)
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
         self._server: Server | None = None
@@ -212,9 +221,10 @@ class PhoneBridgeServer:
         try:
             server = await serve(
                 self._handle, self.settings.host, self.settings.port,
-                max_size=self.settings.max_message_bytes, ssl=self._ssl_context(),
+                max_size=PRE_AUTH_MAX_BYTES, ssl=self._ssl_context(),
+                open_timeout=self.settings.hello_timeout_s,
                 ping_interval=None, close_timeout=1.0, compression=None,
-                max_queue=64,
+                max_queue=16,
             )
         except (OSError, ssl.SSLError) as exc:
             self._start_error = exc
@@ -230,6 +240,7 @@ class PhoneBridgeServer:
         for conn in connections:
             await conn.ws.close(codes.CLOSE_SHUTDOWN, 'bridge stopping')
         await server.wait_closed()
+        self._refusals.flush()
 
     # ---- sending (any thread) ----------------------------------------------------------
 
@@ -257,8 +268,13 @@ class PhoneBridgeServer:
     # ---- one connection ----------------------------------------------------------------
 
     async def _handle(self, ws: ServerConnection) -> None:
+        ticket = self._gate.admit(_address(ws))
+        if ticket is None:
+            await self._refuse(ws, CLOSE_TRY_AGAIN, 'too many connections wait for their '
+                               'hello: try again later')
+            return
         try:
-            await self._serve(ws)
+            await self._serve(ws, ticket)
         except websockets.ConnectionClosed:
             pass
         except Exception:
@@ -267,11 +283,16 @@ class PhoneBridgeServer:
             with contextlib.suppress(Exception):
                 await ws.close(1011, 'internal error')
 
-    async def _refuse(self, ws: ServerConnection, code: int, reason: str) -> None:
-        self._log.warning('refused %s: %d %s', ws.remote_address, code, reason)
-        await ws.close(code, reason[:120])
+        finally:
+            ticket.release()
 
-    async def _serve(self, ws: ServerConnection) -> None:
+    async def _refuse(self, ws: ServerConnection, code: int, reason: str) -> None:
+        reason = clip(reason, MAX_CLOSE_REASON)
+        self._refusals.refused(_address(ws), code, reason)
+        # A close reason is at most 123 bytes of UTF-8; a peer's text may be wide.
+        await ws.close(code, reason.encode()[:MAX_CLOSE_REASON].decode(errors='ignore'))
+
+    async def _serve(self, ws: ServerConnection, ticket: Ticket) -> None:
         if ws.request is None or ws.request.path.split('?', 1)[0] != PATH:
             path = ws.request.path if ws.request is not None else '?'
             await self._refuse(ws, codes.CLOSE_BAD_PATH, f'unknown path {path!r}: use {PATH}')
@@ -283,9 +304,11 @@ class PhoneBridgeServer:
             await self._refuse(ws, codes.CLOSE_HELLO_TIMEOUT,
                                f'no hello within {self.settings.hello_timeout_s:g} s')
             return
-        hello = await self._check_hello(ws, data)
+        hello = await self._check_hello(ws, data, ticket.address)
+        ticket.release()
         if hello is None:
             return
+        ws.protocol.max_message_size = self.settings.max_message_bytes
         info = SessionInfo(device=hello.device, session=uuid.uuid4().hex, camera=hello.camera,
                            tcp_in_camera=hello.tcp_in_camera, rig=hello.rig,
                            arm=hello.arm, user=hello.user, connected_ns=time.time_ns())
@@ -322,13 +345,14 @@ class PhoneBridgeServer:
                 self._connections.pop(info.device, None)
             self._end(conn, reason)
 
-    async def _check_hello(self, ws: ServerConnection, data: bytes | str) -> Hello | None:
+    async def _check_hello(self, ws: ServerConnection, data: bytes | str, address: str
+                           ) -> Hello | None:
         if isinstance(data, str):
             await self._refuse(ws, codes.CLOSE_BAD_HELLO,
                                'hello must be a binary frame holding msgpack, not text')
             return None
         try:
-            raw = unpack(data)
+            raw = unpack(data, PRE_AUTH_LIMITS)
         except ProtocolError as exc:
             await self._refuse(ws, codes.CLOSE_BAD_HELLO, exc.message)
             return None
@@ -342,8 +366,13 @@ class PhoneBridgeServer:
                                f'protocol {protocol!r} is not supported; this server speaks '
                                f'{PROTOCOL_VERSION}')
             return None
+        if not self._gate.may_try_token(address, time.monotonic_ns()):
+            await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'too many bad tokens: wait before '
+                               'trying again')
+            return None
         token = raw.get('token')
         if not isinstance(token, str) or not hmac.compare_digest(token.encode(), self._token):
+            self._gate.bad_token(address, time.monotonic_ns())
             await asyncio.sleep(BAD_TOKEN_DELAY_S)     # slows down guessing
             await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'bad token')
             return None
@@ -358,6 +387,7 @@ class PhoneBridgeServer:
     async def _run_session(self, conn: _Connection) -> str:
         writer = asyncio.create_task(self._write(conn))
         pinger = asyncio.create_task(self._ping(conn))
+        failures = 0
         try:
             async for data in conn.ws:
                 rx_ns = time.time_ns()
@@ -365,13 +395,19 @@ class PhoneBridgeServer:
                     conn.session.receive(data, rx_ns)
                 except Exception:
                     self.internal_errors += 1
-                    self._log.exception('phone bridge: message from %s broke the bridge',
-                                        conn.session.info.device)
+                    failures += 1
+                    if failures == 1:    # the traceback once per session, then a count
+                        self._log.exception('phone bridge: message from %s broke the bridge',
+                                            conn.session.info.device)
                     conn.session.reply_error(codes.INTERNAL, INTERNAL_ERROR, None, rx_ns)
             return 'closed'
         except websockets.ConnectionClosed:
             return 'disconnected'
         finally:
+            if failures > 1:
+                self._log.error('phone bridge: %d more messages from %s broke the bridge '
+                                '(traceback logged once above)', failures - 1,
+                                conn.session.info.device)
             pinger.cancel()
             writer.cancel()
             for task in (pinger, writer):
@@ -409,6 +445,12 @@ class PhoneBridgeServer:
             burst = time.monotonic() - start < SYNC_BURST_S
             await asyncio.sleep(min(SYNC_BURST_INTERVAL_S, self.settings.ping_interval_s)
                                 if burst else self.settings.ping_interval_s)
+
+
+def _address(ws: ServerConnection) -> str:
+    """The peer's IP address (the port left out: one host, one budget)."""
+    peer = ws.remote_address
+    return str(peer[0]) if isinstance(peer, tuple) and peer else str(peer)
 
 
 def generate_token() -> str:

@@ -132,6 +132,8 @@ class PhoneSession:
         self.last_pong_ns = info.connected_ns
         """When the phone last answered a ping (the connect time before the first pong)."""
         self.active_episode: Episode | None = None
+        self.take_frames = 0
+        """Frames published since the active episode started (carried in its stop)."""
         self._extras_names: set[str] = set()
 
     # ---- to the phone --------------------------------------------------------------------
@@ -173,7 +175,7 @@ class PhoneSession:
                 action='abort', episode=active.episode, device=info.device, stamp_ns=now_ns,
                 kind=active.kind, task=active.task, scene=active.scene, user=info.user,
                 rig=info.rig, arm=info.arm, model_version=self._model_version(),
-                reason='disconnected'))
+                reason='disconnected', frames=self.take_frames))
         self._sink.session_ended(self.info, reason)
 
     def _apply(self, data: bytes | str, rx_ns: int) -> None:
@@ -215,6 +217,8 @@ class PhoneSession:
             tcp_pose=tcp_from_arkit_camera7(frame.camera_pose, self.info.tcp_in_camera),
             camera_pose=frame.camera_pose, tracking=frame.tracking, features=frame.features,
             gripper_width=frame.gripper_width, image=frame.image, extras=dict(frame.extras)))
+        if self.active_episode is not None:
+            self.take_frames += 1
 
     def _map_event(self, stamp_ns: int, rx_ns: int) -> int:
         """An event's phone stamp in server time (the receive time before the first pong)."""
@@ -238,16 +242,18 @@ class PhoneSession:
     def _episode(self, episode: Episode, rx_ns: int) -> None:
         stamp = (rx_ns if episode.stamp_ns is None
                  else self._map_event(episode.stamp_ns, rx_ns))
+        frames = None
         if episode.action == 'start':
-            self.active_episode = episode
+            self.active_episode, self.take_frames = episode, 0
         elif (self.active_episode is not None
               and self.active_episode.episode == episode.episode):
-            self.active_episode = None
+            self.active_episode, frames = None, self.take_frames
         info = self.info
         self._sink.episode(info, EpisodeEvent(
             action=episode.action, episode=episode.episode, device=info.device,
             stamp_ns=stamp, kind=episode.kind, task=episode.task, scene=episode.scene,
-            user=info.user, rig=info.rig, arm=info.arm, model_version=self._model_version()))
+            user=info.user, rig=info.rig, arm=info.arm, model_version=self._model_version(),
+            frames=frames))
 
 
 def _check_fresh(stamp: int, rx_ns: int, seq: int | None) -> None:

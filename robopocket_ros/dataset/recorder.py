@@ -266,6 +266,11 @@ class Recorder:
             rec.writer.abort()
             LOG.info('%s: discarded episode %s (%d frames)', stop.device, stop.episode, count)
             return [_ack(stop, 'discarded', frames=count)]
+        sent = rec.stop.frames if rec.stop is not None else None
+        if not reason and sent is not None and rec.writer.frames != sent:
+            reason = (f'{rec.writer.frames} of the {sent} frames the bridge published were '
+                      'recorded')
+            LOG.error('%s: episode %s: %s', stop.device, rec.start.episode, reason)
         status = 'complete' if rec.stop is not None and rec.stop.action == 'stop' and \
             not reason else 'incomplete'
         why = reason or (rec.stop.reason if rec.stop is not None else '')

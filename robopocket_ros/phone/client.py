@@ -96,6 +96,8 @@ class PhoneClient:
         self.replay: asyncio.Queue[Replay] = asyncio.Queue()
         self.model: asyncio.Queue[Model] = asyncio.Queue()
         self.errors: asyncio.Queue[Error] = asyncio.Queue()
+        self.bad_messages = 0
+        """Server messages that failed to decode (logged and ignored)."""
         self.model_version: str | None = None
 
     # ---- the phone's clock -------------------------------------------------------------
@@ -245,6 +247,7 @@ class PhoneClient:
                 try:
                     message = decode_server(data)
                 except ProtocolError as exc:
+                    self.bad_messages += 1
                     LOG.warning('bad server message: %s', exc)
                     continue
                 if isinstance(message, Ping):

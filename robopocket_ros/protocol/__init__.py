@@ -3,6 +3,10 @@ rules (order, rates), clock."""
 
 from robopocket_ros.protocol.clock import ClockEstimate, ClockEstimator, ClockSample, marzullo
 from robopocket_ros.protocol.codec import (
+    PRE_AUTH_LIMITS,
+    SERVER_LIMITS,
+    SESSION_LIMITS,
+    UnpackLimits,
     decode_client,
     decode_server,
     encode,
@@ -42,7 +46,10 @@ from robopocket_ros.protocol.session import FrameOrder, TokenBucket
 __all__ = [
     'ERROR_CODES',
     'PATH',
+    'PRE_AUTH_LIMITS',
     'PROTOCOL_VERSION',
+    'SERVER_LIMITS',
+    'SESSION_LIMITS',
     'AckStatus',
     'ClientMessage',
     'ClockError',
@@ -68,6 +75,7 @@ __all__ = [
     'RobotBase',
     'ServerMessage',
     'TokenBucket',
+    'UnpackLimits',
     'Welcome',
     'decode_client',
     'decode_server',

@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 import re
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, Final, TypeVar, get_args
 
 import msgpack
@@ -97,10 +98,50 @@ def encode(message: Message) -> bytes:
 
 # ---- decoding ----------------------------------------------------------------------------
 
-def unpack(data: bytes | bytearray | memoryview) -> dict[str, Any]:
-    """The msgpack map in ``data`` with its string ``type``; raises ``malformed`` otherwise."""
+@dataclass(frozen=True)
+class UnpackLimits:
+    """The largest strings, byte strings, arrays and maps one message may declare: msgpack
+    checks each declared size against them before it allocates anything."""
+
+    max_str_len: int
+    max_bin_len: int
+    max_array_len: int
+    max_map_len: int
+
+
+PRE_AUTH_LIMITS = UnpackLimits(max_str_len=1024, max_bin_len=1024, max_array_len=64,
+                               max_map_len=32)
+"""A hello, before its token is checked: small fields only (its largest array is the
+camera's distortion, its largest map the hello itself)."""
+SESSION_LIMITS = UnpackLimits(max_str_len=4 * MAX_TEXT_LENGTH, max_bin_len=2**31 - 1,
+                              max_array_len=MAX_EXTRAS_LENGTH, max_map_len=2 * MAX_EXTRAS)
+"""Client messages of an authenticated session (a JPEG is bounded by the message size)."""
+SERVER_LIMITS = UnpackLimits(max_str_len=64 * MAX_TEXT_LENGTH, max_bin_len=2**31 - 1,
+                             max_array_len=MAX_LIST, max_map_len=2 * MAX_EXTRAS)
+"""Server messages, as a client reads them (a replay holds up to MAX_LIST poses)."""
+
+
+def _str_keyed(pairs: list[tuple[Any, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if not isinstance(key, str):
+            raise ProtocolError(MALFORMED, f'map keys must be strings, got {_kind(key)}')
+        out[key] = value
+    return out
+
+
+def unpack(data: bytes | bytearray | memoryview, limits: UnpackLimits = SESSION_LIMITS
+           ) -> dict[str, Any]:
+    """The msgpack map in ``data`` with its string ``type``; raises ``malformed`` otherwise
+    (also for a map key that is not a string, or a size over ``limits``)."""
     try:
-        raw = msgpack.unpackb(bytes(data), raw=False, strict_map_key=True, use_list=True)
+        raw = msgpack.unpackb(bytes(data), raw=False, use_list=True,
+                              object_pairs_hook=_str_keyed,
+                              max_str_len=limits.max_str_len, max_bin_len=limits.max_bin_len,
+                              max_array_len=limits.max_array_len,
+                              max_map_len=limits.max_map_len, max_ext_len=0)
+    except ProtocolError:
+        raise
     except Exception as exc:  # msgpack raises many kinds (ExtraData, ValueError, ...)
         raise ProtocolError(MALFORMED, f'not a msgpack message: {type(exc).__name__}: {exc}'
                             ) from exc
@@ -125,7 +166,7 @@ def parse_client(raw: dict[str, Any]) -> ClientMessage:
 
 def decode_server(data: bytes | bytearray | memoryview) -> ServerMessage:
     """Decode and check one server → client message (the reference client uses it)."""
-    return parse_server(unpack(data))
+    return parse_server(unpack(data, SERVER_LIMITS))
 
 
 def parse_server(raw: dict[str, Any]) -> ServerMessage:
@@ -155,7 +196,8 @@ class _Fields:
         self.raw = raw
         self.type = str(raw['type'])
         seq = raw.get('seq')
-        self.seq = seq if isinstance(seq, int) and not isinstance(seq, bool) else None
+        valid_seq = isinstance(seq, int) and not isinstance(seq, bool) and 0 <= seq <= MAX_STAMP_NS
+        self.seq = seq if valid_seq else None   # an error echoes only a seq that can be one
 
     def fail(self, key: str, what: str, code: str = MALFORMED) -> ProtocolError:
         return ProtocolError(code, f'{self.type}.{key}: {what}', self.seq)

@@ -32,10 +32,26 @@ CLOSE_PING_TIMEOUT = 4010        # no pong within ping_timeout_s
 CLOSE_SHUTDOWN = 1001            # the bridge is stopping
 
 
+MAX_REASON_CHARS = 200
+"""Longest text from or about a peer that goes into an error, a close reason or a log line."""
+
+
+def clip(text: str, limit: int = MAX_REASON_CHARS) -> str:
+    """``text`` cut to at most ``limit`` characters, saying how long it was."""
+    if len(text) <= limit:
+        return text
+    suffix = f'... ({len(text)} characters)'
+    return text[:max(0, limit - len(suffix))] + suffix
+
+
 class ProtocolError(RobopocketError):
-    """A message that breaks protocol v1; ``code`` is the documented error or close code."""
+    """A message that breaks protocol v1; ``code`` is the documented error or close code.
+
+    The message is clipped (:func:`clip`): it may quote what a peer sent.
+    """
 
     def __init__(self, code: str, message: str, seq: int | None = None) -> None:
+        message = clip(message)
         super().__init__(f'{code}: {message}')
         self.code = code
         self.message = message

@@ -40,13 +40,17 @@ class TokenBucket:
         self._tokens = burst
         self._last_ns: int | None = None
 
-    def take(self, now_ns: int) -> bool:
-        """Spend one token if there is one (refilled by the time since the last call)."""
+    def tokens(self, now_ns: int) -> float:
+        """The tokens there are at ``now_ns`` (refilled by the time since the last call)."""
         if self._last_ns is not None:
             elapsed = max(0, now_ns - self._last_ns) / 1e9
             self._tokens = min(self.burst, self._tokens + elapsed * self.rate)
         self._last_ns = now_ns
-        if self._tokens >= 1.0:
+        return self._tokens
+
+    def take(self, now_ns: int) -> bool:
+        """Spend one token if there is one."""
+        if self.tokens(now_ns) >= 1.0:
             self._tokens -= 1.0
             return True
         return False
