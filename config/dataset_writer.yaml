@@ -20,5 +20,13 @@ dataset_writer:
     max_episode_s: 1800.0
     # Starts are refused below this much free disk; a recording is saved incomplete below half of it (MB)
     min_free_mb: 1000
-    # Messages waiting for the disk thread before new ones are dropped (and counted in the log)
+    # Messages of one device waiting for the disk thread before new ones are dropped (the episode is saved incomplete)
     max_queue: 20000
+    # Bytes of all devices waiting for the disk thread before the largest queue loses its oldest message (MB)
+    max_queue_mb: 1024
+    # Device topics subscribed at most; a new device is refused unless all its standard topics fit
+    max_topics: 1024
+    # extras/ and foresight/ topics subscribed per device beyond the standard names
+    max_extras: 32
+    # A device with no message and no open episode for this long keeps only its tcp_pose subscription (s)
+    idle_device_s: 300.0

@@ -35,3 +35,11 @@ phone_bridge:
       action_dt: 0.1
       # close a connection that sent no hello for this long (s)
       hello_timeout_s: 5.0
+      # device names with a live session or recent state (topics) at a time; a hello for another name is closed 4012
+      max_devices: 32
+      # serve only these device names ([] = any name); another name is closed 4011
+      devices: []
+      # destroy a device's topics once it has had no session for this long (s)
+      idle_device_s: 300.0
+      # a start that no dataset writer acknowledges within this long (s) is given up: error not_ready
+      start_ack_timeout_s: 2.0

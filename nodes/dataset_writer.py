@@ -2,33 +2,39 @@
 
 Devices are discovered from the ROS graph (no per-device configuration): every topic
 ``/<device>/<name>`` that the dataset records gets a raw subscription whose QoS follows
-its publishers. Callbacks only queue the raw bytes; one disk thread runs the
+its publishers, within caps (``max_topics`` in all, the standard names plus ``max_extras``
+per device). Discovery is incremental: only topics not seen before are looked at. A device
+silent for ``idle_device_s`` keeps only its ``tcp_pose`` subscription (its next frame wakes
+it up) and loses its recorder state; once that topic has no publisher it is forgotten.
+Callbacks only queue the raw bytes, per device (:mod:`~robopocket_ros.dataset.queues`); one
+disk thread serves the devices in turn, runs the
 :class:`~robopocket_ros.dataset.recorder.Recorder`, and publishes its outcomes: the
 ``episode_ack`` and ``replay`` for the phone, and ``/dataset/episodes`` for the trainer.
 """
 
 from __future__ import annotations
 
-import queue
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
+from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
 from msg_adapters.events import event_from_msg, json_to_msg
-from nodes.kit import message_class, watch_devices
+from nodes.kit import message_class
 from nodes.parameters import declare_config
 from nodes.qos import EVENTS, RECORD_BACKLOG, mirror, qos_to_rosbags
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.cdr import TYPESTORE
+from robopocket_ros.dataset.queues import DeviceQueues, Forget, Item
 from robopocket_ros.dataset.recorder import Ack, Incoming, Outcome, Recorder, Saved
 from robopocket_ros.events import EventError
 from robopocket_ros.wire import topics
@@ -71,8 +77,43 @@ class DatasetWriterConfig:
                                    'incomplete (s)', range=(1.0, 86400.0))
     min_free_mb: int = setting(1000, 'Starts are refused below this much free disk; a recording '
                                'is saved incomplete below half of it (MB)', range=(0, 10_000_000))
-    max_queue: int = setting(20000, 'Messages waiting for the disk thread before new ones are '
-                             'dropped (and counted in the log)', range=(100, 10_000_000))
+    max_queue: int = setting(20000, 'Messages of one device waiting for the disk thread before '
+                             'new ones are dropped (the episode is saved incomplete)',
+                             range=(100, 10_000_000))
+    max_queue_mb: int = setting(1024, 'Bytes of all devices waiting for the disk thread before '
+                                'the largest queue loses its oldest message (MB)',
+                                range=(1, 1_000_000))
+    max_topics: int = setting(1024, 'Device topics subscribed at most; a new device is refused '
+                              'unless all its standard topics fit', range=(16, 100_000))
+    max_extras: int = setting(32, 'extras/ and foresight/ topics subscribed per device beyond '
+                              'the standard names', range=(0, 10_000))
+    idle_device_s: float = setting(300.0, 'A device with no message and no open episode for '
+                                   'this long keeps only its tcp_pose subscription (s)',
+                                   range=(0.1, 86400.0))
+
+
+WAKE = topics.TCP_POSE
+"""The topic kept of an idle device: its next frame makes the writer subscribe again."""
+REFUSAL_LOG_S = 10.0
+"""Refused topics are logged at most this often, as a count."""
+
+
+@dataclass
+class _Device:
+    """The subscriptions and publishers of one device the writer records."""
+
+    subs: dict[str, Subscription] = field(default_factory=dict)   # by relative name
+    seen: set[str] = field(default_factory=set)     # its topics the discovery has handled
+    extras: int = 0
+    ack: Publisher | None = None
+    replay: Publisher | None = None
+    last_ns: int = 0                                # monotonic, of its last message
+    idle: bool = False
+    woken: bool = False
+
+    def budget(self) -> int:
+        """Topics it holds of ``max_topics``: the standard ones are reserved while awake."""
+        return len(self.subs) if self.idle else len(RECORDED) + self.extras
 
 
 class DatasetWriterNode(Node):
@@ -87,13 +128,14 @@ class DatasetWriterNode(Node):
             self.root, preroll_ns=int(cfg.preroll_s * 1e9), grace_ns=int(cfg.stop_grace_s * 1e9),
             flush_ns=int(cfg.flush_period_s * 1e9), replay_dt=cfg.replay_dt,
             max_episode_ns=int(cfg.max_episode_s * 1e9), min_free_bytes=cfg.min_free_mb * 10**6)
-        self._queue: queue.Queue[tuple[Incoming, bool] | tuple[()] | None] = queue.Queue(
-            cfg.max_queue)
-        self._dropped = 0
-        self._subscribed: set[str] = set()
-        self._skipped: set[str] = set()
-        self._acks: dict[str, Publisher] = {}
-        self._replays: dict[str, Publisher] = {}
+        self._queues = DeviceQueues(cfg.max_queue, cfg.max_queue_mb * 2**20)
+        self._logged_drops = 0
+        self._devices: dict[str, _Device] = {}
+        self._known: set[str] = set()       # graph topics handled (subscribed, skipped, ...)
+        self._refused: set[str] = set()     # looked at again when a device frees its topics
+        self._refusals = 0
+        self._refusal_logged_ns = 0
+        self._pub_lock = threading.Lock()  # the disk thread publishes, discovery destroys
         self._episodes_pub = self.create_publisher(String, topics.DATASET_EPISODES, EVENTS)
         for record in self.recovery.recovered:
             self.get_logger().warning(
@@ -106,75 +148,173 @@ class DatasetWriterNode(Node):
         self._thread = threading.Thread(target=self._disk_loop, name='dataset-disk',
                                         daemon=True)
         self._thread.start()
-        watch_devices(self, cfg.discovery_period_s, self._on_topic)
+        self.create_timer(cfg.discovery_period_s, self._look)
+        self._look()
         self.get_logger().info(f'recording episodes into {self.root.root}')
 
     # -- discovery and callbacks (executor thread) ------------------------------------------
 
-    def _on_topic(self, device: str, name: str, topic: str, types: list[str]) -> None:
-        if (topic in self._subscribed or topic in self._skipped or not is_recorded(name)
-                or len(types) != 1):
+    def subscribed_topics(self) -> int:
+        """How many device topics the writer subscribes to now."""
+        return sum(len(d.subs) for d in self._devices.values())
+
+    def _look(self) -> None:
+        """One discovery pass: new topics only, then idle devices."""
+        graph = self.get_topic_names_and_types()
+        self._known.intersection_update(topic for topic, _ in graph)   # gone: new if back
+        for topic, types in graph:
+            if topic not in self._known:
+                self._consider(topic, types)
+        self._sweep_idle(time.monotonic_ns())
+
+    def _consider(self, topic: str, types: list[str]) -> None:
+        split = topics.split_device_topic(topic)
+        if split is None or not is_recorded(split[1]) or len(types) != 1:
+            self._known.add(topic)
             return
+        device, name = split
         msgtype = types[0]
+        dev = self._devices.get(device)
+        if dev is not None and (dev.idle or name in dev.subs):
+            dev.seen.add(topic)                 # an idle device's: when its next frame comes
+            self._known.add(topic)
+            return
         if msgtype not in TYPESTORE.fielddefs:
-            self._skipped.add(topic)
+            self._known.add(topic)
             self.get_logger().warning(f'{topic}: type {msgtype} is not a standard type; '
                                       'not recorded')
             return
+        extra = name not in RECORDED
+        used = sum(d.budget() for d in self._devices.values())
+        if dev is None and used + len(RECORDED) > self.config.max_topics:
+            return self._refuse(topic, f'max_topics ({self.config.max_topics}) reached')
+        if extra and dev is not None and dev.extras >= self.config.max_extras:
+            return self._refuse(topic, f'max_extras ({self.config.max_extras}) of {device} '
+                                       'reached')
+        if extra and used + 1 > self.config.max_topics:
+            return self._refuse(topic, f'max_topics ({self.config.max_topics}) reached')
         infos = self.get_publishers_info_by_topic(topic)
         if infos:  # only subscribers so far: look again when someone publishes
             self._subscribe(device, name, topic, msgtype, [i.qos_profile for i in infos])
+
+    def _refuse(self, topic: str, why: str) -> None:
+        self._known.add(topic)
+        self._refused.add(topic)
+        self._refusals += 1
+        now = time.monotonic_ns()
+        if now - self._refusal_logged_ns >= REFUSAL_LOG_S * 1e9:
+            self._refusal_logged_ns = now
+            self.get_logger().warning(f'{self._refusals} device topics refused so far; '
+                                      f'latest {topic}: {why}')
 
     def _subscribe(self, device: str, name: str, topic: str, msgtype: str,
                    offered: list[QoSProfile]) -> None:
         qos = tuple(qos_to_rosbags(p) for p in offered)
         is_event = name == topics.EPISODE
+        dev = self._devices.get(device)
+        if dev is None:
+            dev = self._devices[device] = _Device(last_ns=time.monotonic_ns())
+            self.get_logger().info(f'new device {device}')
+        with self._pub_lock:
+            if dev.ack is None:
+                dev.ack = self.create_publisher(
+                    String, topics.device_topic(device, topics.EPISODE_ACK), EVENTS)
+                dev.replay = self.create_publisher(
+                    String, topics.device_topic(device, topics.REPLAY), EVENTS)
 
         def callback(data: bytes, info: dict[str, int]) -> None:
+            dev.last_ns = time.monotonic_ns()
+            dev.woken = dev.idle
             pub_ns = int(info.get('source_timestamp') or 0) or time.time_ns()
-            item = Incoming(device, name, topic, msgtype, data, pub_ns, qos)
-            try:
-                self._queue.put_nowait((item, is_event))
-            except queue.Full:
-                self._dropped += 1
-                if self._dropped in (1, 10, 100) or self._dropped % 1000 == 0:
-                    self.get_logger().error(f'disk queue full: {self._dropped} messages '
-                                            'dropped so far')
+            if not self._queues.put(Incoming(device, name, topic, msgtype, data, pub_ns, qos),
+                                    is_event):
+                self._log_drops()
 
         # rclpy hands a two-argument callback the MessageInfo too; its hints omit that form.
-        self.create_subscription(message_class(msgtype), topic,
-                                 callback,  # type: ignore[arg-type]
-                                 mirror(offered, RECORD_BACKLOG), raw=True)
-        self._subscribed.add(topic)
-        if device not in self._acks:
-            self._acks[device] = self.create_publisher(
-                String, topics.device_topic(device, topics.EPISODE_ACK), EVENTS)
-            self._replays[device] = self.create_publisher(
-                String, topics.device_topic(device, topics.REPLAY), EVENTS)
-            self.get_logger().info(f'new device {device}')
+        dev.subs[name] = self.create_subscription(
+            message_class(msgtype), topic, callback,  # type: ignore[arg-type]
+            mirror(offered, RECORD_BACKLOG), raw=True)
+        dev.seen.add(topic)
+        dev.extras += name not in RECORDED
+        self._known.add(topic)
+
+    def _log_drops(self) -> None:
+        dropped = self._queues.dropped
+        if dropped >= 2 * self._logged_drops or dropped - self._logged_drops >= 1000:
+            self._logged_drops = dropped
+            self.get_logger().error(f'disk queue full: {dropped} messages dropped so far '
+                                    '(their episodes are saved incomplete)')
+
+    def _sweep_idle(self, now_ns: int) -> None:
+        """Idle devices keep only their wake-up subscription; woken ones are looked at again;
+        idle ones whose wake-up topic lost its publishers are forgotten."""
+        idle_ns = self.config.idle_device_s * 1e9
+        queued = self._queues.queued()
+        for device, dev in list(self._devices.items()):
+            if dev.idle and dev.woken:
+                dev.woken = False
+                used = sum(d.budget() for d in self._devices.values())
+                if used - dev.budget() + len(RECORDED) > self.config.max_topics:
+                    self._refuse(topics.device_topic(device, WAKE),
+                                 f'max_topics ({self.config.max_topics}) reached')
+                    continue
+                self.get_logger().info(f'device {device} is back')
+                dev.idle = False
+                self._known -= dev.seen
+                dev.seen.clear()
+            elif dev.idle:
+                if self.count_publishers(topics.device_topic(device, WAKE)) == 0:
+                    self._drop_device(device, dev, keep=())
+                    del self._devices[device]
+                    self.get_logger().info(f'device {device} forgotten (no publisher)')
+            elif (now_ns - dev.last_ns > idle_ns and not self.recorder.recording(device)
+                    and device not in queued):
+                self._drop_device(device, dev, keep=(WAKE,))
+                if not dev.subs:
+                    del self._devices[device]
+                dev.idle = True
+                self.get_logger().info(f'device {device} idle for {self.config.idle_device_s} s: '
+                                       'subscriptions dropped')
+
+    def _drop_device(self, device: str, dev: _Device, keep: tuple[str, ...]) -> None:
+        for name in [n for n in dev.subs if n not in keep]:
+            self.destroy_subscription(dev.subs.pop(name))
+        dev.extras = 0
+        with self._pub_lock:
+            for pub in (dev.ack, dev.replay):
+                if pub is not None:
+                    self.destroy_publisher(pub)
+            dev.ack = dev.replay = None
+        if not dev.subs:
+            self._known -= dev.seen
+            dev.seen.clear()
+        self._known -= self._refused          # topics freed: refused ones may fit now
+        self._refused.clear()
+        self._queues.forget(device)
 
     def ready_for(self, device: str, names: tuple[str, ...] = (topics.EPISODE,)) -> bool:
         """Whether the writer subscribes to those topics of ``device`` and a phone bridge
         hears its acknowledgements (an episode started now would be recorded and acked)."""
-        ack = self._acks.get(device)
-        return (ack is not None and ack.get_subscription_count() > 0 and all(
-            topics.device_topic(device, n) in self._subscribed for n in names))
+        dev = self._devices.get(device)
+        if dev is None or dev.idle or dev.ack is None:
+            return False
+        return dev.ack.get_subscription_count() > 0 and all(n in dev.subs for n in names)
 
     # -- disk thread --------------------------------------------------------------------------
 
     def _disk_loop(self) -> None:
-        while True:
+        while (served := self._queues.get(timeout=0.05)) is not None:
             outcomes: list[Outcome] = []
             try:
-                entry = self._queue.get(timeout=0.05)
-            except queue.Empty:
-                entry = ()
-            if entry is None:
-                break
-            try:
-                if entry:
-                    outcomes += self._take(*entry)
-                outcomes += self.recorder.poll(time.monotonic_ns())
+                if served.lost is not None:
+                    lost = served.lost
+                    outcomes += self.recorder.dropped(served.device, lost.count,
+                                                      lost.last_pub_ns, lost.event)
+                if isinstance(served.entry, Item):
+                    outcomes += self._take(served.entry.msg, served.entry.event)
+                elif isinstance(served.entry, Forget):
+                    self.recorder.forget(served.device)
+                outcomes += self.recorder.poll(time.monotonic_ns(), self._queues.queued())
             except Exception as exc:  # the disk thread must outlive any one bad message
                 self.get_logger().error(f'dataset writer: {type(exc).__name__}: {exc}')
             self._publish(outcomes)
@@ -195,17 +335,19 @@ class DatasetWriterNode(Node):
 
     def _publish(self, outcomes: list[Outcome]) -> None:
         for outcome in outcomes:
-            if isinstance(outcome, Ack):
-                pub = self._acks.get(outcome.device)
-                if pub is not None:
-                    pub.publish(json_to_msg(outcome.payload))
-            elif isinstance(outcome, Saved):
+            if isinstance(outcome, Saved):
                 self._episodes_pub.publish(json_to_msg(outcome.record.announcement()))
-                self._replays[outcome.device].publish(json_to_msg(outcome.replay))
+            with self._pub_lock:
+                dev = self._devices.get(outcome.device)
+                pub = None if dev is None else (
+                    dev.ack if isinstance(outcome, Ack) else dev.replay)
+                if pub is not None:
+                    pub.publish(json_to_msg(
+                        outcome.payload if isinstance(outcome, Ack) else outcome.replay))
 
     def destroy_node(self) -> None:
         """Finish open episodes, stop the disk thread and give the data root back."""
-        self._queue.put(None)
+        self._queues.close()
         self._thread.join(timeout=30.0)
         self.root.release()
         super().destroy_node()

@@ -6,8 +6,9 @@ the session and hand queries to :class:`robopocket_ros.inference.InferenceServer
 single worker thread runs the model (queries of several devices in one batch) and calls
 back here to publish ``foresight/path``, ``foresight/meta``, ``foresight/markers`` (and
 ``camera/foresight_overlay`` when enabled). New weights arrive on ``/model/checkpoint``,
-are validated on the server's loader thread and swapped in between queries; every swap or
-rejection is published on the latched ``/model/version``.
+are validated on the server's loader thread (also: a live device must send what the model
+observes, and a probe prediction must be finite) and swapped in between queries; every swap
+or rejection is published on the latched ``/model/version``.
 """
 
 from __future__ import annotations
@@ -56,7 +57,7 @@ from robopocket_ros.inference import (
     QueryRules,
 )
 from robopocket_ros.observation import TimedFrame
-from robopocket_ros.policy import resolve_device
+from robopocket_ros.policy import PolicyConfig, resolve_device
 from robopocket_ros.trajectory import ForesightMeta
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import extras_of, gripper_of, jpeg_of, pose_of
@@ -282,7 +283,7 @@ class InferenceNode(Node):
         self.version_pub = self.create_publisher(String, topics.MODEL_VERSION, LATCHED)
         self._publish_version(ModelEvent(None, None))
         self.server = InferenceServer(self._on_result, self._on_model, cfg.device,
-                                      cfg.max_batch)
+                                      cfg.max_batch, check=self._can_serve)
         self.server.start()
         self.create_subscription(UInt8MultiArray, topics.MODEL_CHECKPOINT, self._on_checkpoint,
                                  LATCHED)
@@ -322,6 +323,32 @@ class InferenceNode(Node):
         self.server.load(data, topics.MODEL_CHECKPOINT)
 
     # -- worker / loader thread callbacks ----------------------------------------------------
+    def _can_serve(self, config: PolicyConfig) -> str | None:
+        """Why no live device can feed a new model's observation (None: one can, or no
+        device is live to tell): a stream it needs has no publisher, or an extras stream
+        sends another number of values than the model takes."""
+        obs = config.observation
+        needed = ([topics.IMAGE] if obs.image_size is not None else []) + [
+            topics.EXTRAS_PREFIX + name for name in obs.extras]
+        lacks = []
+        for device, dev in list(self.devices.items()):
+            if not self.count_publishers(topics.device_topic(device, topics.TCP_POSE)):
+                continue                          # gone or idle: it cannot tell
+            missing = [name for name in needed
+                       if not self.count_publishers(topics.device_topic(device, name))]
+            with self.lock:
+                latest = dev.session.latest
+            sent = {} if latest is None else latest.extras
+            missing += [f'{topics.EXTRAS_PREFIX}{name} of {size} values (it sends '
+                        f'{sent[name].size})' for name, size in config.extras_dims.items()
+                        if name in obs.extras and name in sent and sent[name].size != size]
+            if not missing:
+                return None
+            lacks.append(f'{device} lacks {", ".join(missing)}')
+        if not lacks:
+            return None
+        return f'no device sends what this model observes: {"; ".join(lacks)}'
+
     def _on_result(self, result: QueryResult) -> None:
         dev = self.devices.get(result.request.device)
         if dev is not None:

@@ -68,7 +68,8 @@ LIVE = frozenset({'bridge.feedback_rate_hz'})
 
 
 class _Device:
-    """The publishers and relay subscriptions of one device name (kept across sessions)."""
+    """The publishers and relay subscriptions of one device name (kept across its sessions
+    until it has been idle for ``bridge.idle_device_s``)."""
 
     def __init__(self, node: PhoneBridgeNode, device: str, feedback_rate_hz: float) -> None:
         def pub(msg_type: Any, name: str, qos: Any) -> Publisher:
@@ -104,13 +105,20 @@ class _Device:
                                      self._on_replay, EVENTS),
         ]
 
-    def extras_publisher(self, name: str) -> Publisher:
-        pub = self.extras.get(name)
-        if pub is None:
-            pub = self._node.create_publisher(
+    def add_extras(self, names: frozenset[str]) -> None:
+        """Publishers for extras names not published yet."""
+        for name in names - self.extras.keys():
+            self.extras[name] = self._node.create_publisher(
                 JointState, topics.extras_topic(self.device, name), STREAM_PUB)
-            self.extras[name] = pub
-        return pub
+
+    def destroy(self) -> None:
+        """Destroy every publisher and subscription of the device."""
+        node = self._node
+        for pub in (self.image, self.camera_info, self.tcp_pose, self.gripper, self.tracking,
+                    self.intervene, self.episode, self.robot_base, *self.extras.values()):
+            node.destroy_publisher(pub)
+        for sub in self.relays:
+            node.destroy_subscription(sub)
 
     # ---- relays (executor thread) ------------------------------------------------------
 
@@ -220,13 +228,28 @@ class PhoneBridgeNode(Node):
             self.server.model_version = version
             self.server.broadcast(Model(version=version))
 
-    # ---- BridgeSink (server thread) ----------------------------------------------------
+    # ---- BridgeSink: entities (the server's worker thread) -------------------------------
 
     def session_started(self, info: SessionInfo) -> None:
         """Publishers for the device; latch its CameraInfo."""
         dev = self._device(info.device)
         dev.camera_info.publish(camera_info_to_msg(info.camera, info.connected_ns,
                                                    dev.optical_frame))
+
+    def add_extras(self, info: SessionInfo, names: frozenset[str]) -> None:
+        """Publishers for the device's new extras names."""
+        self._devices[info.device].add_extras(names)
+
+    def device_idle(self, device: str) -> None:
+        """Destroy the publishers and subscriptions of a device idle for idle_device_s."""
+        with self._devices_lock:
+            dev = self._devices.pop(device, None)
+        if dev is not None:
+            dev.destroy()
+            self.get_logger().info(f'{device}: idle for {self.config.bridge.idle_device_s:g} '
+                                   's: its topics are destroyed')
+
+    # ---- BridgeSink: input (the server's loop thread) ----------------------------------
 
     def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
         """Publish one frame: every part stamped alike (extras, tracking, image, gripper,
@@ -235,7 +258,7 @@ class PhoneBridgeNode(Node):
         stamp = frame.stamp_ns
         dev.frames.add(stamp, frame.seq)
         for name, values in frame.extras.items():
-            dev.extras_publisher(name).publish(extras_to_msg(values, stamp, name))
+            dev.extras[name].publish(extras_to_msg(values, stamp, name))
         dev.tracking.publish(tracking_to_status(info.device, frame.tracking, frame.features,
                                                 stamp))
         if frame.image is not None:
@@ -260,7 +283,8 @@ class PhoneBridgeNode(Node):
             pose_stamped_to_msg(pose_world, stamp_ns, topics.WORLD_FRAME))
 
     def session_ended(self, info: SessionInfo, reason: str) -> None:
-        """Log it (publishers stay: latched CameraInfo and robot_base outlive a session)."""
+        """Log it (publishers stay until the device is idle: latched CameraInfo and
+        robot_base outlive a session)."""
         self.get_logger().info(f'{info.device}: session {info.session} ended ({reason})')
 
 

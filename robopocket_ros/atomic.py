@@ -37,3 +37,14 @@ def write_atomic(path: Path | str, data: str | bytes) -> Path:
         raise
     fsync_path(target.parent)
     return target
+
+
+def remove_partial_writes(path: Path | str) -> list[Path]:
+    """Delete the temporary files a process killed inside :func:`write_atomic` of ``path``
+    left next to it (the target itself is whole: the old or the new file); returns them.
+    Call it only while no process writes ``path``."""
+    target = Path(path)
+    stale = sorted(target.parent.glob(f'.{target.name}.*.tmp'))
+    for leftover in stale:
+        leftover.unlink(missing_ok=True)
+    return stale

@@ -6,21 +6,30 @@ from __future__ import annotations
 
 import asyncio
 import logging
+import threading
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
 
 import msgpack
 import pytest
 from bridge_rig import JPEG, TOKEN, Collector, phone, running_bridge
 from conftest import free_port, wait_until
 from geometry_msgs.msg import PoseStamped
+from std_msgs.msg import String
 from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
+from writer_rig import writer_node
 
+from msg_adapters.events import event_from_msg
+from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer
 from robopocket_ros.bridge.gate import (
     BAD_TOKENS_PER_IP,
     MAX_CLOSE_REASON,
     MAX_UNAUTHENTICATED_PER_IP,
 )
-from robopocket_ros.bridge.server import CLOSE_TRY_AGAIN, PRE_AUTH_MAX_BYTES
+from robopocket_ros.bridge.server import PRE_AUTH_MAX_BYTES
+from robopocket_ros.bridge.session import MAX_EXTRAS_NAMES, STARTS_PER_S
 from robopocket_ros.phone import PhoneClientError
 from robopocket_ros.protocol import errors as codes
 from robopocket_ros.protocol.errors import MAX_REASON_CHARS
@@ -117,7 +126,7 @@ def test_connections_waiting_for_their_hello_are_capped_per_address(ros_context,
                 assert p.connected
             return one_more
         code, reason = asyncio.run(go())
-    assert code == CLOSE_TRY_AGAIN and 'try again later' in reason
+    assert code == codes.CLOSE_TRY_AGAIN and 'try again later' in reason
 
 
 def test_bad_tokens_past_the_budget_are_refused_at_once_even_the_right_one(
@@ -163,3 +172,233 @@ def test_a_map_key_that_is_not_a_string_is_malformed_and_the_session_lives_on(
                 return error.code
         assert asyncio.run(go()) == codes.MALFORMED
         assert bridge.server.internal_errors == 0
+
+
+def _bridge_topics(bridge: object, device: str) -> list[str]:
+    """The topics of ``device`` the bridge node publishes or subscribes to."""
+    node = bridge  # a PhoneBridgeNode
+    found = [*node.get_publisher_names_and_types_by_node('phone_bridge', '/'),  # type: ignore
+             *node.get_subscriber_names_and_types_by_node('phone_bridge', '/')]  # type: ignore
+    return sorted(name for name, _ in found if name.startswith(f'/{device}/'))
+
+
+async def _refusal(port: int, device: str) -> int | None:
+    with pytest.raises(PhoneClientError) as err:
+        await phone(port, device=device).connect()
+    return err.value.code
+
+
+def test_a_device_beyond_the_cap_is_refused_and_the_others_stream_on(ros_context, executor,
+                                                                     port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port, max_devices=2) as bridge:
+        async def go() -> tuple[int | None, int | None]:
+            async with phone(port) as left, phone(port, device='pocket_right'):
+                refused = await _refusal(port, 'pocket_third')
+                await left.send_frame(CAMERA_POSE)
+                await asyncio.to_thread(wait_until, lambda: poses, 10.0, 'a frame')
+                assert left.connected
+            # Gone but recent (idle_device_s not over): the names still count.
+            return refused, await _refusal(port, 'pocket_third')
+        assert asyncio.run(go()) == (codes.CLOSE_TOO_MANY_DEVICES,) * 2
+        assert _bridge_topics(bridge, 'pocket_third') == []
+
+
+def test_a_device_off_the_allow_list_is_refused(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port, devices=['pocket_left']) as bridge:
+        async def go() -> tuple[int | None, bool]:
+            code = await _refusal(port, 'intruder')
+            async with phone(port) as p:
+                return code, p.connected
+        assert asyncio.run(go()) == (codes.CLOSE_DEVICE_NOT_ALLOWED, True)
+        assert _bridge_topics(bridge, 'intruder') == []
+
+
+def test_the_extras_cap_holds_across_reconnects(ros_context, executor, port):
+    with running_bridge(ros_context, executor, port) as bridge:
+        async def go() -> list[str]:
+            codes_seen = []
+            for names in (range(MAX_EXTRAS_NAMES), range(MAX_EXTRAS_NAMES, MAX_EXTRAS_NAMES + 4)):
+                async with phone(port) as p:
+                    for i in names:
+                        await p.send_frame(CAMERA_POSE, extras={f'x{i}': [0.0]})
+                    await p.send_frame(CAMERA_POSE, extras={'x0': [1.0]})   # a known name
+                    await asyncio.sleep(0.3)
+                    while not p.errors.empty():
+                        codes_seen.append(p.errors.get_nowait().code)
+            return codes_seen
+        assert asyncio.run(go()) == [codes.MALFORMED] * 4
+        extras = [t for t in _bridge_topics(bridge, 'pocket_left') if '/extras/' in t]
+        assert len(extras) == MAX_EXTRAS_NAMES
+
+
+def test_an_idle_device_loses_its_topics_and_may_come_back(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
+    with running_bridge(ros_context, executor, port, idle_device_s=0.5, max_devices=1
+                        ) as bridge:
+        async def session(device: str) -> None:
+            async with phone(port, device=device) as p:
+                await p.send_frame(CAMERA_POSE, extras={'force': [1.0]})
+                await asyncio.sleep(0.2)
+
+        asyncio.run(session('pocket_left'))
+        assert '/pocket_left/extras/force' in _bridge_topics(bridge, 'pocket_left')
+        wait_until(lambda: _bridge_topics(bridge, 'pocket_left') == [], 10.0,
+                   'the idle device\'s topics destroyed')
+        asyncio.run(session('pocket_right'))       # its place under max_devices is free
+        wait_until(lambda: _bridge_topics(bridge, 'pocket_right') == [], 10.0, 'idle again')
+        poses.clear()
+
+        async def back() -> None:
+            async with phone(port) as p:
+                await p.send_frame(CAMERA_POSE)
+                await asyncio.to_thread(wait_until, lambda: poses, 10.0, 'a frame after')
+        asyncio.run(back())
+        assert bridge.server.internal_errors == 0
+
+
+def test_a_start_flood_publishes_at_most_the_allowed_starts(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    events = col.watch('/pocket_left/episode', String)
+    with running_bridge(ros_context, executor, port) as bridge:
+        async def go() -> tuple[list[str], float]:
+            async with phone(port) as p:
+                loop = asyncio.get_running_loop()
+                began = loop.time()
+                for i in range(100):
+                    await p.start_episode(episode=f'flood{i}')
+                elapsed = loop.time() - began
+                await p.stop_episode('flood0')
+                await asyncio.sleep(0.5)
+                errors = []
+                while not p.errors.empty():
+                    errors.append(p.errors.get_nowait().code)
+                return errors, elapsed
+        errors, elapsed = asyncio.run(go())
+        wait_until(lambda: any(event_from_msg(m).action == 'stop' for m in events), 10.0,
+                   'the stop')
+        assert bridge.server.internal_errors == 0
+    starts = [e for e in map(event_from_msg, events) if e.action == 'start']
+    assert 1 <= len(starts) <= STARTS_PER_S[1] + STARTS_PER_S[0] * elapsed + 1
+    assert codes.RATE_LIMITED in errors
+
+
+def test_a_start_with_no_writer_gets_not_ready_and_is_aborted(ros_context, executor, port):
+    col = Collector(ros_context, executor)
+    events = col.watch('/pocket_left/episode', String)
+    with running_bridge(ros_context, executor, port, start_ack_timeout_s=0.5):
+        async def go() -> tuple[str, str]:
+            async with phone(port) as p:
+                episode = await p.start_episode(episode='lonely')
+                error = await asyncio.wait_for(p.errors.get(), 10)
+                with pytest.raises(PhoneClientError, match='in 2 tries'):
+                    await p.start_episode(retry_until_recording=True, tries=2)
+                return episode, error.code + ': ' + error.message
+        episode, error = asyncio.run(go())
+        wait_until(lambda: len(events) >= 6, 10.0, 'starts and aborts')
+    assert error.startswith(f'{codes.NOT_READY}: ') and episode in error
+    actions = [(e.action, e.reason) for e in map(event_from_msg, events)]
+    assert actions[:2] == [('start', ''),
+                           ('abort', 'no dataset writer acknowledged the start')]
+
+
+def test_with_a_writer_a_start_right_after_the_welcome_is_recorded(
+        ros_context, executor, port, tmp_path: Path):
+    writer = writer_node(ros_context, tmp_path / 'data')
+    executor.add_node(writer)
+    try:
+        with running_bridge(ros_context, executor, port, start_ack_timeout_s=1.0):
+            async def go() -> str:
+                async with phone(port) as p:
+                    episode = await p.start_episode(retry_until_recording=True)
+                    await p.send_frame(CAMERA_POSE)
+                    await p.stop_episode(episode)
+                    ack = await asyncio.wait_for(p.episode_ack.get(), 10)
+                    while ack.action != 'stop':
+                        ack = await asyncio.wait_for(p.episode_ack.get(), 10)
+                    return ack.status
+            assert asyncio.run(go()) in ('saved', 'incomplete')
+    finally:
+        executor.remove_node(writer)
+        writer.destroy_node()
+
+
+def test_connections_past_the_fd_budget_are_refused_and_loop_errors_are_rate_limited(
+        ros_context, executor, port, caplog):
+    with running_bridge(ros_context, executor, port) as bridge:
+        server = bridge.server
+        assert server.max_connections > 0
+        server.max_connections = 1
+        async def go() -> tuple[int | None, str]:
+            async with phone(port) as p:
+                one_more = await _close_code_of(port, _hello())
+                assert p.connected
+                return one_more
+        code, reason = asyncio.run(go())
+        assert code == codes.CLOSE_TRY_AGAIN and 'connections at most' in reason
+        loop = server._loop
+        assert loop is not None
+        with caplog.at_level(logging.ERROR, logger='robopocket_ros.bridge.server'):
+            for _ in range(200):
+                loop.call_soon_threadsafe(loop.call_exception_handler, {
+                    'message': 'socket.accept() out of system resource',
+                    'exception': OSError(24, 'Too many open files')})
+            wait_until(lambda: server.internal_errors >= 200, 10.0, 'the errors handled')
+    lines = [r for r in caplog.records if 'event loop error' in r.getMessage()]
+    assert len(lines) <= 2         # the first with its traceback, the rest in one count
+
+
+class _ThreadSink:
+    """A BridgeSink that notes which thread made each call."""
+
+    def __init__(self) -> None:
+        self.threads: dict[str, set[str]] = defaultdict(set)
+
+    def _note(self, call: str) -> None:
+        self.threads[call].add(threading.current_thread().name)
+
+    def session_started(self, info: Any) -> None:
+        self._note('session_started')
+
+    def add_extras(self, info: Any, names: frozenset[str]) -> None:
+        self._note('add_extras')
+
+    def device_idle(self, device: str) -> None:
+        self._note('device_idle')
+
+    def frame(self, info: Any, frame: Any) -> None:
+        self._note('frame')
+
+    def episode(self, info: Any, event: Any) -> None:
+        self._note('episode')
+
+    def intervene(self, info: Any, stamp_ns: int) -> None:
+        self._note('intervene')
+
+    def robot_base(self, info: Any, pose_world: Any, stamp_ns: int) -> None:
+        self._note('robot_base')
+
+    def session_ended(self, info: Any, reason: str) -> None:
+        self._note('session_ended')
+
+
+def test_entities_are_made_and_destroyed_off_the_server_loop(port):
+    sink = _ThreadSink()
+    server = PhoneBridgeServer(BridgeSettings(token=TOKEN, port=port, idle_device_s=0.2),
+                               sink)
+    server.start()
+    try:
+        async def go() -> None:
+            async with phone(port) as p:
+                await p.send_frame(CAMERA_POSE, extras={'force': [1.0]})
+                await p.send_frame(CAMERA_POSE, extras={'force': [2.0]})
+                await asyncio.sleep(0.2)
+        asyncio.run(go())
+        wait_until(lambda: 'device_idle' in sink.threads, 10.0, 'the idle device')
+    finally:
+        server.stop()
+    workers = {sink.threads[c].pop() for c in ('session_started', 'add_extras', 'device_idle')}
+    assert len(workers) == 1 and workers.pop().startswith('phone-bridge-entities')
+    assert sink.threads['frame'] == sink.threads['session_ended'] == {'phone-bridge'}

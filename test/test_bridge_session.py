@@ -7,12 +7,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robopocket_ros.bridge import PhoneSession, SessionInfo, WorldFrame
-from robopocket_ros.bridge.session import ERROR_REPLIES_PER_S, MAX_EXTRAS_NAMES
+from robopocket_ros.bridge.devices import DeviceState
+from robopocket_ros.bridge.session import (
+    ERROR_REPLIES_PER_S,
+    MAX_EXTRAS_NAMES,
+    STARTS_PER_S,
+    HeldFrame,
+)
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import (
     Episode,
+    EpisodeAck,
     Error,
     Frame,
     Hello,
@@ -48,6 +55,12 @@ class Sink:
     def session_started(self, info: SessionInfo) -> None:
         raise AssertionError('the server, not the session, starts a session')
 
+    def add_extras(self, info: SessionInfo, names: frozenset[str]) -> None:
+        raise AssertionError('the server, not the session, creates extras topics')
+
+    def device_idle(self, device: str) -> None:
+        raise AssertionError('the server, not the session, ends a device')
+
     def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
         self.frames.append(frame)
 
@@ -64,11 +77,21 @@ class Sink:
         self.ended.append(reason)
 
 
-def _session() -> tuple[PhoneSession, Sink, list[ServerMessage]]:
+def _session(device: DeviceState | None = None
+             ) -> tuple[PhoneSession, Sink, list[ServerMessage]]:
     sink, replies = Sink(), list[ServerMessage]()
     session = PhoneSession(INFO, sink, replies.append, max_frames_per_s=120.0,
-                           max_messages_per_s=400.0, model_version=lambda: 'v7')
+                           max_messages_per_s=400.0, model_version=lambda: 'v7',
+                           device=device)
     return session, sink, replies
+
+
+def _receive(session: PhoneSession, data: bytes, rx_ns: int) -> None:
+    """Receive a message as the server does: a held frame is published (its extras topics
+    'created')."""
+    held = session.receive(data, rx_ns)
+    if held is not None:
+        session.publish(held)
 
 
 def _sync(session: PhoneSession, replies: list[ServerMessage], now_ns: int) -> None:
@@ -103,9 +126,13 @@ def test_a_synced_frame_reaches_the_sink_in_server_time_and_world() -> None:
     session, sink, replies = _session()
     _sync(session, replies, T0)
     rx = T0 + 10_000_000
-    session.receive(_frame(1, T0 + 5_000_000, extras={'force': (1.0, 2.0)}), rx)
+    held = session.receive(_frame(1, T0 + 5_000_000, extras={'force': (1.0, 2.0)}), rx)
+    assert isinstance(held, HeldFrame) and held.names == {'force'}
+    assert sink.frames == []                       # held until its extras topic exists
+    session.publish(held)
+    assert session.receive(_frame(2, T0 + 6_000_000, extras={'force': (1.0, 2.0)}), rx) is None
     assert replies == []
-    (frame,) = sink.frames
+    frame, _ = sink.frames
     assert (frame.seq, frame.received_ns) == (1, rx)
     assert abs(frame.stamp_ns - (T0 + 5_000_000)) < 1_000  # float64 clock maths at 1.8e18
     assert frame.camera_pose == POSE and frame.extras == {'force': (1.0, 2.0)}
@@ -120,8 +147,8 @@ def test_frame_order_stamp_window_and_extras_names_are_enforced() -> None:
     session.receive(_frame(5, rx), rx)                       # seq not above the last
     session.receive(_frame(6, rx + 6_000_000_000), rx)       # 6 s in the future
     names = {f'x{i}': (0.0,) for i in range(MAX_EXTRAS_NAMES + 1)}
-    session.receive(_frame(7, rx, extras=dict(list(names.items())[:MAX_EXTRAS_NAMES])), rx)
-    session.receive(_frame(8, rx, extras={f'x{MAX_EXTRAS_NAMES}': (0.0,)}), rx)
+    _receive(session, _frame(7, rx, extras=dict(list(names.items())[:MAX_EXTRAS_NAMES])), rx)
+    _receive(session, _frame(8, rx, extras={f'x{MAX_EXTRAS_NAMES}': (0.0,)}), rx)
     assert _errors(replies) == [codes.STALE_FRAME, codes.STALE_FRAME, codes.MALFORMED]
     assert [f.seq for f in sink.frames] == [5, 7]
 
@@ -188,3 +215,69 @@ def test_robot_base_is_converted_to_world_and_stamped_on_receipt_before_sync() -
     assert stamp == T0
     # ARKit (x right, y up, z back) → ROS world (x forward, y left, z up)
     np.testing.assert_allclose(pose[:3, 3], [-3.0, -1.0, 2.0])
+
+
+def test_the_extras_cap_follows_the_device_across_sessions() -> None:
+    device = DeviceState(INFO.device)
+    half = MAX_EXTRAS_NAMES // 2
+    for first, names in enumerate((range(half), range(half, MAX_EXTRAS_NAMES + 1))):
+        session, sink, replies = _session(device)
+        _sync(session, replies, T0)
+        for i in names:
+            _receive(session, _frame(i + 1, T0 + 10_000_000, extras={f'x{i}': (0.0,)}),
+                     T0 + 10_000_000)
+        session.close('closed', T0 + 20_000_000)
+        if first == 0:
+            assert _errors(replies) == [] and len(sink.frames) == half
+    assert _errors(replies) == [codes.MALFORMED]          # name 33 of the device
+    assert len(device.extras) == MAX_EXTRAS_NAMES
+
+
+def test_starts_are_rate_limited_and_the_rest_are_not_published() -> None:
+    session, sink, replies = _session()
+    rate, burst = STARTS_PER_S
+    for i in range(50):                                   # 50 starts within 0.5 s
+        session.receive(encode(Episode(action='start', episode=f'e{i}')), T0 + i * 10_000_000)
+    session.receive(encode(Episode(action='stop', episode='e1')), T0 + 500_000_000)
+    starts = [e for e in sink.episodes if e.action == 'start']
+    assert 1 <= len(starts) <= burst + rate * 0.5
+    assert set(_errors(replies)) == {codes.RATE_LIMITED}    # (error replies are limited too)
+    assert sink.episodes[-1].action == 'stop'             # stops are not limited
+    session.receive(encode(Episode(action='start', episode='late')), T0 + 3_000_000_000)
+    assert sink.episodes[-1].episode == 'late'            # the bucket refills
+
+
+def test_a_start_nobody_acknowledged_gets_not_ready_and_ends_the_take() -> None:
+    session, sink, replies = _session()
+    _sync(session, replies, T0)
+    session.receive(encode(Episode(action='start', episode='e1', task='sort')), T0 + 3_000_000)
+    _receive(session, _frame(1, T0 + 4_000_000), T0 + 5_000_000)
+    session.check_start(T0 + 1_000_000_000)               # within the 2 s: nothing yet
+    assert replies == [] and session.active_episode is not None
+    session.check_start(T0 + 2_100_000_000)
+    (error,) = replies
+    assert isinstance(error, Error) and error.code == codes.NOT_READY and 'e1' in error.message
+    assert session.active_episode is None
+    abort = sink.episodes[-1]
+    assert (abort.action, abort.episode, abort.task, abort.frames) == ('abort', 'e1', 'sort', 1)
+    _receive(session, _frame(2, T0 + 2_200_000_000), T0 + 2_200_000_000)
+    assert session.take_frames == 1                       # no longer counted for e1
+    session.close('closed', T0 + 2_300_000_000)
+    assert [e.action for e in sink.episodes] == ['start', 'abort']
+
+
+def test_an_acknowledged_start_is_not_given_up() -> None:
+    session, _, replies = _session()
+    session.receive(encode(Episode(action='start', episode='e1')), T0)
+    session.episode_acked(EpisodeAck(episode='other', action='start', status='recording'))
+    session.episode_acked(EpisodeAck(episode='e1', action='start', status='recording'))
+    session.check_start(T0 + 10_000_000_000)
+    assert replies == [] and session.active_episode is not None
+
+
+def test_a_discarded_start_needs_no_acknowledgement() -> None:
+    session, _, replies = _session()
+    session.receive(encode(Episode(action='start', episode='e1')), T0)
+    session.receive(encode(Episode(action='discard', episode='e1')), T0 + 1_000)
+    session.check_start(T0 + 10_000_000_000)
+    assert replies == []

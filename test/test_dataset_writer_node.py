@@ -103,6 +103,7 @@ def test_writer_records_stops_and_drops_discarded_takes(ros_context: Context,
     assert len(replay['poses']) == len(replay['gripper']) == len(replay['valid']) == 7
     assert replay['valid'][1] is False  # the tick at 100 ms holds frame 3
     assert_index_rebuilds_identically(data)
+    assert os.listdir(data / '.incoming') == os.listdir(data / 'quarantine') == []
 
 
 def test_stop_for_an_episode_that_is_not_recording_is_rejected(
@@ -211,3 +212,147 @@ def test_recorded_type_hashes_are_those_of_the_ros_types(ros_context: Context) -
     got = {t: str(node.get_publishers_info_by_topic(f'/hash_{i}')[0].topic_type_hash)
            for i, t in enumerate(types)}
     assert got == {t: TYPESTORE.hash_rihs01(t) for t in types}
+
+
+def test_a_start_and_stop_with_no_frame_leave_nothing_on_disk(
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    data = tmp_path / 'data'
+    bridge = FakeBridge(ros_context)
+    writer = writer_node(ros_context, data)
+    try:
+        with spinning(executor, bridge.node, writer):
+            bridge.latched(time.time_ns())
+            wait_until(bridge.writer_matched, 15, 'writer subscribed')
+            bridge.event('start', 'empty', time.time_ns())
+            wait_until(lambda: len(bridge.acks) == 1, 10, 'start acked')
+            bridge.event('stop', 'empty', time.time_ns(), frames=0)
+            wait_until(lambda: len(bridge.acks) == 2, 10, 'stop acked')
+    finally:
+        writer.destroy_node()
+    assert [(a['status'], a['reason']) for a in bridge.acks] == [
+        ('recording', ''), ('discarded', 'no frames were recorded')]
+    for sub in ('episodes', '.incoming', 'quarantine'):
+        assert os.listdir(data / sub) == []
+    assert DataRoot(data).load_index() == []
+
+
+def test_a_start_flood_from_one_device_leaves_no_empty_episode_and_spares_another(
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    data = tmp_path / 'data'
+    flood = FakeBridge(ros_context, device='pocket_flood', extras=())
+    phone = FakeBridge(ros_context, device='pocket_right', extras=())
+    writer = writer_node(ros_context, data)
+    try:
+        with spinning(executor, flood.node, phone.node, writer):
+            wait_until(lambda: flood.writer_matched() and phone.writer_matched(), 15,
+                       'writer subscribed to both devices')
+            start = time.time_ns()
+            phone.event('start', 'take', start)
+            for i in range(200):                 # 200 starts in about a second
+                flood.event('start', f'flood-{i}', time.time_ns())
+                if i < 30:
+                    phone.frame(start + (i + 1) * PERIOD, 0.01 * i, 0.0)
+                time.sleep(0.005)
+                if i == 100:
+                    stopped = time.monotonic()
+                    phone.event('stop', 'take', time.time_ns(), frames=30)
+            wait_until(lambda: len(phone.acks) == 2, 10, 'the phone\'s stop acked')
+            print(f'stop ack {time.monotonic() - stopped:.2f} s after the stop (sent during '
+                  'the flood)')
+            wait_until(lambda: len(flood.acks) >= 2, 10, 'the flood acked')
+    finally:
+        writer.destroy_node()
+    assert [(a['action'], a['status'], a['frames']) for a in phone.acks] == [
+        ('start', 'recording', 0), ('stop', 'saved', 30)]
+    assert {a['status'] for a in flood.acks} <= {'recording', 'discarded'}
+    assert [a['reason'] for a in flood.acks if a['status'] == 'discarded'] == [
+        'no frames were recorded'] * sum(a['status'] == 'discarded' for a in flood.acks)
+    metas = DataRoot(data).load_index()
+    assert [(m.device, m.status, m.frames) for m in metas] == [('pocket_right', 'complete', 30)]
+    assert bag_dirs(data) == [metas[0].episode_id]
+    assert os.listdir(data / '.incoming') == os.listdir(data / 'quarantine') == []
+
+
+def test_two_phones_recording_overlapping_takes_each_get_their_own_topics_only(
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    data = tmp_path / 'data'
+    left, right = FakeBridge(ros_context, 'pocket_left'), FakeBridge(ros_context, 'pocket_right')
+    writer = writer_node(ros_context, data)
+    try:
+        with spinning(executor, left.node, right.node, writer):
+            wait_until(lambda: left.writer_matched() and right.writer_matched(), 15,
+                       'writer subscribed to both devices')
+            t0 = time.time_ns()
+            left.event('start', 'l', t0)
+            for i in range(20):
+                if i == 5:
+                    right.event('start', 'r', time.time_ns())
+                stamp = time.time_ns()
+                left.frame(stamp, 0.01 * i, 0.0)
+                right.frame(stamp, -0.01 * i, 0.0)
+                time.sleep(0.01)
+            left.event('stop', 'l', time.time_ns(), frames=20)
+            for _ in range(5):
+                right.frame(time.time_ns(), 0.3, 0.0)
+                time.sleep(0.01)
+            right.event('stop', 'r', time.time_ns(), frames=20)
+            wait_until(lambda: len(left.acks) == 2 and len(right.acks) == 2, 10, 'both saved')
+    finally:
+        writer.destroy_node()
+    assert [a['status'] for a in left.acks + right.acks] == ['recording', 'saved'] * 2
+    metas = {m.device: m for m in DataRoot(data).load_index()}
+    assert {d: (m.status, m.frames) for d, m in metas.items()} == {
+        'pocket_left': ('complete', 20), 'pocket_right': ('complete', 20)}
+    for device, meta in metas.items():
+        with Reader(data / 'episodes' / meta.episode_id) as reader:
+            assert {c.topic.split('/')[1] for c in reader.connections} == {device}
+
+
+def test_an_idle_device_keeps_one_subscription_and_is_recorded_again_when_back(
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    data = tmp_path / 'data'
+    bridge = FakeBridge(ros_context)
+    writer = writer_node(ros_context, data, idle_device_s=1.0)
+    try:
+        with spinning(executor, bridge.node, writer):
+            bridge.latched(time.time_ns())
+            wait_until(bridge.writer_matched, 15, 'writer subscribed')
+            subscribed = writer.subscribed_topics()
+            record(bridge, 'before', 5)
+            wait_until(lambda: len(bridge.acks) == 2, 10, 'first take saved')
+            wait_until(lambda: writer.subscribed_topics() == 1, 10, 'idle: tcp_pose only')
+            assert not writer.ready_for(DEV) and not bridge.writer_matched()
+            bridge.frame(time.time_ns(), 0.0, 0.0)          # the phone is back
+            wait_until(bridge.writer_matched, 15, 'writer subscribed again')
+            assert writer.subscribed_topics() == subscribed
+            record(bridge, 'after', 7)
+            wait_until(lambda: len(bridge.acks) == 4, 10, 'second take saved')
+            bridge.node.destroy_node()                      # the device is gone for good
+            wait_until(lambda: writer.subscribed_topics() == 0, 15, 'device forgotten')
+    finally:
+        writer.destroy_node()
+    assert [(a['status'], a['frames']) for a in bridge.acks[1::2]] == [('saved', 5), ('saved', 7)]
+    metas = DataRoot(data).load_index()
+    assert [(m.client_episode, m.status) for m in metas] == [('before', 'complete'),
+                                                             ('after', 'complete')]
+    with EpisodeReader(data / 'episodes' / metas[1].episode_id) as reader:
+        assert reader.robot_base() is not None   # latched state was re-delivered
+
+
+def test_the_topic_caps_hold(ros_context: Context, executor: SingleThreadedExecutor,
+                             tmp_path: Path) -> None:
+    greedy = FakeBridge(ros_context, 'pocket_greedy', extras=('a', 'b', 'c', 'd'))
+    late = FakeBridge(ros_context, 'pocket_late', extras=())
+    writer = writer_node(ros_context, tmp_path / 'data', max_topics=20, max_extras=2)
+    try:
+        with spinning(executor, greedy.node, late.node, writer):
+            wait_until(lambda: writer.ready_for('pocket_greedy'), 15, 'first device found')
+            wait_until(lambda: writer.subscribed_topics() == 8 + 2, 15, 'its topics subscribed')
+            time.sleep(1.0)                     # ten more discovery passes
+            assert writer.subscribed_topics() == 10
+            assert sum(p.get_subscription_count() > 0 for p in greedy.extras.values()) == 2
+            # 13 standard topics reserved + 2 extras: no room for a second device of 13
+            assert not writer.ready_for('pocket_late')
+            assert all(p.get_subscription_count() == 0 for p in late.streams())
+    finally:
+        writer.destroy_node()

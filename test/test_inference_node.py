@@ -373,3 +373,97 @@ def test_overlay_is_published_when_enabled_and_the_camera_is_known(
     assert image.shape == (48, 64, 3)
     assert overlays[0].header.frame_id == f'{DEVICE}/camera_optical'
     assert from_time_msg(overlays[0].header.stamp) == fake.metas[0].stamp_ns
+
+
+def _nan_checkpoint(version: str) -> bytes:
+    """A checkpoint whose hash is right but one weight is NaN (a diverged training)."""
+    cfg = tiny_image_config()
+    state = tiny_model(cfg, 1).state_dict()
+    name = next(k for k, v in state.items() if v.is_floating_point() and v.ndim > 1)
+    state[name] = torch.full_like(state[name], float('nan'))
+    return Checkpoint(cfg, tiny_image_normalizer(), state, version).to_bytes(False)
+
+
+def _huge_checkpoint(version: str) -> bytes:
+    """Finite weights whose prediction overflows: only the probe prediction catches it."""
+    cfg = tiny_image_config()
+    state = {k: v * 1e30 if v.is_floating_point() else v
+             for k, v in tiny_model(cfg, 1).state_dict().items()}
+    return Checkpoint(cfg, tiny_image_normalizer(), state, version).to_bytes(False)
+
+
+def _extras_checkpoint(version: str) -> bytes:
+    """A whole checkpoint of a policy observing an extras stream the phone does not send."""
+    cfg = goal_config()
+    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
+                          np.zeros(3), np.ones(3))
+    return Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), version).to_bytes(False)
+
+
+@pytest.mark.parametrize(('make', 'reason'), [
+    (_nan_checkpoint, 'not finite'),
+    (_huge_checkpoint, 'prediction from a zero observation is not finite'),
+    (_extras_checkpoint, f'{DEVICE} lacks extras/goal'),
+], ids=['nan-weights', 'overflowing-weights', 'unsent-extras'])
+def test_a_checkpoint_that_passes_the_hash_but_cannot_serve_is_rejected_and_v1_kept(
+        ros_context: Context, executor: Executor, ckpt_v1: FsPath, make: Any,
+        reason: str) -> None:
+    fake = FakePhoneTopics(ros_context, executor)
+    with inference_node(ros_context, executor, checkpoint=str(ckpt_v1),
+                        policy='time') as node, spinning(executor):
+        wait_until(lambda: node.server.version == 'v1' and DEVICE in node.devices, 20.0,
+                   'ready')
+        _stream_until(fake, lambda: fake.metas, 'a v1 foresight')
+        fake.publish_checkpoint(make('v2'))
+        _stream_until(fake, lambda: any(v['rejected'] for v in fake.versions), 'rejection')
+        served = len(fake.metas)
+        _stream_until(fake, lambda: len(fake.metas) > served, 'a foresight after it')
+    rejected = next(v for v in fake.versions if v['rejected'])
+    assert rejected['version'] == 'v1'
+    assert reason in rejected['rejected']
+    assert all(v['version'] != 'v2' for v in fake.versions)
+    assert {m.model_version for m in fake.metas} == {'v1'}
+    assert node.server.version == 'v1'
+    assert node.devices[DEVICE].session.join.need_extras == ()
+
+
+def test_a_model_taking_another_extras_length_than_the_phone_sends_is_rejected(
+        ros_context: Context, executor: Executor, tmp_path: FsPath) -> None:
+    cfg = goal_config()
+    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
+                          np.zeros(3), np.ones(3))
+    path = tmp_path / 'goal.ckpt'
+    Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), 'goal-v1').save(path)
+    wide = goal_config(extras_dims={'goal': 4})
+    wide_norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
+                               np.zeros(4), np.ones(4))
+    fake = FakePhoneTopics(ros_context, executor)
+    goal_pub = fake.node.create_publisher(JointState, f'/{DEVICE}/extras/goal', STREAM_PUB)
+
+    def frame() -> None:
+        fake.stamp += FRAME_DT
+        goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01], fake.stamp, 'goal'))
+        fake.pose_pub.publish(pose_stamped_to_msg(np.eye(4), fake.stamp, 'world'))
+        fake.grip_pub.publish(gripper_to_msg(0.04, fake.stamp))
+
+    def stream_until(predicate: Any, what: str) -> None:
+        deadline = time.monotonic() + 20.0
+        while not predicate():
+            assert time.monotonic() < deadline, f'timed out waiting for {what}'
+            frame()
+            time.sleep(0.02)
+
+    with inference_node(ros_context, executor, checkpoint=str(path)) as node, \
+            spinning(executor):
+        wait_until(lambda: node.server.version == 'goal-v1' and DEVICE in node.devices,
+                   20.0, 'model and device')
+        stream_until(lambda: fake.metas, 'a goal-v1 foresight')
+        fake.publish_checkpoint(Checkpoint(wide, wide_norm, tiny_model(wide).state_dict(),
+                                           'goal-v2').to_bytes(False))
+        stream_until(lambda: any(v['rejected'] for v in fake.versions), 'rejection')
+        served = len(fake.metas)
+        stream_until(lambda: len(fake.metas) > served, 'a foresight after it')
+    rejected = next(v for v in fake.versions if v['rejected'])
+    assert rejected['version'] == 'goal-v1'
+    assert 'extras/goal of 4 values (it sends 3)' in rejected['rejected']
+    assert {m.model_version for m in fake.metas} == {'goal-v1'}

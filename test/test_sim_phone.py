@@ -66,6 +66,12 @@ class ScriptedServer:
     def session_started(self, info: SessionInfo) -> None:
         pass
 
+    def add_extras(self, info: SessionInfo, names: frozenset[str]) -> None:
+        pass
+
+    def device_idle(self, device: str) -> None:
+        pass
+
     def session_ended(self, info: SessionInfo, reason: str) -> None:
         pass
 
@@ -80,6 +86,9 @@ class ScriptedServer:
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         with self._lock:
             self.events.append(event)
+        if event.action == 'start' and self.server is not None:
+            self.server.send(info.device, EpisodeAck(
+                episode=event.episode, action='start', status='recording'))
         if event.action == 'stop' and self.server is not None:
             self.server.send(info.device, EpisodeAck(
                 episode=event.episode, action='stop', status='saved', frames=0))

@@ -264,3 +264,41 @@ def test_tracking_of_the_same_stamp_is_used_and_a_frame_missing_it_is_answered_i
     assert by_stamp[stamps[1]].reasons == ('tracking_limited_relocalizing',)
     assert by_stamp[stamps[2]].reasons == ('incomplete_frame',)
     assert not by_stamp[stamps[2]].valid
+
+
+def test_a_burst_into_a_tiny_queue_gets_a_verdict_for_every_frame(
+        ros_context: Context, executor: SingleThreadedExecutor, model: RobotModel,
+        validator_factory: object) -> None:
+    """queue_size 1 and bursts of 4 frames (the reader history holds 5, so DDS drops none):
+    the frames the worker has no room for are answered validator_overloaded at once, the
+    others checked; every stamp gets exactly one verdict."""
+    validator = validator_factory(queue_size=1)  # type: ignore[operator]
+    bridge = FakeBridge(ros_context, ['pocket_left'])
+    executor.add_node(validator)
+    executor.add_node(bridge.node)
+    spin_until(executor, lambda: validator.devices == ('pocket_left',), timeout=20.0,
+               what='the device discovered')
+    spin_until(executor, lambda: bridge.node.count_subscribers('/pocket_left/tcp_pose') > 0
+               and bridge.node.count_publishers('/pocket_left/validity') > 0, timeout=20.0,
+               what='the topics matched')
+    # one frame first: from it on, frames wait for their tracking status
+    bridge.send('pocket_left', circle(model, 0), T0_NS)
+    spin_until(executor, lambda: bridge.verdicts['pocket_left'], timeout=20.0,
+               what='the first verdict')
+    verdicts = bridge.verdicts['pocket_left']
+    for burst in range(25):
+        for i in range(4):
+            k = 1 + burst * 4 + i
+            bridge.send('pocket_left', circle(model, k), T0_NS + k * DT_NS)
+        spin_until(executor, lambda: {v.stamp_ns for v in verdicts}
+                   >= set(bridge.sent['pocket_left']), timeout=20.0,
+                   what=f'verdicts of burst {burst}')
+    for _ in range(25):                     # a duplicate verdict would come in now
+        executor.spin_once(timeout_sec=0.02)
+    stamps = [v.stamp_ns for v in verdicts]
+    assert sorted(stamps) == sorted(bridge.sent['pocket_left'])     # one each, none lost
+    overloaded = [v for v in verdicts if v.reasons == ('validator_overloaded',)]
+    checked = [v for v in verdicts if 'validator_overloaded' not in v.reasons]
+    assert overloaded and checked
+    assert all(v.reasons == () and v.joints is not None for v in checked)
+    assert all(not v.valid and v.joints is None for v in overloaded)

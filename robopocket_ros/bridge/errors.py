@@ -11,3 +11,12 @@ class BridgeError(RobopocketError):
 
 class RelayError(BridgeError):
     """A message from another node that cannot be relayed to a phone (logged, dropped)."""
+
+
+class DeviceRefusedError(BridgeError):
+    """A hello for a device name the bridge does not serve now; ``code`` is the close code."""
+
+    def __init__(self, code: int, message: str) -> None:
+        super().__init__(message)
+        self.code = code
+        self.message = message

@@ -14,21 +14,28 @@ import asyncio
 import contextlib
 import hmac
 import logging
+import math
+import os
+import resource
 import secrets
 import ssl
 import threading
 import time
 import uuid
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import websockets
 from websockets.asyncio.server import Server, ServerConnection, serve
 
-from robopocket_ros.bridge.errors import BridgeError
+from robopocket_ros.bridge.devices import DeviceBook
+from robopocket_ros.bridge.errors import BridgeError, DeviceRefusedError
 from robopocket_ros.bridge.gate import MAX_CLOSE_REASON, HelloGate, RefusalLog, Ticket
 from robopocket_ros.bridge.session import (
     INTERNAL_ERROR,
     BridgeSink,
+    HeldFrame,
     PhoneSession,
     SessionInfo,
     WorldFrame,
@@ -38,6 +45,7 @@ from robopocket_ros.protocol import (
     PATH,
     PRE_AUTH_LIMITS,
     PROTOCOL_VERSION,
+    EpisodeAck,
     Hello,
     ProtocolError,
     ServerMessage,
@@ -64,8 +72,13 @@ BAD_TOKEN_DELAY_S = 0.5
 """A bad token is answered (4001) only after this long, to slow down guessing."""
 PRE_AUTH_MAX_BYTES = 64 * 1024
 """Largest message of a connection whose hello has not passed yet (bigger: close 1009)."""
-CLOSE_TRY_AGAIN = 1013
-"""WebSocket close code "try again later": the bridge's unauthenticated budget is spent."""
+FD_RESERVE = 64
+"""File descriptors kept free beyond the connections (DDS, logs, bags): connections beyond
+RLIMIT_NOFILE minus the fds open at start minus this are closed at once (1013)."""
+START_CHECK_INTERVAL_S = 0.1
+"""How often each session looks for a start that no dataset writer acknowledged."""
+LOOP_ERROR_LOG_PERIOD_S = 10.0
+"""Event loop errors (e.g. accept() out of fds) are logged once per period, then counted."""
 
 
 @dataclass(frozen=True)
@@ -100,6 +113,16 @@ class BridgeSettings:
                                range=(0.001, 10.0))
     hello_timeout_s: float = setting(HELLO_TIMEOUT_S, 'close a connection that sent no hello '
                                      'for this long (s)', range=(0.1, 600.0))
+    max_devices: int = setting(32, 'device names with a live session or recent state (topics) '
+                               'at a time; a hello for another name is closed 4012',
+                               range=(1, 4096))
+    devices: list[str] = setting([], 'serve only these device names ([] = any name); another '
+                                 'name is closed 4011')
+    idle_device_s: float = setting(300.0, "destroy a device's topics once it has had no "
+                                   'session for this long (s)', range=(0.0, 86400.0))
+    start_ack_timeout_s: float = setting(2.0, 'a start that no dataset writer acknowledges '
+                                         'within this long (s) is given up: error not_ready',
+                                         range=(0.1, 600.0))
 
     def __post_init__(self) -> None:
         if bool(self.tls_cert) != bool(self.tls_key):
@@ -148,6 +171,16 @@ class PhoneBridgeServer:
         self._token = self.token.encode()
         self._connections: dict[str, _Connection] = {}
         self._gate = HelloGate()
+        self._book = DeviceBook(settings.max_devices, settings.devices,
+                                round(settings.idle_device_s * 1e9))
+        self._entities = ThreadPoolExecutor(1, thread_name_prefix='phone-bridge-entities')
+        """Creates and destroys the sink's ROS entities off the loop, one job at a time, in
+        the order the loop submits them (a device's destruction before its next creation)."""
+        self.max_connections = 0
+        """Connections served at once (sessions and hellos), from RLIMIT_NOFILE at start."""
+        self._open = 0
+        self._loop_errors_since = -math.inf
+        self._loop_errors_unlogged = 0
         self._refusals = RefusalLog(self._log)
         self._lock = threading.Lock()
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -165,6 +198,7 @@ class PhoneBridgeServer:
 
     def start(self, timeout: float = 10.0) -> None:
         """Start listening in a background thread; raises if the port cannot be bound."""
+        self.max_connections = max(1, raise_fd_limit() - _open_fds() - FD_RESERVE)
         self._thread = threading.Thread(target=self._run, name='phone-bridge', daemon=True)
         self._thread.start()
         if not self._started.wait(timeout):
@@ -181,6 +215,7 @@ class PhoneBridgeServer:
                 self._loop.call_soon_threadsafe(self._stop.set)
         if self._thread is not None:
             self._thread.join(timeout)
+        self._entities.shutdown(wait=False, cancel_futures=True)
 
     @property
     def url(self) -> str:
@@ -204,10 +239,25 @@ class PhoneBridgeServer:
 
     def _loop_exception(self, loop: asyncio.AbstractEventLoop,
                         context: dict[str, object]) -> None:
+        """Count every event loop error; log the first of each period with its traceback
+        (a flood, such as accept() out of fds, costs one line per period)."""
         self.internal_errors += 1
+        now = time.monotonic()
+        if now - self._loop_errors_since < LOOP_ERROR_LOG_PERIOD_S:
+            self._loop_errors_unlogged += 1
+            return
+        self._flush_loop_errors()
+        self._loop_errors_since = now
         exc = context.get('exception')
         self._log.error('phone bridge event loop error: %s', context.get('message'),
                         exc_info=exc if isinstance(exc, BaseException) else None)
+
+    def _flush_loop_errors(self) -> None:
+        if self._loop_errors_unlogged:
+            self._log.error('phone bridge: %d more event loop errors in %g s (the first one '
+                            'is logged above)', self._loop_errors_unlogged,
+                            LOOP_ERROR_LOG_PERIOD_S)
+            self._loop_errors_unlogged = 0
 
     def _ssl_context(self) -> ssl.SSLContext | None:
         if not self.settings.tls_cert:
@@ -233,7 +283,9 @@ class PhoneBridgeServer:
         self._server = server
         self.port = int(next(iter(server.sockets)).getsockname()[1])
         self._started.set()
+        expiry = asyncio.create_task(self._expire_devices())
         await self._stop.wait()
+        expiry.cancel()
         server.close(close_connections=False)
         with self._lock:
             connections = list(self._connections.values())
@@ -241,6 +293,27 @@ class PhoneBridgeServer:
             await conn.ws.close(codes.CLOSE_SHUTDOWN, 'bridge stopping')
         await server.wait_closed()
         self._refusals.flush()
+        self._flush_loop_errors()
+
+    def _in_worker(self, job: Callable[..., None], *args: object) -> asyncio.Future[None]:
+        """Run a sink call that creates or destroys ROS entities in the worker thread."""
+        return asyncio.get_running_loop().run_in_executor(self._entities, job, *args)
+
+    async def _expire_devices(self) -> None:
+        """Destroy the entities of devices idle for ``idle_device_s``."""
+        period = min(1.0, max(0.05, self.settings.idle_device_s / 4))
+        while True:
+            await asyncio.sleep(period)
+            # Submitted together, before any await: a hello for one of these names that
+            # comes next has its entities created after they were destroyed.
+            devices = self._book.expire(time.monotonic_ns())
+            jobs = [self._in_worker(self._sink.device_idle, device) for device in devices]
+            results = await asyncio.gather(*jobs, return_exceptions=True)
+            for device, result in zip(devices, results, strict=True):
+                if isinstance(result, Exception):
+                    self.internal_errors += 1
+                    self._log.error('phone bridge: destroying the topics of %s failed: %r',
+                                    device, result)
 
     # ---- sending (any thread) ----------------------------------------------------------
 
@@ -252,6 +325,8 @@ class PhoneBridgeServer:
             return False
         data = encode(message)
         with contextlib.suppress(RuntimeError):   # loop already closed: nothing to send to
+            if isinstance(message, EpisodeAck):
+                conn.loop.call_soon_threadsafe(conn.session.episode_acked, message)
             conn.loop.call_soon_threadsafe(conn.outbox.put, data)
         return True
 
@@ -268,13 +343,22 @@ class PhoneBridgeServer:
     # ---- one connection ----------------------------------------------------------------
 
     async def _handle(self, ws: ServerConnection) -> None:
-        ticket = self._gate.admit(_address(ws))
-        if ticket is None:
-            await self._refuse(ws, CLOSE_TRY_AGAIN, 'too many connections wait for their '
-                               'hello: try again later')
-            return
+        self._open += 1
         try:
-            await self._serve(ws, ticket)
+            if self._open > self.max_connections:
+                await self._refuse(ws, codes.CLOSE_TRY_AGAIN, 'the bridge serves '
+                                   f'{self.max_connections} connections at most (its fd '
+                                   'limit): try again later')
+                return
+            ticket = self._gate.admit(_address(ws))
+            if ticket is None:
+                await self._refuse(ws, codes.CLOSE_TRY_AGAIN, 'too many connections wait for '
+                                   'their hello: try again later')
+                return
+            try:
+                await self._serve(ws, ticket)
+            finally:
+                ticket.release()
         except websockets.ConnectionClosed:
             pass
         except Exception:
@@ -282,9 +366,8 @@ class PhoneBridgeServer:
             self._log.exception('phone bridge session failed')
             with contextlib.suppress(Exception):
                 await ws.close(1011, 'internal error')
-
         finally:
-            ticket.release()
+            self._open -= 1
 
     async def _refuse(self, ws: ServerConnection, code: int, reason: str) -> None:
         reason = clip(reason, MAX_CLOSE_REASON)
@@ -313,26 +396,30 @@ class PhoneBridgeServer:
                            tcp_in_camera=hello.tcp_in_camera, rig=hello.rig,
                            arm=hello.arm, user=hello.user, connected_ns=time.time_ns())
         s = self.settings
+        with self._lock:
+            duplicate = hello.device in self._connections
+        if duplicate:
+            await self._refuse(ws, codes.CLOSE_DUPLICATE_DEVICE,
+                               f'device {hello.device!r} already has a live session')
+            return
+        try:
+            device = self._book.admit(hello.device)
+        except DeviceRefusedError as exc:
+            await self._refuse(ws, exc.code, exc.message)
+            return
         outbox = _Outbox(asyncio.Queue(OUTBOX_DEPTH))
         conn = _Connection(ws=ws, loop=asyncio.get_running_loop(), outbox=outbox,
                            session=PhoneSession(
                                info, self._sink, outbox.reply,
                                max_frames_per_s=s.max_frames_per_s,
                                max_messages_per_s=s.max_messages_per_s,
-                               model_version=lambda: self.model_version))
+                               start_ack_timeout_s=s.start_ack_timeout_s,
+                               model_version=lambda: self.model_version, device=device))
         with self._lock:
-            if hello.device in self._connections:
-                duplicate = True
-            else:
-                duplicate = False
-                self._connections[hello.device] = conn
-        if duplicate:
-            await self._refuse(ws, codes.CLOSE_DUPLICATE_DEVICE,
-                               f'device {hello.device!r} already has a live session')
-            return
+            self._connections[hello.device] = conn
         reason = 'closed'
         try:
-            self._sink.session_started(info)
+            await self._in_worker(self._sink.session_started, info)
             self._log.info('phone %s connected from %s (session %s)', info.device,
                            ws.remote_address, info.session)
             outbox.reply(Welcome(
@@ -344,6 +431,7 @@ class PhoneBridgeServer:
             with self._lock:
                 self._connections.pop(info.device, None)
             self._end(conn, reason)
+            self._book.ended(info.device, time.monotonic_ns())
 
     async def _check_hello(self, ws: ServerConnection, data: bytes | str, address: str
                            ) -> Hello | None:
@@ -385,14 +473,16 @@ class PhoneBridgeServer:
         return hello
 
     async def _run_session(self, conn: _Connection) -> str:
-        writer = asyncio.create_task(self._write(conn))
-        pinger = asyncio.create_task(self._ping(conn))
+        tasks = [asyncio.create_task(self._write(conn)), asyncio.create_task(self._ping(conn)),
+                 asyncio.create_task(self._check_starts(conn.session))]
         failures = 0
         try:
             async for data in conn.ws:
                 rx_ns = time.time_ns()
                 try:
-                    conn.session.receive(data, rx_ns)
+                    held = conn.session.receive(data, rx_ns)
+                    if held is not None:
+                        await self._publish_held(conn.session, held)
                 except Exception:
                     self.internal_errors += 1
                     failures += 1
@@ -408,11 +498,22 @@ class PhoneBridgeServer:
                 self._log.error('phone bridge: %d more messages from %s broke the bridge '
                                 '(traceback logged once above)', failures - 1,
                                 conn.session.info.device)
-            pinger.cancel()
-            writer.cancel()
-            for task in (pinger, writer):
+            for task in tasks:
+                task.cancel()
+            for task in tasks:
                 with contextlib.suppress(asyncio.CancelledError, websockets.ConnectionClosed):
                     await task
+
+    async def _publish_held(self, session: PhoneSession, held: HeldFrame) -> None:
+        """Create the topics of a frame's new extras names off the loop, then publish it
+        (this session's next message waits; the other sessions do not)."""
+        await self._in_worker(self._sink.add_extras, session.info, held.names)
+        session.publish(held)
+
+    async def _check_starts(self, session: PhoneSession) -> None:
+        while True:
+            await asyncio.sleep(START_CHECK_INTERVAL_S)
+            session.check_start(time.time_ns())
 
     def _end(self, conn: _Connection, reason: str) -> None:
         info = conn.session.info
@@ -451,6 +552,24 @@ def _address(ws: ServerConnection) -> str:
     """The peer's IP address (the port left out: one host, one budget)."""
     peer = ws.remote_address
     return str(peer[0]) if isinstance(peer, tuple) and peer else str(peer)
+
+
+def raise_fd_limit() -> int:
+    """Raise the soft RLIMIT_NOFILE to the hard one where allowed; the soft limit now."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_NOFILE)
+    if hard == resource.RLIM_INFINITY or hard > soft:
+        with contextlib.suppress(ValueError, OSError):
+            resource.setrlimit(resource.RLIMIT_NOFILE, (hard, hard))
+            soft = hard
+    return soft if soft != resource.RLIM_INFINITY else 1 << 20
+
+
+def _open_fds() -> int:
+    """File descriptors this process has open (0 where /proc is missing)."""
+    try:
+        return len(os.listdir('/proc/self/fd'))
+    except OSError:
+        return 0
 
 
 def generate_token() -> str:

@@ -14,9 +14,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
 
+from robopocket_ros.bridge.devices import DeviceState
 from robopocket_ros.bridge.poses import tcp_from_arkit_camera7
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import Arm, EpisodeEvent
+from robopocket_ros.events import Arm, EpisodeAction, EpisodeEvent
 from robopocket_ros.geometry import arkit_to_world
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import (
@@ -24,6 +25,7 @@ from robopocket_ros.protocol import (
     ClockEstimator,
     ClockSample,
     Episode,
+    EpisodeAck,
     Error,
     Frame,
     FrameOrder,
@@ -40,13 +42,17 @@ from robopocket_ros.protocol import (
     unpack,
 )
 from robopocket_ros.protocol import errors as codes
+from robopocket_ros.protocol.errors import clip
 
 MAX_PAST_S = 60.0
 """A frame stamp that maps further than this into the past is refused (stale_frame)."""
 MAX_FUTURE_S = 5.0
 """A frame stamp that maps further than this into the future is refused (stale_frame)."""
 MAX_EXTRAS_NAMES = 32
-"""Distinct extras names one device may publish (each one is a topic)."""
+"""Distinct extras names one device may publish, all its sessions together (each one is a
+topic; the names are forgotten with the device's topics, see ``idle_device_s``)."""
+STARTS_PER_S = (1.0, 5.0)
+"""Episode starts one session may send: rate per second, burst (more: rate_limited)."""
 ERROR_REPLIES_PER_S = 20.0
 """Error replies per second and session; the errors beyond are dropped silently."""
 MAX_PENDING_PINGS = 256
@@ -85,11 +91,31 @@ class WorldFrame:
     extras: dict[str, tuple[float, ...]]
 
 
+@dataclass(frozen=True)
+class HeldFrame:
+    """A checked frame that names extras with no topic yet: the server has the sink create
+    them (:meth:`BridgeSink.add_extras`, off its loop), then :meth:`PhoneSession.publish`."""
+
+    names: frozenset[str]
+    frame: WorldFrame
+
+
 class BridgeSink(Protocol):
-    """Where the bridge's checked input goes (called in the server's thread)."""
+    """Where the bridge's checked input goes.
+
+    ``session_started``, ``add_extras`` and ``device_idle`` create or destroy ROS entities
+    and are called in the server's worker thread, one at a time and in the order the loop
+    asked for them; the rest are called in the server's loop thread and must not block.
+    """
 
     def session_started(self, info: SessionInfo) -> None:
         """A phone passed its hello (create its publishers, latch its CameraInfo)."""
+
+    def add_extras(self, info: SessionInfo, names: frozenset[str]) -> None:
+        """Create the topics of extras names the device has not used yet."""
+
+    def device_idle(self, device: str) -> None:
+        """The device had no session for ``idle_device_s``: destroy its entities."""
 
     def frame(self, info: SessionInfo, frame: WorldFrame) -> None:
         """One frame of a session."""
@@ -116,8 +142,9 @@ class PhoneSession:
 
     def __init__(self, info: SessionInfo, sink: BridgeSink,
                  reply: Callable[[ServerMessage], None], *, max_frames_per_s: float,
-                 max_messages_per_s: float,
-                 model_version: Callable[[], str | None] = lambda: None) -> None:
+                 max_messages_per_s: float, start_ack_timeout_s: float = 2.0,
+                 model_version: Callable[[], str | None] = lambda: None,
+                 device: DeviceState | None = None) -> None:
         self.info = info
         self._sink = sink
         self._reply = reply
@@ -125,6 +152,10 @@ class PhoneSession:
         self._frames = TokenBucket(max_frames_per_s, max(1.0, max_frames_per_s))
         self._messages = TokenBucket(max_messages_per_s, max(1.0, max_messages_per_s))
         self._error_replies = TokenBucket(ERROR_REPLIES_PER_S, ERROR_REPLIES_PER_S)
+        self._starts = TokenBucket(*STARTS_PER_S)
+        self._ack_timeout_ns = round(start_ack_timeout_s * 1e9)
+        self._unacked: tuple[str, int] | None = None
+        """The last start published and not yet acknowledged: (episode, deadline)."""
         self.clock = ClockEstimator()
         self._order = FrameOrder()
         self._pings: OrderedDict[int, int] = OrderedDict()
@@ -134,7 +165,8 @@ class PhoneSession:
         self.active_episode: Episode | None = None
         self.take_frames = 0
         """Frames published since the active episode started (carried in its stop)."""
-        self._extras_names: set[str] = set()
+        self.device = device or DeviceState(info.device, live=True)
+        """What the bridge keeps of this device across sessions (its extras names)."""
 
     # ---- to the phone --------------------------------------------------------------------
 
@@ -154,39 +186,75 @@ class PhoneSession:
 
     # ---- from the phone ------------------------------------------------------------------
 
-    def receive(self, data: bytes | str, rx_ns: int) -> None:
+    def receive(self, data: bytes | str, rx_ns: int) -> HeldFrame | None:
         """Apply one WebSocket message received at ``rx_ns``.
 
         A message that breaks the protocol is dropped and answered with an ``error``; the
-        session lives on. Any other exception is a bug and propagates.
+        session lives on. Any other exception is a bug and propagates. A frame with new
+        extras names comes back held: publish it once their topics exist.
         """
         try:
-            self._apply(data, rx_ns)
+            return self._apply(data, rx_ns)
         except ProtocolError as exc:
             self.reply_error(exc.code, exc.message, exc.seq, rx_ns)
+            return None
+
+    def publish(self, held: HeldFrame) -> None:
+        """Hand a held frame to the sink (the topics of its new extras names exist now)."""
+        self.device.extras |= held.names
+        self._publish(held.frame)
+
+    def episode_acked(self, ack: EpisodeAck) -> None:
+        """The dataset writer answered an episode action (on its way to the phone)."""
+        if (ack.action == 'start' and self._unacked is not None
+                and self._unacked[0] == ack.episode):
+            self._unacked = None
+
+    def check_start(self, now_ns: int) -> None:
+        """Give up on a start that no dataset writer acknowledged within the timeout: tell
+        the phone (``not_ready``), end the episode here, and publish its abort (a writer
+        that started it late drops it)."""
+        if self._unacked is None or now_ns < self._unacked[1]:
+            return
+        episode, self._unacked = self._unacked[0], None
+        active = self.active_episode
+        if active is not None and active.episode == episode:
+            self.active_episode = None
+            self._sink.episode(self.info, self._event(
+                active, 'abort', now_ns, reason='no dataset writer acknowledged the start',
+                frames=self.take_frames))
+        self._reply(Error(code=codes.NOT_READY, message=clip(
+            f'no dataset writer acknowledged the start of episode {episode} within '
+            f'{self._ack_timeout_ns / 1e9:g} s: nothing is recorded; start it again')))
 
     def close(self, reason: str, now_ns: int) -> None:
         """The phone is gone: abort its open episode (if any), then end the session."""
         active = self.active_episode
         if active is not None:
             self.active_episode = None
-            info = self.info
-            self._sink.episode(info, EpisodeEvent(
-                action='abort', episode=active.episode, device=info.device, stamp_ns=now_ns,
-                kind=active.kind, task=active.task, scene=active.scene, user=info.user,
-                rig=info.rig, arm=info.arm, model_version=self._model_version(),
-                reason='disconnected', frames=self.take_frames))
+            self._sink.episode(self.info, self._event(active, 'abort', now_ns,
+                                                      reason='disconnected',
+                                                      frames=self.take_frames))
         self._sink.session_ended(self.info, reason)
 
-    def _apply(self, data: bytes | str, rx_ns: int) -> None:
+    def _event(self, episode: Episode, action: EpisodeAction, stamp_ns: int, *,
+               reason: str = '', frames: int | None = None) -> EpisodeEvent:
+        info = self.info
+        return EpisodeEvent(
+            action=action, episode=episode.episode, device=info.device, stamp_ns=stamp_ns,
+            kind=episode.kind, task=episode.task, scene=episode.scene, user=info.user,
+            rig=info.rig, arm=info.arm, model_version=self._model_version(), reason=reason,
+            frames=frames)
+
+    def _apply(self, data: bytes | str, rx_ns: int) -> HeldFrame | None:
         if isinstance(data, str):
             raise ProtocolError(codes.MALFORMED, 'text frames are not part of protocol v1: '
                                 'send one binary frame holding msgpack')
         self._messages.check(rx_ns, 'messages')
         message = parse_client(unpack(data))
         if isinstance(message, Frame):
-            self._frame(message, rx_ns)
-        elif isinstance(message, Pong):
+            return self._frame(message, rx_ns)
+        if isinstance(message, Pong):
             self._pong(message, rx_ns)
         elif isinstance(message, Episode):
             self._episode(message, rx_ns)
@@ -198,25 +266,33 @@ class PhoneSession:
             self._sink.robot_base(self.info, arkit_to_world(pose_matrix(message.pose)), stamp)
         else:
             raise ProtocolError(codes.MALFORMED, 'hello was already received in this session')
+        return None
 
-    def _frame(self, frame: Frame, rx_ns: int) -> None:
+    def _frame(self, frame: Frame, rx_ns: int) -> HeldFrame | None:
         self._frames.check(rx_ns, 'frames', frame.seq)
         if self.clock.estimate is None:
             raise ProtocolError(codes.NOT_SYNCED, 'frame before the first pong: answer the '
                                 'server pings before streaming', frame.seq)
         stamp = self.clock.to_server_ns(frame.stamp_ns)
         _check_fresh(stamp, rx_ns, frame.seq)
-        new_names = set(frame.extras) - self._extras_names
-        if new_names and len(self._extras_names | new_names) > MAX_EXTRAS_NAMES:
+        known = self.device.extras
+        new_names = frozenset(frame.extras).difference(known)
+        if new_names and len(known) + len(new_names) > MAX_EXTRAS_NAMES:
             raise ProtocolError(codes.MALFORMED, f'a device may use at most {MAX_EXTRAS_NAMES} '
-                                'extras names', frame.seq)
+                                f'extras names ({len(known)} used so far)', frame.seq)
         self._order.check(frame)
-        self._extras_names |= new_names
-        self._sink.frame(self.info, WorldFrame(
+        world = WorldFrame(
             seq=frame.seq, stamp_ns=stamp, received_ns=rx_ns,
             tcp_pose=tcp_from_arkit_camera7(frame.camera_pose, self.info.tcp_in_camera),
             camera_pose=frame.camera_pose, tracking=frame.tracking, features=frame.features,
-            gripper_width=frame.gripper_width, image=frame.image, extras=dict(frame.extras)))
+            gripper_width=frame.gripper_width, image=frame.image, extras=dict(frame.extras))
+        if new_names:
+            return HeldFrame(new_names, world)
+        self._publish(world)
+        return None
+
+    def _publish(self, frame: WorldFrame) -> None:
+        self._sink.frame(self.info, frame)
         if self.active_episode is not None:
             self.take_frames += 1
 
@@ -244,16 +320,19 @@ class PhoneSession:
                  else self._map_event(episode.stamp_ns, rx_ns))
         frames = None
         if episode.action == 'start':
+            if not self._starts.take(rx_ns):
+                raise ProtocolError(codes.RATE_LIMITED, f'more than {STARTS_PER_S[0]:g} '
+                                    f'episode start per second: {episode.episode} dropped')
             self.active_episode, self.take_frames = episode, 0
+            self._unacked = (episode.episode, rx_ns + self._ack_timeout_ns)
         elif (self.active_episode is not None
               and self.active_episode.episode == episode.episode):
             self.active_episode, frames = None, self.take_frames
-        info = self.info
-        self._sink.episode(info, EpisodeEvent(
-            action=episode.action, episode=episode.episode, device=info.device,
-            stamp_ns=stamp, kind=episode.kind, task=episode.task, scene=episode.scene,
-            user=info.user, rig=info.rig, arm=info.arm, model_version=self._model_version(),
-            frames=frames))
+        if (episode.action == 'discard' and self._unacked is not None
+                and self._unacked[0] == episode.episode):
+            self._unacked = None        # nothing of it is wanted: no not_ready for it
+        self._sink.episode(self.info, self._event(episode, episode.action, stamp,
+                                                  frames=frames))
 
 
 def _check_fresh(stamp: int, rx_ns: int, seq: int | None) -> None:

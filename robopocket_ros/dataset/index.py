@@ -1,7 +1,9 @@
 """The episode index (``index.jsonl``): one EpisodeMeta per line, rebuildable from the bags.
 
 The bags in ``episodes/`` are the truth; the index is a cache of their metadata that a
-reader trusts only while it lists exactly the episodes on disk.
+reader trusts only while it lists exactly the episodes on disk. A saved episode is appended
+(one line, fsynced) when it sorts last, as it does unless takes overlap; otherwise the file
+is rewritten. A line cut short by a crash is ignored (the index then reads as stale).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from robopocket_ros.atomic import write_atomic
+from robopocket_ros.atomic import fsync_path, write_atomic
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 
 LOG = logging.getLogger(__name__)
@@ -63,6 +65,9 @@ class EpisodeIndex:
     def __init__(self, path: Path, episodes_dir: Path) -> None:
         self.path = path
         self.episodes_dir = episodes_dir
+        self._written: set[str] | None = None
+        """The ids in the file as this writer last wrote it (None: not known)."""
+        self._last: tuple[int, str] = (0, '')
 
     def episode_dirs(self) -> list[Path]:
         """The finished bags on disk, sorted by name."""
@@ -103,7 +108,20 @@ class EpisodeIndex:
         return metas
 
     def add(self, meta: EpisodeMeta) -> None:
-        """Add a just-committed episode; rebuild from the bags only if the index was off."""
+        """Add a just-committed episode: appended if it sorts last in an index this writer
+        wrote; else the file is rewritten (from the bags only if the index was off)."""
+        written = self._written
+        if written is not None and meta.episode_id not in written and \
+                index_key(meta) > self._last:
+            self._written = None                 # until the line is on disk
+            with self.path.open('a', encoding='utf8') as file:
+                file.write(_line(meta) + '\n')
+                file.flush()
+            fsync_path(self.path)
+            written.add(meta.episode_id)
+            self._written = written
+            self._last = index_key(meta)
+            return
         on_disk = {p.name for p in self.episode_dirs()}
         metas = parse_index(self.path) if self.path.is_file() else []
         metas = [m for m in metas if m.episode_id != meta.episode_id]
@@ -113,16 +131,31 @@ class EpisodeIndex:
 
     def _current(self) -> list[EpisodeMeta] | None:
         """The index file's entries if it lists exactly the bags on disk, else None."""
-        if not self.path.is_file():
+        if not self.path.is_file() or _torn(self.path):
             return None
         metas = parse_index(self.path)
         on_disk = {p.name for p in self.episode_dirs()}
         return metas if {m.episode_id for m in metas} == on_disk else None
 
     def _write(self, metas: Iterable[EpisodeMeta]) -> None:
-        lines = [json.dumps(m.to_dict(), sort_keys=True, separators=(',', ':'))
-                 for m in sorted(metas, key=index_key)]
-        write_atomic(self.path, ''.join(line + '\n' for line in lines))
+        ordered = sorted(metas, key=index_key)
+        self._written = None
+        write_atomic(self.path, ''.join(_line(m) + '\n' for m in ordered))
+        self._written = {m.episode_id for m in ordered}
+        self._last = index_key(ordered[-1]) if ordered else (0, '')
+
+
+def _torn(path: Path) -> bool:
+    """Whether the file ends in a line cut short (an append a crash interrupted)."""
+    with path.open('rb') as file:
+        if file.seek(0, 2) == 0:
+            return False
+        file.seek(-1, 2)
+        return file.read(1) != b'\n'
+
+
+def _line(meta: EpisodeMeta) -> str:
+    return json.dumps(meta.to_dict(), sort_keys=True, separators=(',', ':'))
 
 
 def index_key(meta: EpisodeMeta) -> tuple[int, str]:
@@ -131,9 +164,14 @@ def index_key(meta: EpisodeMeta) -> tuple[int, str]:
 
 
 def parse_index(path: Path) -> list[EpisodeMeta]:
-    """The entries of an index file; raises DatasetError naming a bad line."""
+    """The entries of an index file (a last line cut short by a crash is left out); raises
+    DatasetError naming a bad line."""
     metas = []
-    for number, line in enumerate(path.read_text(encoding='utf8').splitlines(), 1):
+    text = path.read_text(encoding='utf8')
+    lines = text.splitlines()
+    if lines and not text.endswith('\n'):
+        lines.pop()
+    for number, line in enumerate(lines, 1):
         if not line.strip():
             continue
         try:

@@ -12,7 +12,12 @@ DDS does not order messages across topics:
   published before the stop and for the validator's verdicts on its last frames; each
   such message that arrives extends the grace, so a backlog is drained, not cut;
 - the latest latched messages (camera_info, robot_base) are written at the start of each
-  episode, stamped with the start's publish time, and any that arrive while it records.
+  episode, stamped with the start's publish time, and any published before its stop that
+  arrive while it is open;
+- the bag is created when the episode's first frame (``tcp_pose``) arrives: until then its
+  messages wait in memory, and an episode that ends with no frame leaves nothing on disk;
+- messages the node had to drop (a full queue) make the open episode incomplete, and a
+  dropped episode event ends it: nothing is lost silently, nothing stays open forever.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from __future__ import annotations
 import logging
 import shutil
 from collections import deque
+from collections.abc import Collection
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -29,7 +35,7 @@ from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_
 from robopocket_ros.dataset.reader import align_frames, replay_trajectory
 from robopocket_ros.dataset.store import DataRoot, EpisodeRecord, EpisodeWriter
 from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.wire.topics import CAMERA_INFO, JOINT_STATES, ROBOT_BASE, VALIDITY
+from robopocket_ros.wire.topics import CAMERA_INFO, JOINT_STATES, ROBOT_BASE, TCP_POSE, VALIDITY
 
 LOG = logging.getLogger(__name__)
 
@@ -38,6 +44,13 @@ LATCHED_NAMES = frozenset({CAMERA_INFO, ROBOT_BASE})
 LATE_NAMES = frozenset({VALIDITY, JOINT_STATES})
 """Per-device topics still recorded during the stop grace whatever their publish stamp:
 the validator answers after the frame."""
+NO_FRAMES = 'no frames were recorded'
+"""The reason of the ``discarded`` ack of an episode that ended before its first frame."""
+MAX_WAITING = 2000
+"""Messages an episode keeps in memory before its first frame; older ones are dropped (and
+make the episode incomplete)."""
+DRAIN_LIMIT_NS = 10_000_000_000
+"""How long past its grace a stopped episode waits for its device's queued messages."""
 
 
 @dataclass(frozen=True)
@@ -75,14 +88,17 @@ Outcome = Ack | Saved
 
 @dataclass
 class _Recording:
-    writer: EpisodeWriter
+    meta: EpisodeMeta
     start: EpisodeEvent
     start_pub: int
     started_ns: int
     last_flush_ns: int
+    writer: EpisodeWriter | None = None      # created with the first frame
+    waiting: deque[Incoming] = field(default_factory=deque)
     stop: EpisodeEvent | None = None
     stop_pub: int = 0
     deadline_ns: int = 0
+    dropped: int = 0
 
 
 @dataclass
@@ -120,6 +136,30 @@ class Recorder:
         state = self._devices.get(device)
         return state is not None and state.rec is not None
 
+    def forget(self, device: str) -> bool:
+        """Drop an idle device's state (preroll, latched messages) unless it is recording;
+        returns whether it was dropped."""
+        if self.recording(device):
+            return False
+        self._devices.pop(device, None)
+        return True
+
+    def dropped(self, device: str, count: int, last_pub_ns: int,
+                event: bool) -> list[Outcome]:
+        """``count`` messages of ``device`` (the last published at ``last_pub_ns``) were
+        dropped before reaching the recorder: the open episode they may belong to is marked
+        incomplete; a dropped episode event ends it (its stop may be the one lost)."""
+        state = self._devices.get(device)
+        rec = None if state is None else state.rec
+        if rec is None or state is None or last_pub_ns < rec.start_pub:
+            return []
+        rec.dropped += count
+        if not event:
+            return []
+        reason = 'an episode event was dropped (the writer\'s queue was full)'
+        LOG.error('%s: episode %s ended: %s', device, rec.start.episode, reason)
+        return self._finish(state, reason)
+
     # -- input ------------------------------------------------------------------------------
 
     def message(self, msg: Incoming, now_ns: int) -> list[Outcome]:
@@ -130,14 +170,17 @@ class Recorder:
         if msg.name in LATCHED_NAMES:
             state.latched[msg.name] = msg
         rec = state.rec
-        if rec is not None and msg.name in LATCHED_NAMES and rec.stop is None:
-            # Latched state may be delivered late (transient local): it belongs to the episode.
-            return self._write(state, replace(msg, pub_ns=max(msg.pub_ns, rec.start_pub)))
+        if rec is not None and msg.name in LATCHED_NAMES and (
+                rec.stop is None or msg.pub_ns <= rec.stop_pub):
+            # Latched state may be delivered late (transient local, e.g. to a subscription
+            # made again for a device back from idle): it belongs to the episode.
+            return self._write(state, replace(msg, pub_ns=max(msg.pub_ns, rec.start_pub)),
+                               now_ns)
         if rec is not None and msg.pub_ns >= rec.start_pub and (
                 rec.stop is None or msg.pub_ns <= rec.stop_pub or msg.name in LATE_NAMES):
             if rec.stop is not None and msg.pub_ns <= rec.stop_pub:
                 rec.deadline_ns = max(rec.deadline_ns, now_ns + self.grace_ns)
-            return self._write(state, msg)
+            return self._write(state, msg, now_ns)
         state.preroll.append(msg)
         while state.preroll and state.preroll[0].pub_ns < msg.pub_ns - self.preroll_ns:
             state.preroll.popleft()
@@ -157,23 +200,29 @@ class Recorder:
         if rec.stop is not None:
             return [_ack(event, 'rejected', reason=f'episode {event.episode} is already '
                                                    f'stopping ({rec.stop.action})')]
-        out = self._write(state, msg)
+        out = self._write(state, msg, now_ns)
+        if state.rec is not rec:                 # writing failed: the episode is over
+            return out
         rec.stop, rec.stop_pub, rec.deadline_ns = event, msg.pub_ns, now_ns + self.grace_ns
         return out
 
-    def poll(self, now_ns: int) -> list[Outcome]:
-        """Finish episodes whose stop grace is over; put recent data on disk."""
+    def poll(self, now_ns: int, queued: Collection[str] = ()) -> list[Outcome]:
+        """Finish episodes whose stop grace is over; put recent data on disk. A stopped
+        episode of a device in ``queued`` (messages still waiting for the recorder) waits
+        for them, up to DRAIN_LIMIT_NS past its grace."""
         out: list[Outcome] = []
-        for state in self._devices.values():
+        for state in list(self._devices.values()):
             rec = state.rec
             if rec is None:
                 continue
             if rec.stop is not None and now_ns >= rec.deadline_ns:
-                out += self._finish(state)
+                if (rec.start.device not in queued
+                        or now_ns >= rec.deadline_ns + DRAIN_LIMIT_NS):
+                    out += self._finish(state)
             elif rec.stop is None and now_ns - rec.started_ns > self.max_episode_ns:
                 out += self._finish(state, f'no stop within max_episode_s '
                                            f'({self.max_episode_ns / 1e9:.0f} s)')
-            elif now_ns - rec.last_flush_ns >= self.flush_ns:
+            elif rec.writer is not None and now_ns - rec.last_flush_ns >= self.flush_ns:
                 rec.writer.flush(sync=False)
                 rec.last_flush_ns = now_ns
                 free = self._free_bytes()
@@ -209,42 +258,66 @@ class Recorder:
                                       f'(need {self.min_free_bytes / 1e6:.0f} MB)')]
         try:
             meta = EpisodeMeta(
-                episode_id=self._new_id(event), device=event.device, start_ns=event.stamp_ns,
+                episode_id=make_episode_id(event.device, event.stamp_ns, event.episode),
+                device=event.device, start_ns=event.stamp_ns,
                 client_episode=event.episode, rig=event.rig, arm=event.arm, user=event.user,
                 task=event.task, scene=event.scene, kind=event.kind,
                 model_version=event.model_version,
             )
-            writer = self.root.begin(meta)
-        except (DatasetError, OSError) as exc:
+        except DatasetError as exc:
             LOG.error('%s: cannot start episode %s: %s', event.device, event.episode, exc)
             return [*out, _ack(event, 'rejected', reason=f'cannot record: {exc}')]
-        state.rec = _Recording(writer, event, msg.pub_ns, now_ns, now_ns)
+        rec = state.rec = _Recording(meta, event, msg.pub_ns, now_ns, now_ns)
         kept = [m for m in state.preroll if m.pub_ns >= msg.pub_ns]
         state.preroll.clear()
         for latched in state.latched.values():
-            out += self._write(state, replace(latched, pub_ns=msg.pub_ns))
-        out += self._write(state, msg)
+            out += self._write(state, replace(latched, pub_ns=msg.pub_ns), now_ns)
+        out += self._write(state, msg, now_ns)
         for early in kept:
-            if early.name not in LATCHED_NAMES:
-                out += self._write(state, early)
-        LOG.info('%s: recording episode %s as %s', event.device, event.episode,
-                 meta.episode_id)
+            if early.name not in LATCHED_NAMES and state.rec is rec:
+                out += self._write(state, early, now_ns)
+        LOG.info('%s: recording episode %s', event.device, event.episode)
         return [*out, _ack(event, 'recording')]
+
+    def _open_bag(self, state: _DeviceState, rec: _Recording, now_ns: int) -> list[Outcome]:
+        """Create the episode's bag (its first frame is here) and write what waited."""
+        try:
+            rec.meta = replace(rec.meta, episode_id=self._new_id(rec.meta.episode_id))
+            rec.writer = self.root.begin(rec.meta)
+        except (DatasetError, OSError) as exc:
+            LOG.error('%s: cannot record episode %s: %s', rec.start.device, rec.start.episode,
+                      exc)
+            state.rec = None
+            return [_ack(rec.stop or rec.start, 'rejected', reason=f'cannot record: {exc}')]
+        rec.last_flush_ns = now_ns
+        LOG.info('%s: episode %s is recorded as %s', rec.start.device, rec.start.episode,
+                 rec.meta.episode_id)
+        out: list[Outcome] = []
+        while rec.waiting and state.rec is rec:
+            out += self._write(state, rec.waiting.popleft(), now_ns)
+        return out
 
     def _free_bytes(self) -> int:
         return shutil.disk_usage(self.root.root).free
 
-    def _new_id(self, event: EpisodeEvent) -> str:
-        base = make_episode_id(event.device, event.stamp_ns, event.episode)
+    def _new_id(self, base: str) -> str:
         candidate, n = base, 2
         while ((self.root.episodes_dir / candidate).exists()
                or (self.root.incoming / candidate).exists()):
             candidate, n = f'{base}-{n}', n + 1
         return candidate
 
-    def _write(self, state: _DeviceState, msg: Incoming) -> list[Outcome]:
+    def _write(self, state: _DeviceState, msg: Incoming, now_ns: int) -> list[Outcome]:
         rec = state.rec
         assert rec is not None
+        if rec.writer is None:
+            rec.waiting.append(msg)
+            if msg.name == TCP_POSE:
+                return self._open_bag(state, rec, now_ns)
+            if len(rec.waiting) > MAX_WAITING:
+                rec.waiting.popleft()
+                rec.dropped += 1
+            return []
         try:
             rec.writer.write(msg.topic, msg.msgtype, msg.data, msg.pub_ns, msg.qos)
         except DatasetError as exc:
@@ -256,20 +329,34 @@ class Recorder:
 
     def _finish(self, state: _DeviceState, reason: str = '') -> list[Outcome]:
         """End the episode after its stop grace: a discard drops it (the grace only lets its
-        last frames arrive, so the ack counts them), anything else is saved."""
+        last frames arrive, so the ack counts them), anything else is saved. An episode
+        that never got a frame leaves nothing on disk."""
         rec = state.rec
         assert rec is not None
         state.rec = None
         stop = rec.stop or rec.start
+        sent = rec.stop.frames if rec.stop is not None else None
+        if rec.writer is None:
+            if sent:
+                why = f'0 of the {sent} frames the bridge published were recorded; ' \
+                      'nothing was saved'
+                LOG.error('%s: episode %s: %s', stop.device, stop.episode, why)
+                return [_ack(stop, 'rejected', reason=why)]
+            LOG.info('%s: episode %s ended with no frame: nothing saved', stop.device,
+                     stop.episode)
+            return [_ack(stop, 'discarded', reason=NO_FRAMES)]
         if rec.stop is not None and rec.stop.action == 'discard':
             count = rec.writer.frames
             rec.writer.abort()
             LOG.info('%s: discarded episode %s (%d frames)', stop.device, stop.episode, count)
             return [_ack(stop, 'discarded', frames=count)]
-        sent = rec.stop.frames if rec.stop is not None else None
         if not reason and sent is not None and rec.writer.frames != sent:
             reason = (f'{rec.writer.frames} of the {sent} frames the bridge published were '
                       'recorded')
+            LOG.error('%s: episode %s: %s', stop.device, rec.start.episode, reason)
+        if not reason and rec.dropped:
+            reason = (f'{rec.dropped} messages were dropped before they could be recorded '
+                      '(a queue of the writer was full)')
             LOG.error('%s: episode %s: %s', stop.device, rec.start.episode, reason)
         status = 'complete' if rec.stop is not None and rec.stop.action == 'stop' and \
             not reason else 'incomplete'

@@ -5,7 +5,8 @@ checkpoint bytes; the model runs in the worker thread. Queries waiting when the 
 to them (one per device: a newer query from a device replaces its older waiting one) go
 through the network in one batched pass. New checkpoints are validated and built on a
 loader thread and swapped in by the worker between batches, so a swap never drops a
-query; a checkpoint that fails validation is reported and the old model keeps serving.
+query; a checkpoint that fails validation, the owner's check or a probe prediction (NaN
+weights) is reported and the old model keeps serving.
 """
 
 from __future__ import annotations
@@ -94,13 +95,18 @@ def foresight_trajectory(frame: TimedFrame, actions: npt.ArrayLike, config: Poli
 
 
 class InferenceServer:
-    """Owns the policy; answers queries on one worker thread (see module docstring)."""
+    """Owns the policy; answers queries on one worker thread (see module docstring).
+
+    ``check`` (called on the loader thread) may refuse a new model's config with a reason,
+    e.g. an observation the devices cannot feed; the old model then keeps serving."""
 
     def __init__(self, on_result: Callable[[QueryResult], None],
                  on_model: Callable[[ModelEvent], None], device: str = 'auto',
-                 max_batch: int = 8) -> None:
+                 max_batch: int = 8,
+                 check: Callable[[PolicyConfig], str | None] | None = None) -> None:
         self._on_result = on_result
         self._on_model = on_model
+        self._check = check
         self._device = device
         self.max_batch = max(1, max_batch)
         self._lock = threading.Condition()
@@ -189,20 +195,38 @@ class InferenceServer:
                 return
             data, source = item
             try:
-                ckpt = Checkpoint.from_bytes(data)
-                policy = DiffusionPolicy.from_checkpoint(ckpt, self._device)
+                policy = DiffusionPolicy.from_checkpoint(Checkpoint.from_bytes(data),
+                                                         self._device)
+                refusal = self._refusal(policy)
             except (CheckpointError, PolicyError) as exc:
-                LOG.error('rejected checkpoint from %s: %s; %s keeps serving', source, exc,
-                          self.version)
-                self._on_model(ModelEvent(self.version, None, str(exc), source))
-                continue
+                refusal = str(exc)
             except Exception as exc:  # a model that cannot be built must not stop loading
                 LOG.exception('rejected checkpoint from %s', source)
-                self._on_model(ModelEvent(self.version, None, f'cannot load: {exc}', source))
+                refusal = f'cannot load: {exc}'
+            if refusal is not None:
+                LOG.error('rejected checkpoint from %s: %s; %s keeps serving', source, refusal,
+                          self.version)
+                self._on_model(ModelEvent(self.version, None, refusal, source))
                 continue
             with self._lock:
                 self._next_policy = policy
                 self._lock.notify_all()
+
+    def _refusal(self, policy: DiffusionPolicy) -> str | None:
+        """Why a valid checkpoint cannot serve (None: it can): the owner's check of its
+        observation spec, then one probe prediction from a zero observation, which must be
+        finite."""
+        cfg = policy.config
+        reason = None if self._check is None else self._check(cfg)
+        if reason is not None:
+            return reason
+        size = cfg.observation.image_size
+        probe = Observation(image=None if size is None else np.zeros((size, size, 3), np.uint8),
+                            low_dim=np.zeros(cfg.low_dim_size, dtype=np.float32))
+        if not np.isfinite(policy.predict([probe], seed=0)).all():
+            return ('its prediction from a zero observation is not finite (NaN or inf): the '
+                    'model or its normaliser is broken; serve an earlier checkpoint')
+        return None
 
     def _take(self) -> tuple[list[QueryRequest], DiffusionPolicy, ModelEvent | None] | None:
         with self._lock:

@@ -47,11 +47,17 @@ from robopocket_ros.protocol import (
     decode_server,
     encode,
 )
+from robopocket_ros.protocol import errors as codes
 
 LOG = logging.getLogger(__name__)
 IDENTITY_POSE: Pose7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
 Callback = Callable[[Any], None]
+START_TRIES = 5
+"""Starts sent by ``start_episode(retry_until_recording=True)`` before it gives up."""
+START_ACK_WAIT_S = 5.0
+"""How long one try waits for the writer's ack or the bridge's ``not_ready`` (the bridge
+answers within its ``start_ack_timeout_s``, 2 s by default)."""
 
 
 class PhoneClientError(RobopocketError):
@@ -99,6 +105,7 @@ class PhoneClient:
         self.bad_messages = 0
         """Server messages that failed to decode (logged and ignored)."""
         self.model_version: str | None = None
+        self._start_waiters: dict[str, asyncio.Future[EpisodeAck | Error]] = {}
 
     # ---- the phone's clock -------------------------------------------------------------
 
@@ -205,12 +212,44 @@ class PhoneClient:
         return frame
 
     async def start_episode(self, kind: EpisodeKind = 'demo', task: str = '', scene: str = '',
-                            episode: str | None = None) -> str:
-        """Start recording; returns the episode id (a new uuid unless given)."""
+                            episode: str | None = None, *, retry_until_recording: bool = False,
+                            tries: int = START_TRIES) -> str:
+        """Start recording; returns the episode id (a new uuid unless given).
+
+        With ``retry_until_recording`` it returns only once the dataset writer answered
+        ``recording``, sending the start again (up to ``tries`` times) when the bridge says
+        ``not_ready`` (no writer acknowledged it yet, e.g. right after connecting). Raises
+        :class:`PhoneClientError` when the writer rejects it or never records it.
+        """
         episode = episode or uuid.uuid4().hex
+        if not retry_until_recording:
+            await self._send_start(episode, kind, task, scene)
+            return episode
+        for _ in range(tries):
+            answer = self._start_waiters[episode] = asyncio.get_running_loop().create_future()
+            try:
+                await self._send_start(episode, kind, task, scene)
+                async with asyncio.timeout(START_ACK_WAIT_S):
+                    outcome = await answer
+            except TimeoutError as exc:
+                raise PhoneClientError(f'neither an episode_ack nor not_ready for the start of '
+                                       f'{episode} within {START_ACK_WAIT_S:g} s') from exc
+            finally:
+                self._start_waiters.pop(episode, None)
+            if isinstance(outcome, EpisodeAck):
+                if outcome.status == 'recording':
+                    return episode
+                raise PhoneClientError(f'the dataset writer refused episode {episode}: '
+                                       f'{outcome.status} {outcome.reason}')
+            LOG.info('start of %s not recorded (%s): sending it again', episode,
+                     outcome.message)
+        raise PhoneClientError(f'no dataset writer recorded episode {episode} in {tries} '
+                               'tries: is the dataset writer running?')
+
+    async def _send_start(self, episode: str, kind: EpisodeKind, task: str, scene: str
+                          ) -> None:
         await self.send(Episode(action='start', episode=episode, kind=kind, task=task,
                                 scene=scene, stamp_ns=self.now_ns()))
-        return episode
 
     async def stop_episode(self, episode: str, kind: EpisodeKind = 'demo') -> None:
         """Stop recording and ask the server to save."""
@@ -294,11 +333,25 @@ class PhoneClient:
         }
         if isinstance(message, Model):
             self.model_version = message.version
+        self._answer_start(message)
         queue = queues.get(message.type)
         if queue is not None:
             queue.put_nowait(message)
         for callback in self._callbacks.get(message.type, ()):
             callback(message)
+
+    def _answer_start(self, message: ServerMessage) -> None:
+        """Hand the writer's answer to a start (or the bridge's not_ready) to its waiter."""
+        if isinstance(message, EpisodeAck) and message.action == 'start':
+            episode: str | None = message.episode
+        elif isinstance(message, Error) and message.code == codes.NOT_READY:
+            episode = next((e for e in self._start_waiters
+                            if f'episode {e} ' in message.message), None)
+        else:
+            return
+        answer = self._start_waiters.get(episode) if episode is not None else None
+        if answer is not None and not answer.done():
+            answer.set_result(message)
 
     def _note_close(self, exc: websockets.ConnectionClosed | None) -> None:
         if exc is not None and exc.rcvd is not None:

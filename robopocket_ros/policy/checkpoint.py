@@ -140,8 +140,8 @@ class Checkpoint:
 
     def validate(self) -> None:
         """Check that normaliser and weights fit the config (by building the config's model
-        and comparing every weight's name and shape); raises CheckpointError naming the
-        mismatch."""
+        and comparing every weight's name and shape) and that every weight is finite; raises
+        CheckpointError naming the mismatch."""
         from robopocket_ros.policy.model import DiffusionModel
 
         cfg = self.config
@@ -167,6 +167,13 @@ class Checkpoint:
                 f'checkpoint weights do not match its config: missing {missing[:5]}, '
                 f'unexpected {unexpected[:5]}, wrong shape {wrong[:5]} '
                 f'({len(missing)}/{len(unexpected)}/{len(wrong)} in all)')
+        broken = [k for k, v in self.state_dict.items()
+                  if v.is_floating_point() and not bool(torch.isfinite(v).all())]
+        if broken:
+            raise CheckpointError(
+                f'checkpoint weights are not finite (NaN or inf) in {broken[:5]} '
+                f'({len(broken)} tensors in all): the training diverged; serve or resume '
+                'from an earlier checkpoint')
 
     def save(self, path: str | Path, include_training: bool = True) -> Path:
         """Write atomically (temporary file, fsync, rename); returns the path."""

@@ -13,10 +13,11 @@ MALFORMED = 'malformed'          # not msgpack, not a map, missing/wrong field, 
 RATE_LIMITED = 'rate_limited'    # over max_frames_per_s / max_messages_per_s: dropped
 NOT_SYNCED = 'not_synced'        # a frame before the phone answered its first ping: dropped
 INTERNAL = 'internal'            # a bug in the bridge (logged); the message was dropped
+NOT_READY = 'not_ready'          # no dataset writer acknowledged a start: nothing is recorded
 
 ERROR_CODES: tuple[str, ...] = (
     BAD_IMAGE, BAD_POSE, STALE_FRAME, UNKNOWN_TYPE, MALFORMED, RATE_LIMITED, NOT_SYNCED,
-    INTERNAL,
+    INTERNAL, NOT_READY,
 )
 
 # Close codes: the bridge ends the session.
@@ -29,6 +30,9 @@ CLOSE_BAD_PATH = 4004            # URL path other than /v1
 CLOSE_HELLO_TIMEOUT = 4008       # no hello within 5 s
 CLOSE_DUPLICATE_DEVICE = 4009    # that device name has a live session
 CLOSE_PING_TIMEOUT = 4010        # no pong within ping_timeout_s
+CLOSE_DEVICE_NOT_ALLOWED = 4011  # the device name is not in the bridge's devices list
+CLOSE_TOO_MANY_DEVICES = 4012    # max_devices names have live or recent state: try later
+CLOSE_TRY_AGAIN = 1013           # the bridge's connection budget is spent: try later
 CLOSE_SHUTDOWN = 1001            # the bridge is stopping
 
 

@@ -269,7 +269,8 @@ class SimPhone:
         cfg = self.config
         self._reset(seed)
         await self.hold(cfg.settle_steps)
-        episode = await self.client.start_episode(kind, task=cfg.task, scene=cfg.scene)
+        episode = await self.client.start_episode(kind, task=cfg.task, scene=cfg.scene,
+                                                  retry_until_recording=True)
         first_seq = self.client.seq + 1
         start = self.world.state.step
         while not self.world.state.solved and self.world.state.step - start < cfg.max_steps:

@@ -29,7 +29,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.atomic import write_atomic
+from robopocket_ros.atomic import remove_partial_writes, write_atomic
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.samples import SampleDataset
@@ -256,6 +256,8 @@ class OnlineFinetuner:
 
     def _starting_checkpoint(self, base: Path) -> tuple[Checkpoint, bool]:
         latest = self.state_dir / LATEST_CHECKPOINT
+        for leftover in remove_partial_writes(latest):  # a save cut off by a kill
+            LOG.warning('removed %s, a checkpoint save that did not finish', leftover.name)
         if latest.is_file():
             try:
                 return Checkpoint.load(latest), True
