@@ -271,7 +271,16 @@ class ValidatorNode(Node):
 
     def _put(self, job: _Frame | _Base | _Reject) -> None:
         if isinstance(job, _Base):
-            self._queue.put(job, timeout=1.0)  # rare and must not be lost: wait for room
+            try:
+                self._queue.put(job, timeout=1.0)  # rare and must not be lost: wait for room
+            except queue.Full:
+                # The worker is stuck: apply it here rather than lose it (frames still
+                # queued are then checked against the new base).
+                entry = self._devices[job.device]
+                with entry.lock:
+                    entry.validator.set_robot_base(job.pose)
+                self.get_logger().warning(f'{job.device}: robot base placed while the queue '
+                                          'was full')
             return
         try:
             self._queue.put_nowait(job)

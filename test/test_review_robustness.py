@@ -26,7 +26,8 @@ OFFSET_NS = -2_400_000_000
 START_NS = 10**18
 
 
-@pytest.mark.parametrize(('seed', 'drift'), [(0, 0.0), (1, 0.0), (2, 0.0), (3, 30e-6)])
+@pytest.mark.parametrize(('seed', 'drift'),
+                         [(0, 0.0), (1, 0.0), (2, 0.0), (3, 30e-6), (4, -100e-6)])
 def test_clock_bound_holds_the_true_offset_under_asymmetric_jitter(seed: int, drift: float):
     """400 pings 50 ms apart (20 s: the drift fit takes part), uplink 1–40 ms, downlink
     1–5 ms: after every sample the true offset lies within estimate ± reported bound, and a

@@ -14,10 +14,9 @@ crystals run at different rates) is followed by a two-point line through the
 lowest-delay samples once the window spans long enough: the offsets at the centres of the
 two halves of the window give its slope. The intervals are de-trended with it before they
 are intersected. Only the narrowest intervals take part (they decide the answer anyway).
-The reported bound is honest: it comes from the same intervals each widened by how far the
-slope may be off at the interval's age (up to ``max_drift`` before a slope is fitted), so a
-drift faked by asymmetric delays, or a real one not yet fitted, cannot put the true offset
-outside ``offset ± bound``.
+The reported bound is honest and owes nothing to the fit: each interval widened by
+``max_drift`` times its age holds the offset now whatever the drift (up to ``max_drift``),
+so the offset lies within the estimate ± the distance to the far end of their intersection.
 """
 
 from __future__ import annotations
@@ -34,11 +33,6 @@ FloatArray = npt.NDArray[np.float64]
 
 DRIFT_PASSES = 4
 """Drift passes: each de-trends the window with the slope found so far (it converges)."""
-
-SLOPE_MARGIN = 3.0
-"""The drift's error is taken as up to this many times what the widths of the two halves'
-offsets allow (2 still let about 1 in 1000 samples of a 50 ppm drifting clock fall outside
-the bound in simulation; 3 none)."""
 
 
 @dataclass(frozen=True)
@@ -137,30 +131,30 @@ class ClockEstimator:
         raw = np.array([(s.server_rx_ns - ref_ns, s.offset_ns, s.delay_ns)
                         for s in self._samples], dtype=np.float64)
         t, offset, delay = raw[:, 0], raw[:, 1], raw[:, 2]
-        drift, slope_error = 0.0, self._max_drift    # before a fit: any drift allowed
+        drift = 0.0
         if t.max() - t.min() >= self._drift_min_span_ns and len(t) >= 16:
             # Offset at the centre of each half of the window; their slope is the drift.
             # Each further pass de-trends the halves with the slope found so far.
             split = (t.min() + t.max()) / 2.0
             first, second = t < split, t >= split
             centres = float(t[first].mean()), float(t[second].mean())
-            span = centres[1] - centres[0]
             for _ in range(DRIFT_PASSES):
                 est = offset - drift * t
-                a_low, a_high = self._bounds(est[first], delay[first])
-                b_low, b_high = self._bounds(est[second], delay[second])
-                drift += ((b_low + b_high) - (a_low + a_high)) / 2.0 / span
+                a = self._midpoint(est[first], delay[first])
+                b = self._midpoint(est[second], delay[second])
+                drift += (b - a) / (centres[1] - centres[0])
                 drift = max(-self._max_drift, min(self._max_drift, drift))
-            slope_error = SLOPE_MARGIN * ((a_high - a_low) + (b_high - b_low)) / 2.0 / span
-        centre = offset - drift * t
+        estimate = self._midpoint(offset - drift * t, delay)
+        # The bound assumes nothing of the fit: with any drift up to max_drift, an interval
+        # of age |t| (t ≤ 0: the reference is the newest sample) widened by max_drift·|t|
+        # holds the offset now, so their intersection does.
+        low, high = self._bounds(offset, delay + 2.0 * self._max_drift * np.abs(t))
+        return ClockEstimate(offset_ns=estimate, drift=drift, ref_ns=ref_ns, samples=len(t),
+                             bound_ns=max(high - estimate, estimate - low))
+
+    def _midpoint(self, centre: FloatArray, delay: FloatArray) -> float:
         low, high = self._bounds(centre, delay)
-        estimate = (low + high) / 2.0
-        # The bound: the de-trended intervals widened by how far the slope may be off at
-        # their age (t ≤ 0: the reference is the newest sample) still hold the true offset.
-        wide_low, wide_high = self._bounds(centre, delay + 2.0 * slope_error * np.abs(t))
-        bound = max(high, wide_high) - estimate, estimate - min(low, wide_low)
-        return ClockEstimate(offset_ns=estimate, drift=drift, ref_ns=ref_ns,
-                             samples=len(t), bound_ns=max(bound))
+        return (low + high) / 2.0
 
     def _bounds(self, centre: FloatArray, delay: FloatArray) -> tuple[float, float]:
         if len(delay) > self._narrowest:
