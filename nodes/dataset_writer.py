@@ -95,6 +95,9 @@ class DatasetWriterConfig:
 WAKE = topics.TCP_POSE
 """The topic kept of an idle device: its next frame makes the writer subscribe again."""
 REFUSAL_LOG_S = 10.0
+SUBSCRIBE_PER_PASS = 64
+"""Subscriptions one discovery pass makes at most (each takes milliseconds of the executor
+that also takes the recorded messages); the rest wait for the next pass."""
 """Refused topics are logged at most this often, as a count."""
 
 
@@ -135,6 +138,7 @@ class DatasetWriterNode(Node):
         self._refused: set[str] = set()     # looked at again when a device frees its topics
         self._refusals = 0
         self._refusal_logged_ns = 0
+        self._made = 0                      # subscriptions made in this discovery pass
         self._pub_lock = threading.Lock()  # the disk thread publishes, discovery destroys
         self._episodes_pub = self.create_publisher(String, topics.DATASET_EPISODES, EVENTS)
         for record in self.recovery.recovered:
@@ -159,10 +163,15 @@ class DatasetWriterNode(Node):
         return sum(len(d.subs) for d in self._devices.values())
 
     def _look(self) -> None:
-        """One discovery pass: new topics only, then idle devices."""
+        """One discovery pass: new topics only (at most SUBSCRIBE_PER_PASS subscriptions
+        made, so a churn of devices never holds the executor for long), then idle
+        devices."""
         graph = self.get_topic_names_and_types()
         self._known.intersection_update(topic for topic, _ in graph)   # gone: new if back
+        self._made = 0
         for topic, types in graph:
+            if self._made >= SUBSCRIBE_PER_PASS:
+                break                                   # the rest at the next pass
             if topic not in self._known:
                 self._consider(topic, types)
         self._sweep_idle(time.monotonic_ns())
@@ -231,6 +240,7 @@ class DatasetWriterNode(Node):
                 self._log_drops()
 
         # rclpy hands a two-argument callback the MessageInfo too; its hints omit that form.
+        self._made += 1
         dev.subs[name] = self.create_subscription(
             message_class(msgtype), topic, callback,  # type: ignore[arg-type]
             mirror(offered, RECORD_BACKLOG), raw=True)

@@ -126,8 +126,8 @@ class PhoneClient:
                                      open_timeout=timeout, compression=None)
         except (OSError, websockets.InvalidHandshake, TimeoutError) as exc:
             raise PhoneClientError(f'cannot connect to {self.url}: {exc}') from exc
-        await self._ws.send(encode(self.hello))
         try:
+            await self._ws.send(encode(self.hello))
             async with asyncio.timeout(timeout):
                 first = await self._ws.recv()
         except websockets.ConnectionClosed as exc:
