@@ -128,6 +128,13 @@ def test_seeded_mutations_leave_bridge_and_other_phone_intact(live):
         await asyncio.to_thread(wait_until, lambda: len(streamed) == STREAM_FRAMES, 20.0,
                                 'every streamed frame')
         await asyncio.to_thread(wait_until, lambda: fuzzed, 10.0, 'a fuzzed frame published')
+        await asyncio.to_thread(
+            wait_until, lambda: bridge.server.stats()['pocket_left'].received >= 10_000, 10.0,
+            'every fuzzed message received')
+        stats = bridge.server.stats()['pocket_left']
+        # Every message was processed: accepted, or refused with a protocol error.
+        assert stats.received == stats.accepted + stats.refused
+        assert stats.accepted > fuzzer.pongs_sent and stats.refused > 0
         alive = fuzzer.connected and streamer.connected
         bad_replies = fuzzer.bad_messages + streamer.bad_messages
         await fuzzer.close()

@@ -2,7 +2,13 @@
 
 from robopocket_ros.bridge.errors import BridgeError, RelayError
 from robopocket_ros.bridge.server import BridgeSettings, PhoneBridgeServer
-from robopocket_ros.bridge.session import BridgeSink, PhoneSession, SessionInfo, WorldFrame
+from robopocket_ros.bridge.session import (
+    BridgeSink,
+    PhoneSession,
+    SessionInfo,
+    SessionStats,
+    WorldFrame,
+)
 
 __all__ = [
     'BridgeError',
@@ -12,5 +18,6 @@ __all__ = [
     'PhoneSession',
     'RelayError',
     'SessionInfo',
+    'SessionStats',
     'WorldFrame',
 ]

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import hmac
 import logging
 import math
@@ -38,6 +39,7 @@ from robopocket_ros.bridge.session import (
     HeldFrame,
     PhoneSession,
     SessionInfo,
+    SessionStats,
     WorldFrame,
 )
 from robopocket_ros.config_meta import setting
@@ -227,6 +229,12 @@ class PhoneBridgeServer:
         """Devices with a live session."""
         with self._lock:
             return sorted(self._connections)
+
+    def stats(self) -> dict[str, SessionStats]:
+        """What each live session's phone has sent so far (a copy)."""
+        with self._lock:
+            return {device: dataclasses.replace(conn.session.stats)
+                    for device, conn in self._connections.items()}
 
     def _run(self) -> None:
         loop = asyncio.new_event_loop()

@@ -133,6 +133,16 @@ class BridgeSink(Protocol):
         """The session is gone."""
 
 
+@dataclass
+class SessionStats:
+    """What a session's phone sent: every message received is accepted or refused (a
+    protocol error); a bug in the bridge counts as neither."""
+
+    received: int = 0
+    accepted: int = 0
+    refused: int = 0
+
+
 class PhoneSession:
     """The per-message rules of one phone's session (after the hello, before the close).
 
@@ -146,6 +156,7 @@ class PhoneSession:
                  model_version: Callable[[], str | None] = lambda: None,
                  device: DeviceState | None = None) -> None:
         self.info = info
+        self.stats = SessionStats()
         self._sink = sink
         self._reply = reply
         self._model_version = model_version
@@ -193,11 +204,15 @@ class PhoneSession:
         session lives on. Any other exception is a bug and propagates. A frame with new
         extras names comes back held: publish it once their topics exist.
         """
+        self.stats.received += 1
         try:
-            return self._apply(data, rx_ns)
+            held = self._apply(data, rx_ns)
         except ProtocolError as exc:
+            self.stats.refused += 1
             self.reply_error(exc.code, exc.message, exc.seq, rx_ns)
             return None
+        self.stats.accepted += 1
+        return held
 
     def publish(self, held: HeldFrame) -> None:
         """Hand a held frame to the sink (the topics of its new extras names exist now)."""
