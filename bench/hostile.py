@@ -60,6 +60,7 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 
 import msgpack  # noqa: E402
 import websockets  # noqa: E402
+from bridge_throughput import make_jpeg  # noqa: E402  (the same test image)
 from websockets.asyncio.client import connect  # noqa: E402
 
 from robopocket_ros.camera import CameraModel  # noqa: E402
@@ -79,18 +80,6 @@ BIG_BYTES = 8 * 1024 * 1024
 ATTACKS = ('hello_bomb', 'huge_type', 'idle_ws', 'silent_tcp', 'half_frames', 'bad_tokens',
            'episode_flood', 'malformed', 'device_churn')
 """In this order: the churn fills the bridge's device names, so it goes last."""
-
-
-def make_jpeg() -> bytes:
-    """A 640×480 JPEG of blurred noise, about 80 KB (as bench/bridge_throughput.py)."""
-    import cv2
-    import numpy as np
-
-    rng = np.random.default_rng(0)
-    img = cv2.GaussianBlur(rng.integers(0, 255, (480, 640, 3), dtype=np.uint8), (0, 0), 1.35)
-    ok, buf = cv2.imencode('.jpg', img, [cv2.IMWRITE_JPEG_QUALITY, 86])
-    assert ok
-    return bytes(buf)
 
 
 def free_port() -> int:

@@ -10,8 +10,9 @@ import torch
 from torch.utils.data import Dataset
 
 from robopocket_ros.observation import ObservationSpec
-from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
+from robopocket_ros.policy import Checkpoint, DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.config import EncoderConfig
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 HORIZON = 16
 RAMP = (np.arange(1, HORIZON + 1) / HORIZON).astype(np.float32)
@@ -67,6 +68,14 @@ def goal_config(**changes: Any) -> PolicyConfig:
     base = PolicyConfig(observation=GOAL_SPEC, extras_dims={'goal': 3}, down_dims=(32, 64),
                         step_embed_dim=32)
     return base.with_(**changes)
+
+
+def goal_checkpoint(version: str, goal_dim: int = 3) -> Checkpoint:
+    """An untrained goal_config checkpoint whose goal extras stream has ``goal_dim`` values."""
+    cfg = goal_config(extras_dims={'goal': goal_dim})
+    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), GRIPPER_STROKE_M],
+                          np.zeros(goal_dim), np.ones(goal_dim))
+    return Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), version)
 
 
 def tiny_image_config(**changes: Any) -> PolicyConfig:

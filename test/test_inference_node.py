@@ -18,7 +18,12 @@ from bridge_rig import Collector, phone, running_bridge
 from conftest import free_port, spinning, wait_until
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Path
-from policy_helpers import goal_config, tiny_image_config, tiny_image_normalizer, tiny_model
+from policy_helpers import (
+    goal_checkpoint,
+    tiny_image_config,
+    tiny_image_normalizer,
+    tiny_model,
+)
 from rclpy.context import Context
 from rclpy.executors import Executor
 from rclpy.node import Node
@@ -42,7 +47,7 @@ from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
 from robopocket_ros.observation import decode_jpeg, encode_jpeg
-from robopocket_ros.policy import Checkpoint, Normalizer
+from robopocket_ros.policy import Checkpoint
 from robopocket_ros.trajectory import ForesightMeta
 
 DEVICE = 'pocket_left'
@@ -325,11 +330,8 @@ def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_s
 
 def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(
         ros_context: Context, executor: Executor, tmp_path: FsPath) -> None:
-    cfg = goal_config()
-    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
-                          np.zeros(3), np.ones(3))
     path = tmp_path / 'goal.ckpt'
-    Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), 'goal-v1').save(path)
+    goal_checkpoint('goal-v1').save(path)
     fake = FakePhoneTopics(ros_context, executor)
     goal_pub = fake.node.create_publisher(JointState, f'/{DEVICE}/extras/goal',
                                           STREAM_PUB)
@@ -394,10 +396,7 @@ def _huge_checkpoint(version: str) -> bytes:
 
 def _extras_checkpoint(version: str) -> bytes:
     """A whole checkpoint of a policy observing an extras stream the phone does not send."""
-    cfg = goal_config()
-    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
-                          np.zeros(3), np.ones(3))
-    return Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), version).to_bytes(False)
+    return goal_checkpoint(version).to_bytes(False)
 
 
 @pytest.mark.parametrize(('make', 'reason'), [
@@ -429,14 +428,8 @@ def test_a_checkpoint_that_passes_the_hash_but_cannot_serve_is_rejected_and_v1_k
 
 def test_a_model_taking_another_extras_length_than_the_phone_sends_is_rejected(
         ros_context: Context, executor: Executor, tmp_path: FsPath) -> None:
-    cfg = goal_config()
-    norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
-                          np.zeros(3), np.ones(3))
     path = tmp_path / 'goal.ckpt'
-    Checkpoint(cfg, norm, tiny_model(cfg).state_dict(), 'goal-v1').save(path)
-    wide = goal_config(extras_dims={'goal': 4})
-    wide_norm = Normalizer.fit(np.r_[np.full(9, -1.0), 0.0], np.r_[np.ones(9), 0.085],
-                               np.zeros(4), np.ones(4))
+    goal_checkpoint('goal-v1').save(path)
     fake = FakePhoneTopics(ros_context, executor)
     goal_pub = fake.node.create_publisher(JointState, f'/{DEVICE}/extras/goal', STREAM_PUB)
 
@@ -458,8 +451,7 @@ def test_a_model_taking_another_extras_length_than_the_phone_sends_is_rejected(
         wait_until(lambda: node.server.version == 'goal-v1' and DEVICE in node.devices,
                    20.0, 'model and device')
         stream_until(lambda: fake.metas, 'a goal-v1 foresight')
-        fake.publish_checkpoint(Checkpoint(wide, wide_norm, tiny_model(wide).state_dict(),
-                                           'goal-v2').to_bytes(False))
+        fake.publish_checkpoint(goal_checkpoint('goal-v2', goal_dim=4).to_bytes(False))
         stream_until(lambda: any(v['rejected'] for v in fake.versions), 'rejection')
         served = len(fake.metas)
         stream_until(lambda: len(fake.metas) > served, 'a foresight after it')

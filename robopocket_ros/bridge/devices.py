@@ -47,14 +47,16 @@ class DeviceBook:
         """The state of ``device`` for a new session (marked live); raises
         :class:`DeviceRefusedError` for a name off the allow-list or one beyond the cap."""
         if self.allowed and device not in self.allowed:
-            raise DeviceRefusedError(codes.CLOSE_DEVICE_NOT_ALLOWED,
-                                f'device {device!r} is not in this bridge\'s devices list')
+            raise DeviceRefusedError(
+                codes.CLOSE_DEVICE_NOT_ALLOWED,
+                f"device {device!r} is not in this bridge's devices list")
         state = self._devices.get(device)
         if state is None:
             if len(self._devices) >= self.max_devices:
-                raise DeviceRefusedError(codes.CLOSE_TOO_MANY_DEVICES,
-                                    f'this bridge serves at most {self.max_devices} devices '
-                                    'at a time: try again later')
+                raise DeviceRefusedError(
+                    codes.CLOSE_TOO_MANY_DEVICES,
+                    f'this bridge serves at most {self.max_devices} devices at a time: try '
+                    'again later')
             state = self._devices[device] = DeviceState(device)
         state.live = True
         return state

@@ -41,8 +41,6 @@ class HelloGate:
         self._waiting: Counter[str] = Counter()
         self._buckets: OrderedDict[str, TokenBucket] = OrderedDict()
         self._all = TokenBucket(*BAD_TOKENS_ALL)
-        self.refused_connections = 0
-        self.refused_guesses = 0
 
     @property
     def waiting(self) -> int:
@@ -53,7 +51,6 @@ class HelloGate:
         """A place for a new connection from ``address`` to send its hello in, held until
         the ticket is released; None when the budget is spent."""
         if self.waiting >= self.max_total or self._waiting[address] >= self.max_per_address:
-            self.refused_connections += 1
             return None
         self._waiting[address] += 1
         return Ticket(self, address)
@@ -66,11 +63,9 @@ class HelloGate:
     def may_try_token(self, address: str, now_ns: int) -> bool:
         """Whether a hello of ``address`` may have its token compared now."""
         bucket = self._buckets.get(address)
-        spent = bucket is not None and bucket.tokens(now_ns) < 1.0
-        if spent or self._all.tokens(now_ns) < 1.0:
-            self.refused_guesses += 1
+        if bucket is not None and bucket.tokens(now_ns) < 1.0:
             return False
-        return True
+        return self._all.tokens(now_ns) >= 1.0
 
     def bad_token(self, address: str, now_ns: int) -> None:
         """A hello of ``address`` had a bad token: it costs the address and the bridge one

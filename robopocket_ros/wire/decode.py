@@ -23,8 +23,6 @@ JPEG_MAGIC = b'\xff\xd8\xff'
 TRACKING_STAMP_KEY = 'stamp_ns'
 """Key/value of a ``tracking`` status that carries its frame's stamp (it has no header)."""
 FEATURES_KEY = 'features'
-VERDICT_KEYS = ('seq', 'stamp_ns', 'valid', 'reasons')
-"""Key/values every frame verdict status carries (plus ``metric.<name>`` and ``joints``)."""
 METRIC_PREFIX = 'metric.'
 
 

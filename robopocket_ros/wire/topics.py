@@ -41,11 +41,6 @@ def optical_frame(device: str) -> str:
     """frame_id of a device's camera images: ``<device>/camera_optical``."""
     return f'{device}/camera_optical'
 
-
-def tcp_frame(device: str) -> str:
-    """Name of a device's tool centre point frame: ``<device>/tcp``."""
-    return f'{device}/tcp'
-
 # Per device, relative to /<device>/ -------------------------------------------------------
 IMAGE = 'camera/image/compressed'          # sensor_msgs/CompressedImage, phone_bridge
 CAMERA_INFO = 'camera/camera_info'         # sensor_msgs/CameraInfo, latched, phone_bridge
