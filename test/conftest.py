@@ -8,6 +8,7 @@ import socket
 import tempfile
 import threading
 import time
+import weakref
 from collections.abc import Callable, Iterator
 from contextlib import ExitStack, contextmanager
 
@@ -23,29 +24,55 @@ from rclpy.node import Node
 
 from nodes.kit import core_logs_to
 
-_RNG = random.SystemRandom()
+
+def _domain_ids() -> Iterator[int]:
+    """Domain ids 1..229 in a random order per run, each used once before any repeats: a
+    test never lands in the domain the previous ones used, and concurrent runs on this
+    machine are unlikely to meet."""
+    ids = list(range(1, 230))
+    while True:
+        random.SystemRandom().shuffle(ids)
+        yield from ids
 
 
-def _fresh_domain_id() -> int:
-    """A domain id unlikely to be in use by a concurrent test run on this machine."""
-    return _RNG.randrange(1, 230)
+_DOMAIN_IDS = _domain_ids()
 
 
 @pytest.fixture
 def domain_id() -> int:
     """The DDS domain of this test (also exported to subprocesses via ``ros_env``)."""
-    return _fresh_domain_id()
+    return next(_DOMAIN_IDS)
 
 
 @pytest.fixture
-def ros_context(domain_id: int) -> Iterator[Context]:
-    """A fresh, initialised rclpy Context in its own domain; shut down after the test."""
+def ros_context(domain_id: int, monkeypatch: pytest.MonkeyPatch) -> Iterator[Context]:
+    """A fresh, initialised rclpy Context in its own domain; shut down after the test.
+
+    Every node the test leaves alive is destroyed first: a node outlives its context's
+    shutdown and keeps its DDS participant (and transient-local samples) on the wire, where
+    a later test that draws the same domain would hear it."""
+    alive: weakref.WeakSet[Node] = weakref.WeakSet()
+    node_init, node_destroy = Node.__init__, Node.destroy_node
+
+    def init(self: Node, *args: object, **kwargs: object) -> None:
+        node_init(self, *args, **kwargs)  # type: ignore[arg-type]
+        alive.add(self)
+
+    def destroy(self: Node) -> None:
+        alive.discard(self)
+        node_destroy(self)
+
+    monkeypatch.setattr(Node, '__init__', init)
+    monkeypatch.setattr(Node, 'destroy_node', destroy)
     context = Context()
     rclpy.init(context=context, domain_id=domain_id)
     try:
         yield context
     finally:
+        for node in list(alive):
+            node.destroy_node()
         context.try_shutdown()
+        context.destroy()
 
 
 @pytest.fixture
