@@ -18,7 +18,7 @@ setup(
     name=PACKAGE,
     version='0.1.0',
     packages=find_packages(include=[f'{PACKAGE}*', 'msg_adapters*', 'nodes*']),
-    package_data={PACKAGE: ['py.typed']},
+    package_data={PACKAGE: ['py.typed', 'web/static/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
         (f'share/{PACKAGE}', ['package.xml']),

@@ -193,6 +193,9 @@ class PhoneBridgeNode(Node):
         self.create_subscription(String, topics.MODEL_VERSION, self._on_model_version, LATCHED)
         self.server.start()
         self.get_logger().info(f'serving phones at {self.server.url}')
+        if self.server.page_url is not None:
+            self.get_logger().info(f'web phone at {self.server.page_url} (`robopocket pair` '
+                                   'prints the link with the token, and its QR code)')
 
     def _reconfigure(self, config: PhoneBridgeConfig) -> None:
         """Apply the LIVE parameters."""

@@ -27,6 +27,8 @@ Catch ``RobopocketError`` or a subpackage's error, not ValueError::
     ├── InferenceError             robopocket_ros.inference
     ├── ProjectionError            robopocket_ros.foresight
     ├── PhoneClientError           robopocket_ros.phone
+    ├── WebError                   robopocket_ros.web
+    │   └── CertificateError, PairingError
     ├── SimError                   robopocket_ros.sim
     ├── DemoError                  robopocket_ros.demo
     └── UsageError                 robopocket_ros.cli (the command exits 2)

@@ -25,6 +25,16 @@ from rclpy.node import Node
 from nodes.kit import core_logs_to
 
 
+def pytest_report_header() -> str | None:
+    """One line when the web phone's browser tests cannot run here."""
+    from web_browser import CHROMIUM
+
+    if CHROMIUM is not None:
+        return None
+    return ('browser tests (test_web_phone.py) skipped: chromium not found; install it '
+            'with `apt-get install chromium`')
+
+
 def _domain_ids() -> Iterator[int]:
     """Domain ids 1..229 in a random order per run, each used once before any repeats: a
     test never lands in the domain the previous ones used, and concurrent runs on this

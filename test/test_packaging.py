@@ -136,6 +136,21 @@ def test_installed_python_packages_are_the_ones_imported(workspace: Workspace) -
     assert Path(share) == expected
 
 
+def test_the_install_carries_the_web_phone(workspace: Workspace) -> None:
+    code = ('from robopocket_ros.web import WebSite\n'
+            'site = WebSite.packaged()\n'
+            'for path in site.paths: print(path, len(site.lookup(path).body))')
+    out = subprocess.run([str(VENV / 'bin' / 'python'), '-c', code], env=workspace.env,
+                         cwd=workspace.base, capture_output=True, text=True, timeout=60,
+                         check=True).stdout
+    served = dict(line.rsplit(' ', 1) for line in out.splitlines())
+    sources = sorted((ROOT / PACKAGE / 'web' / 'static').iterdir())
+    assert sources
+    for src in sources:
+        assert served['/' + src.name] == str(src.stat().st_size), src.name
+    assert served['/'] == served['/index.html']
+
+
 def test_robopocket_help_runs_from_the_install(workspace: Workspace) -> None:
     exe = workspace.install / PACKAGE / 'lib' / PACKAGE / 'robopocket'
     proc = subprocess.run([str(exe), '--help'], env=workspace.env, capture_output=True,

@@ -425,22 +425,17 @@ def test_frame_before_first_pong_is_not_synced(ros_context, executor, port):
 
 
 def test_bridge_with_a_certificate_serves_wss(ros_context, executor, port, tmp_path):
-    import shutil
     import ssl
-    import subprocess
 
     from bridge_rig import CAMERA
 
     from robopocket_ros.phone import PhoneClient
+    from robopocket_ros.web.certificate import write_certificate
 
-    if shutil.which('openssl') is None:
-        pytest.skip('openssl CLI not installed')
-    cert, key = tmp_path / 'cert.pem', tmp_path / 'key.pem'
-    subprocess.run(['openssl', 'req', '-x509', '-newkey', 'rsa:2048', '-nodes', '-days', '1',
-                    '-keyout', str(key), '-out', str(cert), '-subj', '/CN=127.0.0.1',
-                    '-addext', 'subjectAltName=IP:127.0.0.1'], check=True, capture_output=True)
-    context = ssl.create_default_context(cafile=str(cert))
-    with running_bridge(ros_context, executor, port, tls_cert=str(cert), tls_key=str(key)):
+    files = write_certificate(tmp_path, ['127.0.0.1'])
+    context = ssl.create_default_context(cafile=str(files.cert))
+    with running_bridge(ros_context, executor, port, tls_cert=str(files.cert),
+                        tls_key=str(files.key)):
         async def go() -> tuple[str, bool]:
             secure = PhoneClient(f'wss://127.0.0.1:{port}/v1', TOKEN, 'pocket_left', CAMERA,
                                  ssl_context=context)

@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import websockets
 from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.http11 import Request, Response
 
 from robopocket_ros.bridge.devices import DeviceBook
 from robopocket_ros.bridge.errors import BridgeError, DeviceRefusedError
@@ -58,6 +60,8 @@ from robopocket_ros.protocol import (
 )
 from robopocket_ros.protocol import errors as codes
 from robopocket_ros.protocol.errors import clip
+from robopocket_ros.web import PAGE_PATHS, WebSite
+from robopocket_ros.web.site import SECURITY_HEADERS
 
 __all__ = ['BridgeSettings', 'BridgeSink', 'PhoneBridgeServer', 'SessionInfo', 'WorldFrame',
            'generate_token']
@@ -122,6 +126,8 @@ class BridgeSettings:
                                  'name is closed 4011')
     idle_device_s: float = setting(300.0, "destroy a device's topics once it has had no "
                                    'session for this long (s)', range=(0.0, 86400.0))
+    web: bool = setting(True, 'serve the web phone at GET / (and its files) on this host '
+                        'and port; false: plain HTTP requests get 404')
     start_ack_timeout_s: float = setting(2.0, 'a start that no dataset writer acknowledges '
                                          'within this long (s) is given up: error not_ready',
                                          range=(0.1, 600.0))
@@ -171,6 +177,7 @@ class PhoneBridgeServer:
         self.token = settings.token or generate_token()
         """The pairing token: the settings' one, or a random one if they have none."""
         self._token = self.token.encode()
+        self._site = WebSite.packaged() if settings.web else None
         self._connections: dict[str, _Connection] = {}
         self._gate = HelloGate()
         self._book = DeviceBook(settings.max_devices, settings.devices,
@@ -224,6 +231,14 @@ class PhoneBridgeServer:
         """The URL phones connect to."""
         scheme = 'wss' if self.settings.tls_cert else 'ws'
         return f'{scheme}://{self.settings.host}:{self.port}{PATH}'
+
+    @property
+    def page_url(self) -> str | None:
+        """The web phone's address (without device or token), None when not served."""
+        if self._site is None:
+            return None
+        scheme = 'https' if self.settings.tls_cert else 'http'
+        return f'{scheme}://{self.settings.host}:{self.port}{PAGE_PATHS[0]}'
 
     def devices(self) -> list[str]:
         """Devices with a live session."""
@@ -280,6 +295,7 @@ class PhoneBridgeServer:
             server = await serve(
                 self._handle, self.settings.host, self.settings.port,
                 max_size=PRE_AUTH_MAX_BYTES, ssl=self._ssl_context(),
+                process_request=self._http_request,
                 open_timeout=self.settings.hello_timeout_s,
                 ping_interval=None, close_timeout=1.0, compression=None,
                 max_queue=16,
@@ -302,6 +318,20 @@ class PhoneBridgeServer:
         await server.wait_closed()
         self._refusals.flush()
         self._flush_loop_errors()
+
+    def _http_request(self, ws: ServerConnection, request: Request) -> Response | None:
+        """A WebSocket upgrade goes on to the protocol (any path: a wrong one is closed 4004
+        there); a plain GET gets a file of the web phone, or 404."""
+        if 'websocket' in request.headers.get('Upgrade', '').lower():
+            return None
+        file = self._site.lookup(request.path) if self._site is not None else None
+        if file is None:
+            return ws.respond(404, 'not found\n')
+        headers = Headers(SECURITY_HEADERS)
+        headers['Content-Type'] = file.content_type
+        headers['Content-Length'] = str(len(file.body))
+        headers['Connection'] = 'close'
+        return Response(200, 'OK', headers, file.body)
 
     def _in_worker(self, job: Callable[..., None], *args: object) -> asyncio.Future[None]:
         """Run a sink call that creates or destroys ROS entities in the worker thread."""

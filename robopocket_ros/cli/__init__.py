@@ -20,7 +20,8 @@ from typing import get_args, overload
 
 from robopocket_ros.errors import RobopocketError
 
-SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train', 'phone', 'eval', 'episodes')
+SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train', 'phone', 'pair', 'cert', 'eval',
+                                'episodes')
 BAD_INPUT = 2
 FAILURE = 1
 

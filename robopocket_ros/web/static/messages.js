@@ -1,0 +1,120 @@
+// Protocol v1 messages: the builders of what the page sends, and the checks of what the
+// bridge sends (docs/phone-protocol.md §5). Builders wrap float fields in Float.
+
+import { Float } from './msgpack.js';
+
+const floats = (values) => values.map((v) => new Float(v));
+
+/** hello: camera = {model, width, height, fx, fy, cx, cy, distortion}. */
+export function buildHello({ token, device, user, camera, tcpInCamera }) {
+  return {
+    type: 'hello',
+    protocol: 1,
+    token,
+    device,
+    user,
+    camera: {
+      model: camera.model,
+      width: camera.width,
+      height: camera.height,
+      fx: new Float(camera.fx),
+      fy: new Float(camera.fy),
+      cx: new Float(camera.cx),
+      cy: new Float(camera.cy),
+      distortion: floats(camera.distortion),
+    },
+    tcp_in_camera: floats(tcpInCamera),
+  };
+}
+
+/** pong: server_ns echoed unchanged (a BigInt beyond 2^53). */
+export function buildPong(ping, rxNs, txNs) {
+  return { type: 'pong', id: ping.id, server_ns: ping.server_ns, client_rx_ns: rxNs,
+           client_tx_ns: txNs };
+}
+
+/** frame: image is a JPEG Uint8Array or null (a pose-only frame has no image key). */
+export function buildFrame({ seq, stampNs, pose, tracking, features, gripper, image }) {
+  const frame = { type: 'frame', seq, stamp_ns: stampNs, camera_pose: floats(pose), tracking,
+                  features, gripper_width: new Float(gripper) };
+  if (image) frame.image = image;
+  return frame;
+}
+
+/** episode: action start | stop | discard. */
+export function buildEpisode({ action, episode, kind, task, stampNs }) {
+  return { type: 'episode', action, episode, kind, task, stamp_ns: stampNs };
+}
+
+export function buildIntervene(stampNs) {
+  return { type: 'intervene', stamp_ns: stampNs };
+}
+
+export function buildRobotBase(pose, stampNs) {
+  return { type: 'robot_base', pose: floats(pose), stamp_ns: stampNs };
+}
+
+// ---- checks of server messages ---------------------------------------------------------
+// Each check returns null when the value fits, else what is wrong. Integers: a JS number
+// that is an integer, or a BigInt (msgpack does not survive as "int vs float" in JS numbers,
+// so 1.0 passes as an integer here; the bridge never sends floats for int fields).
+
+const isInt = (v) => (typeof v === 'bigint' && v >= 0n) || (Number.isInteger(v) && v >= 0);
+const isNum = (v) => typeof v === 'number' && Number.isFinite(v);
+const isStr = (v) => typeof v === 'string';
+
+const int = (v) => (isInt(v) ? null : 'must be an integer ≥ 0');
+const intFrom = (lo) => (v) => (Number.isInteger(v) && v >= lo) || isInt(v) ? null
+  : `must be an integer ≥ ${lo}`;
+const num = (v) => (isNum(v) ? null : 'must be a finite number');
+const str = (v) => (isStr(v) ? null : 'must be a string');
+const bool = (v) => (typeof v === 'boolean' ? null : 'must be true or false');
+const nullable = (check) => (v) => (v === null || v === undefined ? null : check(v));
+const optional = nullable;
+const listOf = (check, what) => (v) => (Array.isArray(v) && v.every((x) => check(x) === null)
+  ? null : `must be a list of ${what}`);
+
+function pose(v) {
+  if (!Array.isArray(v) || v.length !== 7 || !v.every(isNum)) return 'must be 7 finite numbers';
+  const norm = Math.hypot(v[3], v[4], v[5], v[6]);
+  return Math.abs(norm - 1) <= 1e-3 ? null : 'quaternion is not unit';
+}
+
+const choice = (...options) => (v) => (options.includes(v) ? null
+  : `must be one of ${options.join(', ')}`);
+
+const SERVER_SCHEMAS = {
+  welcome: { protocol: int, session: str, server_time_ns: int, pred_horizon: int,
+             exec_horizon: int, action_dt: num, model_version: nullable(str) },
+  ping: { id: int, server_ns: int },
+  foresight: { query: int, frame_seq: intFrom(-1), model_version: nullable(str),
+               poses: listOf(pose, 'poses'), gripper: listOf(num, 'numbers'), dt: num,
+               exec_horizon: int, server_latency_ms: num },
+  feedback: { seq: int, valid: bool, reasons: listOf(str, 'strings'),
+              joints: nullable(listOf(num, 'numbers')) },
+  episode_ack: { episode: str, action: choice('start', 'stop', 'discard', 'abort'),
+                 status: choice('recording', 'saved', 'discarded', 'rejected'),
+                 frames: optional(int), invalid_frames: optional(int), reason: optional(str) },
+  replay: { episode: str, poses: listOf(pose, 'poses'), gripper: listOf(num, 'numbers'),
+            valid: listOf(bool, 'booleans'), dt: num },
+  model: { version: nullable(str) },
+  error: { code: str, message: str, seq: optional(int) },
+};
+
+/**
+ * What is wrong with a decoded server message, as a short "kind" (used to warn once per
+ * kind), or null when it is a well-formed server message.
+ */
+export function checkServer(message) {
+  if (message === null || typeof message !== 'object' || Array.isArray(message)
+      || message instanceof Uint8Array) {
+    return 'not a map';
+  }
+  if (!isStr(message.type)) return 'no string type';
+  if (!Object.hasOwn(SERVER_SCHEMAS, message.type)) return `unknown type ${message.type}`;
+  for (const [key, check] of Object.entries(SERVER_SCHEMAS[message.type])) {
+    const problem = check(message[key]);
+    if (problem !== null) return `${message.type}.${key} ${problem}`;
+  }
+  return null;
+}

@@ -1,0 +1,395 @@
+"""The web phone in real chromium against the real bridge, writer and inference nodes."""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import hashlib
+import math
+from collections.abc import Iterator
+from contextlib import ExitStack
+from pathlib import Path
+from typing import Any
+
+import cv2
+import msgpack
+import numpy as np
+import pytest
+from bridge_rig import TOKEN, Collector, running_bridge
+from conftest import free_port, wait_until
+from cryptography import x509
+from cryptography.hazmat.primitives import serialization
+from geometry_msgs.msg import PoseStamped
+from playwright.sync_api import Browser, Playwright
+from policy_helpers import tiny_image_config, tiny_image_normalizer, tiny_model
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.parameter import Parameter
+from web_browser import (
+    chromium,
+    needs_chromium,
+    open_page,
+    page_url,
+    playwright_session,
+    status,
+    wait_status,
+)
+from writer_rig import writer_node
+
+from msg_adapters.pose import pose_stamped_from_msg
+from nodes.inference import InferenceNode
+from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
+from robopocket_ros.geometry.frames import tcp_from_arkit_camera
+from robopocket_ros.policy import Checkpoint
+from robopocket_ros.protocol import (
+    EpisodeAck,
+    Error,
+    Feedback,
+    Foresight,
+    Model,
+    Ping,
+    Replay,
+    Welcome,
+    encode,
+    parse_client,
+    unpack,
+)
+
+pytestmark = needs_chromium
+DEVICE = 'web_phone'
+MAGENTA = (255, 0, 255)
+
+
+@pytest.fixture(scope='module')
+def playwright() -> Iterator[Playwright]:
+    with playwright_session() as session:
+        yield session
+
+
+@pytest.fixture(scope='module')
+def browser(playwright: Playwright) -> Iterator[Browser]:
+    with chromium(playwright) as b:
+        yield b
+
+
+def _wait_synced(page: Any) -> dict[str, Any]:
+    return wait_status(page, lambda s: s['connected'] and s['synced'] and s['frames_sent'] > 5,
+                       'the page to connect, sync and stream')
+
+
+def test_a_demo_recorded_in_the_page_is_saved_with_its_images_and_poses(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor,
+        tmp_path: Path) -> None:
+    data, port = tmp_path / 'data', free_port()
+    writer = writer_node(ros_context, data)
+    executor.add_node(writer)
+    with running_bridge(ros_context, executor, port), \
+            open_page(browser, page_url(port, TOKEN, user='ana', task='sort')) as page:
+        _wait_synced(page)
+        wait_status(page, lambda s: s['images_sent'] > 2, 'camera images')
+        page.click('#record-demo')
+        take = wait_status(page, lambda s: s['recording'] is not None, 'the take to record')
+        episode = take['recording']
+        start = status(page)
+        wait_status(page, lambda s: s['frames_sent'] > start['frames_sent'] + 60
+                    and s['images_sent'] > start['images_sent'] + 8, 'a second of the take')
+        page.click('#stop')
+        done = wait_status(page, lambda s: (s['last_ack'] or {}).get('action') == 'stop',
+                           'the stop to be acknowledged')
+        assert done['recording'] is None
+        assert page.locator('#ack').inner_text().strip()
+    writer.destroy_node()
+    ack = done['last_ack']
+    assert (ack['episode'], ack['status'], ack['reason']) == (episode, 'saved', '')
+    records = DataRoot(data).episodes()
+    assert len(records) == 1
+    with EpisodeReader(records[0]) as reader:
+        meta, frames = reader.meta, reader.frames()
+    assert (meta.client_episode, meta.device, meta.user, meta.task, meta.status) == (
+        episode, DEVICE, 'ana', 'sort', 'complete')
+    assert len(frames) == ack['frames'] >= 60
+    with_image = [f for f in frames if f.jpeg is not None]
+    assert 8 <= len(with_image) < len(frames)
+    image = cv2.imdecode(np.frombuffer(with_image[0].jpeg, np.uint8), cv2.IMREAD_COLOR)
+    assert image is not None and image.shape == (480, 640, 3)
+    positions = np.array([f.tcp_pose[:3, 3] for f in frames])
+    assert np.ptp(positions, axis=0).max() > 0.005        # the synthetic path moves
+
+
+def test_discard_leaves_nothing(browser: Browser, ros_context: Context,
+                                executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    data, port = tmp_path / 'data', free_port()
+    writer = writer_node(ros_context, data)
+    executor.add_node(writer)
+    with running_bridge(ros_context, executor, port), \
+            open_page(browser, page_url(port, TOKEN)) as page:
+        _wait_synced(page)
+        page.evaluate('window.robopocket.recordCorrection()')
+        wait_status(page, lambda s: s['recording'] is not None, 'the take to record')
+        page.wait_for_timeout(500)
+        page.click('#discard')
+        done = wait_status(page, lambda s: (s['last_ack'] or {}).get('action') == 'discard',
+                           'the discard to be acknowledged')
+    writer.destroy_node()
+    assert done['last_ack']['status'] == 'discarded'
+    assert DataRoot(data).episodes() == []
+    assert not list((data / 'episodes').iterdir())
+
+
+def test_a_wrong_token_is_refused_once_and_said_so(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor) -> None:
+    port = free_port()
+    with running_bridge(ros_context, executor, port) as bridge, \
+            open_page(browser, page_url(port, 'not-the-token')) as page:
+        refused = wait_status(page, lambda s: s['error'] is not None, 'the refusal')
+        assert 'token' in page.locator('#message').inner_text().lower()
+        page.wait_for_timeout(2500)       # longer than the first reconnect backoffs
+        later = status(page)
+        assert not bridge.server.devices()
+    assert not refused['connected'] and not refused['synced']
+    assert later['reconnects'] == 0 and later['frames_sent'] == 0
+
+
+def _spki_hash(cert_pem: bytes) -> str:
+    cert = x509.load_pem_x509_certificate(cert_pem)
+    der = cert.public_key().public_bytes(serialization.Encoding.DER,
+                                         serialization.PublicFormat.SubjectPublicKeyInfo)
+    return base64.b64encode(hashlib.sha256(der).digest()).decode()
+
+
+def test_the_page_loads_and_syncs_over_https_with_a_robopocket_cert_certificate(
+        playwright: Playwright, ros_context: Context, executor: SingleThreadedExecutor,
+        tmp_path: Path) -> None:
+    from robopocket_ros.web.certificate import write_certificate
+
+    files = write_certificate(tmp_path, ['127.0.0.1'])
+    port = free_port()
+    # Trust exactly this certificate's key, as a phone that installed it would.
+    trust = f'--ignore-certificate-errors-spki-list={_spki_hash(files.cert.read_bytes())}'
+    with running_bridge(ros_context, executor, port, tls_cert=str(files.cert),
+                        tls_key=str(files.key)), chromium(playwright, trust) as browser, \
+            open_page(browser, page_url(port, TOKEN, tls=True)) as page:
+        assert page.url.startswith('https://')
+        synced = _wait_synced(page)
+        assert page.evaluate('window.isSecureContext')
+    assert synced['connected']
+
+
+def _checkpoint(path: Path) -> None:
+    cfg = tiny_image_config()
+    Checkpoint(cfg, tiny_image_normalizer(), tiny_model(cfg, 0).state_dict(),
+               'web-v1').save(path)
+
+
+def _look_at(points: np.ndarray) -> list[float]:
+    """An ARKit camera pose (x right, y up, looking along -z) that sees ``points`` from
+    the front, far enough back for all of them to fit in the image."""
+    centre = points.mean(axis=0)
+    forward = np.array([0.0, -0.3, -1.0]) / math.hypot(0.3, 1.0)
+    radius = float(np.linalg.norm(points - centre, axis=1).max())
+    eye = centre - forward * (3.0 * radius + 0.3)
+    z = -forward
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    matrix = np.eye(4)
+    matrix[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    matrix[:3, 3] = eye
+    return [float(v) for v in matrix_to_pose7(matrix)]
+
+
+def _project(camera: dict[str, Any], camera_pose: list[float], points: np.ndarray
+             ) -> list[tuple[int, int]]:
+    """Pinhole projection of ARKit-world points into the page's camera image."""
+    world_to_camera = np.linalg.inv(matrix_from_pose7(camera_pose))
+    local = (world_to_camera[:3, :3] @ points.T).T + world_to_camera[:3, 3]
+    pixels = []
+    for x, y, z in local:
+        if z < -1e-3:
+            u = camera['cx'] + camera['fx'] * x / -z
+            v = camera['cy'] - camera['fy'] * y / -z
+            if 8 <= u < camera['width'] - 8 and 8 <= v < camera['height'] - 8:
+                pixels.append((round(u), round(v)))
+    return pixels
+
+
+def test_foresight_from_the_inference_node_is_drawn_where_the_waypoints_project(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor,
+        tmp_path: Path) -> None:
+    ckpt = tmp_path / 'web.ckpt'
+    _checkpoint(ckpt)
+    inference = InferenceNode(context=ros_context, parameter_overrides=[
+        Parameter(k, value=v) for k, v in {
+            'device': 'cpu', 'discovery_period_s': 0.1, 'checkpoint': str(ckpt),
+            'rules.policy': 'pose', 'rules.reach_distance_m': 0.0}.items()])
+    executor.add_node(inference)
+    port = free_port()
+    try:
+        with running_bridge(ros_context, executor, port), \
+                open_page(browser, page_url(port, TOKEN)) as page:
+            wait_until(lambda: inference.server.version == 'web-v1', 30.0, 'model loaded')
+            wait_status(page, lambda s: s['foresight_received'] >= 1, 'a foresight', 40.0)
+            assert 'web-v1' in page.locator('#model').inner_text()
+            foresight = page.evaluate('window.robopocket.lastForesight()')
+            points = np.array(foresight['poses'], dtype=float)[:, :3]
+            view = _look_at(points)
+            page.evaluate('pose => window.robopocket.holdPose(pose)', view)
+            wait_until(lambda: np.allclose(
+                page.evaluate('window.robopocket.lastForesight().camera_pose'), view,
+                atol=1e-6), 10.0, 'the preview to be drawn from the held pose')
+            drawn = page.evaluate('window.robopocket.lastForesight()')
+            camera = page.evaluate('window.robopocket.camera()')
+            url = page.evaluate("document.getElementById('preview').toDataURL('image/png')")
+            png = base64.b64decode(url.split(',', 1)[1])
+            (tmp_path / 'foresight.png').write_bytes(png)
+    finally:
+        executor.remove_node(inference)
+        inference.destroy_node()
+    assert drawn['poses'] == foresight['poses']      # one query: the same plan, redrawn
+    shot = cv2.cvtColor(cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR),
+                        cv2.COLOR_BGR2RGB)
+    assert shot.shape == (camera['height'], camera['width'], 3)
+    pixels = _project(camera, drawn['camera_pose'], points)
+    assert len(pixels) >= len(points) // 2, 'the look-at view must show the waypoints'
+    colours = [tuple(int(c) for c in shot[v, u]) for u, v in pixels]
+    assert all(c == MAGENTA for c in colours), list(zip(pixels, colours, strict=True))
+    magenta = np.all(shot == MAGENTA, axis=2)
+    assert magenta.mean() < 0.2               # circles and lines, not a magenta image
+
+
+def test_an_xr_viewer_pose_reaches_ros_as_the_tcp_pose_the_arkit_convention_gives(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor) -> None:
+    port = free_port()
+    col = Collector(ros_context, executor)
+    poses = col.watch(f'/{DEVICE}/tcp_pose', PoseStamped)
+    # A viewer 1.4 m up, 0.3 m to the side, turned 30° left and tilted 20° down.
+    yaw, pitch = math.radians(30), math.radians(-20)
+    q_yaw = np.array([0.0, math.sin(yaw / 2), 0.0, math.cos(yaw / 2)])
+    q_pitch = np.array([math.sin(pitch / 2), 0.0, 0.0, math.cos(pitch / 2)])
+    x1, y1, z1, w1 = q_yaw
+    x2, y2, z2, w2 = q_pitch
+    q = [w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2, w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2, w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2]
+    transform = {'position': {'x': 0.3, 'y': 1.4, 'z': -0.2, 'w': 1.0},
+                 'orientation': dict(zip('xyzw', q, strict=True))}
+    with running_bridge(ros_context, executor, port), \
+            open_page(browser, page_url(port, TOKEN)) as page:
+        _wait_synced(page)
+        pose = page.evaluate('t => window.robopocket.poseFromXR(t)', transform)
+        page.evaluate('pose => window.robopocket.holdPose(pose)', pose)
+        tcp_in_camera = page.evaluate('window.robopocket.tcpInCamera()')
+        expected = tcp_from_arkit_camera(matrix_from_pose7(pose), matrix_from_pose7(
+            tcp_in_camera))
+        held_at = len(poses)
+        wait_until(lambda: len(poses) > held_at + 30, 10.0, 'frames with the held pose')
+        published = pose_stamped_from_msg(poses[-1])[0]
+    assert np.allclose(published, expected, atol=1e-6), (published, expected)
+    assert pose == pytest.approx([0.3, 1.4, -0.2, *q])
+    # Position: ROS x = -z_ar, y = -x_ar, z = y_ar, of the TCP offset in the camera.
+    offset = matrix_from_pose7(pose)[:3, :3] @ np.array(tcp_in_camera[:3])
+    ar = np.array([0.3, 1.4, -0.2]) + offset
+    assert expected[:3, 3] == pytest.approx([-ar[2], -ar[0], ar[1]])
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, tuple | list):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    return value
+
+
+SERVER_MESSAGES = [
+    Welcome(session='ab' * 16, server_time_ns=1_797_000_000_123_456_789, pred_horizon=16,
+            exec_horizon=8, action_dt=0.1, model_version=None),
+    Ping(id=7, server_ns=1_797_000_000_123_456_789),
+    Foresight(query=3, frame_seq=41, model_version='v2',
+              poses=((0.1, 1.2, -0.4, 0.0, 0.0, 0.0, 1.0),) * 2, gripper=(0.02, 0.03),
+              dt=0.1, exec_horizon=1, server_latency_ms=12.5),
+    Feedback(seq=9, valid=False, reasons=('unreachable',), joints=None),
+    Feedback(seq=10, valid=True, reasons=(), joints=(0.0, 0.5, -1.0, 0.0, 1.0, 0.0, 0.0)),
+    EpisodeAck(episode='web-1', action='stop', status='saved', frames=120, reason=''),
+    Replay(episode='web-1', poses=((0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),), gripper=(0.04,),
+           valid=(True,), dt=0.033),
+    Model(version='v3'), Model(version=None),
+    Error(code='stale_frame', message='seq 3 is not above 4', seq=3),
+]
+
+
+def test_the_pages_msgpack_speaks_the_protocol_both_ways(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor) -> None:
+    port = free_port()
+    with running_bridge(ros_context, executor, port), \
+            open_page(browser, page_url(port, TOKEN)) as page:
+        _wait_synced(page)
+        encoded = page.evaluate('''() => {
+            const out = {};
+            const messages = window.robopocket.clientMessages();
+            for (const [type, message] of Object.entries(messages)) {
+                out[type] = Array.from(window.robopocket.codec.encode(message));
+            }
+            return out;
+        }''')
+        decoded = [page.evaluate('bytes => window.robopocket.decodeServer(bytes)',
+                                 list(encode(m))) for m in SERVER_MESSAGES]
+        garbage = [page.evaluate('bytes => window.robopocket.decodeServer(bytes)', bad)
+                   for bad in ([0xc1], list(msgpack.packb([1, 2])),
+                               list(msgpack.packb({'type': 'teleport'})),
+                               list(msgpack.packb({'type': 'ping', 'id': 'x'})))]
+        assert status(page)['connected']
+    assert set(encoded) == {'hello', 'pong', 'frame', 'episode', 'intervene', 'robot_base'}
+    for type_, data in encoded.items():
+        raw = msgpack.unpackb(bytes(data), raw=False)
+        assert raw['type'] == type_
+        message = parse_client(unpack(bytes(data)))
+        assert message.type == type_
+        if type_ == 'frame':
+            assert isinstance(raw['stamp_ns'], int)
+            assert raw.get('image') is None or raw['image'][:3] == b'\xff\xd8\xff'
+        if type_ == 'pong':
+            assert isinstance(raw['server_ns'], int)
+    for message, result in zip(SERVER_MESSAGES, decoded, strict=True):
+        assert result['ok'] and result['type'] == message.type, result
+        expected = _jsonable(dataclasses.asdict(message))
+        got = result['value']
+        for key, value in expected.items():
+            if isinstance(value, int) and not isinstance(value, bool) and value > 2**53:
+                assert got[key] == str(value), key          # exact: BigInt, as a string
+            elif key in ('poses', 'joints') and value is not None:
+                assert np.allclose(got[key], value), key
+            else:
+                assert got[key] == pytest.approx(value), key
+    assert [r['ok'] for r in garbage] == [False] * 4
+
+
+def test_a_dropped_connection_loses_the_take_and_reconnects_with_backoff(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor,
+        tmp_path: Path) -> None:
+    data, port = tmp_path / 'data', free_port()
+    writer = writer_node(ros_context, data)
+    executor.add_node(writer)
+    try:
+        with ExitStack() as first_bridge, ExitStack() as browsing:
+            first_bridge.enter_context(running_bridge(ros_context, executor, port))
+            page = browsing.enter_context(open_page(browser, page_url(port, TOKEN)))
+            _wait_synced(page)
+            page.click('#record-demo')
+            episode = wait_status(page, lambda s: s['recording'] is not None,
+                                  'the take to record')['recording']
+            page.wait_for_timeout(300)
+            first_bridge.close()                          # the bridge goes away mid-take
+            lost = wait_status(page, lambda s: not s['connected'], 'the drop')
+            assert lost['lost_take'] == episode and lost['recording'] is None
+            assert episode in page.locator('#message').inner_text()
+            wait_until(lambda: 'reconnecting in' in page.locator('#connection').inner_text(),
+                       5.0, 'the page to say it reconnects')
+            with running_bridge(ros_context, executor, port):
+                back = wait_status(page, lambda s: s['connected'] and s['synced'],
+                                   'the page to reconnect', 30.0)
+        assert back['reconnects'] >= 1 and back['recording'] is None
+        wait_until(lambda: len(DataRoot(data).episodes()) == 1, 10.0,
+                   'the writer to close the lost take')
+    finally:
+        writer.destroy_node()
+    with EpisodeReader(DataRoot(data).episodes()[0]) as reader:
+        assert (reader.meta.client_episode, reader.meta.status) == (episode, 'incomplete')
