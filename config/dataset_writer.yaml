@@ -30,3 +30,10 @@ dataset_writer:
     max_extras: 32
     # A device with no message and no open episode for this long keeps only its tcp_pose subscription (s)
     idle_device_s: 300.0
+    serve:
+      # interface to serve finished episodes on over HTTP, for trainers on other hosts ('': off; 0.0.0.0: every interface)
+      host: ''
+      # TCP port of the episode server (0: any free port)
+      port: 8766
+      # the address other hosts reach this one at, for the URL the announcements carry ('': host)
+      advertise: ''

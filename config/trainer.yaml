@@ -12,6 +12,8 @@ trainer:
     state_dir: ''
     # torch CPU threads for training (0: torch default)
     torch_threads: 1
+    # when the writer's episodes are mirrored from another host: seconds between tries while it is unreachable
+    mirror_retry_s: 2.0
     online:
       # samples per finetuning batch
       batch_size: 32

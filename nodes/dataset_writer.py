@@ -29,13 +29,15 @@ from std_msgs.msg import String
 from msg_adapters.events import event_from_msg, json_to_msg
 from nodes.kit import message_class
 from nodes.parameters import declare_config
-from nodes.qos import EVENTS, RECORD_BACKLOG, mirror, qos_to_rosbags
+from nodes.qos import EVENTS, LATCHED, RECORD_BACKLOG, mirror, qos_to_rosbags
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.cdr import TYPESTORE
+from robopocket_ros.dataset.index import EpisodeRecord
 from robopocket_ros.dataset.queues import DeviceQueues, Forget, Item
 from robopocket_ros.dataset.recorder import Ack, Incoming, Outcome, Recorder, Saved
+from robopocket_ros.dataset.serving import EpisodeServer, ServeSettings
 from robopocket_ros.events import EventError
 from robopocket_ros.wire import topics
 
@@ -90,6 +92,7 @@ class DatasetWriterConfig:
     idle_device_s: float = setting(300.0, 'A device with no message and no open episode for '
                                    'this long keeps only its tcp_pose subscription (s)',
                                    range=(0.1, 86400.0))
+    serve: ServeSettings = field(default_factory=ServeSettings)
 
 
 WAKE = topics.TCP_POSE
@@ -141,11 +144,22 @@ class DatasetWriterNode(Node):
         self._made = 0                      # subscriptions made in this discovery pass
         self._pub_lock = threading.Lock()  # the disk thread publishes, discovery destroys
         self._episodes_pub = self.create_publisher(String, topics.DATASET_EPISODES, EVENTS)
+        self.server: EpisodeServer | None = None
+        if cfg.serve.host:
+            self.server = EpisodeServer(self.root, cfg.serve.host, cfg.serve.port)
+            self.server.start()
+        self.source = {'root_id': self.root.root_id(),
+                       'url': cfg.serve.url(self.server.port) if self.server else ''}
+        """What trainers need to find these episodes (``/dataset/source``, latched)."""
+        self.create_publisher(String, topics.DATASET_SOURCE, LATCHED).publish(
+            json_to_msg(self.source))
+        if self.server is not None:
+            self.get_logger().info(f"serving finished episodes at {self.source['url']}")
         for record in self.recovery.recovered:
             self.get_logger().warning(
                 f'recovered episode {record.meta.episode_id} after a crash: '
                 f'{record.meta.frames} frames, marked incomplete')
-            self._episodes_pub.publish(json_to_msg(record.announcement()))
+            self._announce(record)
         for episode_id, where, reason in self.recovery.quarantined:
             self.get_logger().error(f'episode {episode_id} could not be recovered ({reason}): '
                                     f'moved to {where}')
@@ -346,7 +360,7 @@ class DatasetWriterNode(Node):
     def _publish(self, outcomes: list[Outcome]) -> None:
         for outcome in outcomes:
             if isinstance(outcome, Saved):
-                self._episodes_pub.publish(json_to_msg(outcome.record.announcement()))
+                self._announce(outcome.record)
             with self._pub_lock:
                 dev = self._devices.get(outcome.device)
                 pub = None if dev is None else (
@@ -355,10 +369,16 @@ class DatasetWriterNode(Node):
                     pub.publish(json_to_msg(
                         outcome.payload if isinstance(outcome, Ack) else outcome.replay))
 
+    def _announce(self, record: EpisodeRecord) -> None:
+        """``/dataset/episodes``: the episode, with where its bytes can be fetched."""
+        self._episodes_pub.publish(json_to_msg({**record.announcement(), **self.source}))
+
     def destroy_node(self) -> None:
         """Finish open episodes, stop the disk thread and give the data root back."""
         self._queues.close()
         self._thread.join(timeout=30.0)
+        if self.server is not None:
+            self.server.stop()
         self.root.release()
         super().destroy_node()
 

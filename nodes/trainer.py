@@ -4,6 +4,10 @@ Listens to ``/dataset/episodes`` (and rescans the dataset index as a fallback), 
 worker thread so the executor is never starved, publishes every ``sync_every`` steps the
 model on ``/model/checkpoint`` (checkpoint bytes, reliable + transient local: no shared
 filesystem needed) and its state on ``/trainer/status`` (JSON, once a second).
+
+Where the writer's data root is not this trainer's (``/dataset/source`` names another root
+id), the trainer mirrors the writer's finished episodes into its own ``data_root`` over the
+URL the writer serves them at (docs/deployment.md).
 """
 
 from __future__ import annotations
@@ -22,6 +26,8 @@ from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
+from robopocket_ros.dataset import DataRoot, EpisodeRecord
+from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorWorker
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import (
     LATEST_CHECKPOINT,
@@ -44,6 +50,9 @@ class TrainerConfig:
                              '<data_root>/trainer')
     torch_threads: int = setting(1, 'torch CPU threads for training (0: torch default)',
                                  range=(0, 256))
+    mirror_retry_s: float = setting(2.0, "when the writer's episodes are mirrored from "
+                                    'another host: seconds between tries while it is '
+                                    'unreachable', range=(0.1, 600.0))
     online: OnlineConfig = field(default_factory=OnlineConfig)
 
 
@@ -74,6 +83,10 @@ class TrainerNode(Node):
         self.finetuner: OnlineFinetuner | None = None
         self._waiting = OnlineStatus(state='starting')
         self.create_subscription(String, topics.DATASET_EPISODES, self._on_episode, EVENTS)
+        self.create_subscription(String, topics.DATASET_SOURCE, self._on_source, LATCHED)
+        self.mirror: MirrorWorker | None = None
+        self._mirror_root: DataRoot | None = None
+        self._same_disk = False
         self.create_timer(1.0, self._publish_status)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._train, name='trainer', daemon=True)
@@ -113,8 +126,49 @@ class TrainerNode(Node):
         except (AdapterError, KeyError, TypeError) as exc:
             self.get_logger().warning(f'ignoring a malformed /dataset/episodes message: {exc}')
             return
+        self.get_logger().info(f'episode {episode_id} announced')
+        if self.mirror is not None:
+            self.mirror.wake()
+        elif self.finetuner is not None:
+            self.finetuner.notify()
+
+    def _on_source(self, msg: String) -> None:
+        """The writer's data root: the same as ours, or one to mirror from its URL."""
+        try:
+            source = json_from_msg(msg)
+            root_id, url = str(source['root_id']), str(source['url'])
+        except (AdapterError, KeyError, TypeError) as exc:
+            self.get_logger().warning(f'ignoring a malformed /dataset/source message: {exc}')
+            return
+        local = DataRoot(self._data_root)
+        if root_id and root_id == local.root_id():
+            if not self._same_disk:
+                self.get_logger().info(f'the dataset writer records into {local.root}: '
+                                       'reading its episodes in place')
+            self._same_disk = True
+            return
+        if not url:
+            self.get_logger().warning(
+                f"the dataset writer's data root (id {root_id}) is not {local.root} and it "
+                'serves no episodes: set its serve.host, or this trainer\'s data_root to '
+                "the writer's")
+            return
+        if self.mirror is not None:
+            self.mirror.mirror.url = url.rstrip('/')
+            self.mirror.wake()
+            return
+        local.acquire()              # the mirror is the writer of this trainer's root
+        self._mirror_root = local
+        self.mirror = MirrorWorker(EpisodeMirror(local, url), self._mirrored,
+                                   retry_s=self.config.mirror_retry_s,
+                                   rescan_s=self._online.rescan_s)
+        self.mirror.start()
+        self.get_logger().info(f'mirroring the episodes of {url} into {local.root}')
+
+    def _mirrored(self, record: EpisodeRecord) -> None:
+        self.get_logger().info(f'episode {record.meta.episode_id} arrived from the writer '
+                               'host')
         if self.finetuner is not None:
-            self.get_logger().info(f'episode {episode_id} announced')
             self.finetuner.notify()
 
     def _publish_checkpoint(self, checkpoint: Checkpoint) -> None:
@@ -133,6 +187,10 @@ class TrainerNode(Node):
         if self.finetuner is not None:
             self.finetuner.wake()
         self._thread.join(timeout=10.0)
+        if self.mirror is not None:
+            self.mirror.stop()
+        if self._mirror_root is not None:
+            self._mirror_root.release()
         super().destroy_node()
 
 

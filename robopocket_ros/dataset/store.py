@@ -15,14 +15,18 @@ Layout::
       quarantine/<episode_id>/      what recovery could not read, with REASON.txt
       index.jsonl                   one EpisodeMeta per line, rebuildable from the bags
       .writer.lock                  held by the one process that writes this root
+      root_id                       this root's identity (a uuid, made by the first writer)
+      .mirror/<episode_id>/         an episode being copied from another host's root
 
 Only the lock holder writes; any number of readers may list and read episodes.
 """
 
 from __future__ import annotations
 
+import uuid
 from pathlib import Path
 
+from robopocket_ros.atomic import write_atomic
 from robopocket_ros.dataset.index import (
     INDEX_NAME,
     EpisodeIndex,
@@ -36,6 +40,8 @@ from robopocket_ros.dataset.writer import EpisodeWriter, commit_bag
 
 __all__ = ['DataRoot', 'EpisodeRecord', 'EpisodeWriter', 'RecoveryReport', 'read_bag_meta']
 
+ROOT_ID_NAME = 'root_id'
+
 
 class DataRoot:
     """One dataset directory: list and filter episodes; record them when holding the lock."""
@@ -46,11 +52,20 @@ class DataRoot:
         self.incoming = self.root / '.incoming'
         self.recovering = self.root / '.recovering'
         self.quarantine = self.root / 'quarantine'
+        self.mirror_dir = self.root / '.mirror'
         self.index_path = self.root / INDEX_NAME
         self._index = EpisodeIndex(self.index_path, self.episodes_dir)
         self._lock = WriterLock(self.root)
 
     # -- reading ------------------------------------------------------------------------------
+
+    def root_id(self) -> str:
+        """This root's identity ('' before its first writer made one): two processes whose
+        roots have the same id share one disk."""
+        try:
+            return (self.root / ROOT_ID_NAME).read_text(encoding='utf8').strip()
+        except (FileNotFoundError, NotADirectoryError):
+            return ''
 
     def load_index(self) -> list[EpisodeMeta]:
         """The index as written; rebuilt in memory from the bags if it is missing or stale."""
@@ -109,6 +124,8 @@ class DataRoot:
         for path in (self.root, self.episodes_dir, self.incoming, self.quarantine):
             path.mkdir(parents=True, exist_ok=True)
         self._lock.acquire()
+        if not self.root_id():
+            write_atomic(self.root / ROOT_ID_NAME, uuid.uuid4().hex + '\n')
         report = self.recover()
         self.ensure_index()
         return report

@@ -38,7 +38,7 @@ SECURITY_HEADERS = MappingProxyType({
         "default-src 'self'; script-src 'self'; style-src 'self'; "
         "img-src 'self' blob: data:; media-src 'self' blob: mediastream:; "
         "connect-src 'self' ws: wss:; frame-ancestors 'none'"),
-    'Permissions-Policy': 'camera=(self), xr-spatial-tracking=(self), bluetooth=(self)',
+    'Permissions-Policy': 'camera=(self), xr-spatial-tracking=(self)',
 })
 """Headers of every response: the page runs only its own scripts and connects only to
 the bridge that served it."""

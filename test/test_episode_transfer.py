@@ -1,0 +1,162 @@
+"""Episode transfer between data roots: the writer's HTTP episode server and the mirror
+(real bags on disk, a real HTTP server on loopback)."""
+
+from __future__ import annotations
+
+import json
+import urllib.error
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from dataset_helpers import line_episode, make_meta, write_episode
+
+from robopocket_ros.dataset import DataRoot, EpisodeRecord
+from robopocket_ros.dataset.manifest import Manifest, sha256_of
+from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorError
+from robopocket_ros.dataset.serving import API, EpisodeServer
+
+DEV = 'pocket_left'
+S = 1_000_000_000
+
+
+def _record(root: DataRoot, name: str, k: int, frames: int = 30) -> EpisodeRecord:
+    start = 10**18 + k * 100 * S
+    return write_episode(root, make_meta(name, DEV, start), line_episode(DEV, start, frames))
+
+
+@pytest.fixture
+def source(tmp_path: Path) -> Iterator[tuple[DataRoot, EpisodeServer]]:
+    root = DataRoot(tmp_path / 'writer')
+    root.acquire()
+    server = EpisodeServer(root, '127.0.0.1', 0)
+    server.start()
+    try:
+        yield root, server
+    finally:
+        server.stop()
+        root.release()
+
+
+@pytest.fixture
+def target(tmp_path: Path) -> Iterator[DataRoot]:
+    root = DataRoot(tmp_path / 'trainer')
+    root.acquire()
+    try:
+        yield root
+    finally:
+        root.release()
+
+
+def _url(server: EpisodeServer) -> str:
+    return f'http://127.0.0.1:{server.port}'
+
+
+def _same_files(a: Path, b: Path) -> bool:
+    names = sorted(p.name for p in a.iterdir())
+    return names == sorted(p.name for p in b.iterdir()) and all(
+        (a / n).read_bytes() == (b / n).read_bytes() for n in names)
+
+
+def test_backfill_then_each_new_episode_arrives_once_and_whole(
+        source: tuple[DataRoot, EpisodeServer], target: DataRoot) -> None:
+    root, server = source
+    first = [_record(root, f'ep{k}', k) for k in range(3)]
+    mirror = EpisodeMirror(target, _url(server))
+    arrived = mirror.sync()
+    assert [r.meta.episode_id for r in arrived] == ['ep0', 'ep1', 'ep2']
+    later = _record(root, 'ep3', 3)
+    assert [r.meta.episode_id for r in mirror.sync()] == ['ep3']
+    assert mirror.sync() == []                                    # exactly once
+    assert [m.episode_id for m in target.load_index()] == ['ep0', 'ep1', 'ep2', 'ep3']
+    for record in [*first, later]:
+        assert _same_files(record.path, target.episodes_dir / record.meta.episode_id)
+        assert target.episode(record.meta.episode_id).meta == record.meta
+    assert mirror.stats.episodes == 4 and mirror.stats.resumed == 0
+    assert not any(target.mirror_dir.iterdir())
+    assert target.root_id() and target.root_id() != root.root_id()
+
+
+def test_a_partial_file_is_continued_with_a_range_request(
+        source: tuple[DataRoot, EpisodeServer], target: DataRoot) -> None:
+    root, server = source
+    record = _record(root, 'ep0', 0, frames=200)
+    bag = next(p for p in record.path.iterdir() if p.suffix == '.mcap')
+    data = bag.read_bytes()
+    staging = target.mirror_dir / 'ep0'
+    staging.mkdir(parents=True)
+    (staging / bag.name).write_bytes(data[:len(data) // 3])      # the link dropped here
+    mirror = EpisodeMirror(target, _url(server))
+    mirror.sync()
+    assert mirror.stats.resumed == 1 and mirror.stats.refetched == 0
+    assert mirror.stats.bytes < len(data)                 # the first third was not sent again
+    assert (target.episodes_dir / 'ep0' / bag.name).read_bytes() == data
+
+
+def test_a_corrupt_partial_is_refetched_and_never_indexed_unverified(
+        source: tuple[DataRoot, EpisodeServer], target: DataRoot) -> None:
+    root, server = source
+    record = _record(root, 'ep0', 0)
+    bag = next(p for p in record.path.iterdir() if p.suffix == '.mcap')
+    staging = target.mirror_dir / 'ep0'
+    staging.mkdir(parents=True)
+    (staging / bag.name).write_bytes(b'\0' * bag.stat().st_size)  # whole length, bad bytes
+    (staging / 'stray.tmp').write_bytes(b'x')
+    mirror = EpisodeMirror(target, _url(server))
+    mirror.sync()
+    assert mirror.stats.refetched == 1
+    assert sha256_of(target.episodes_dir / 'ep0' / bag.name) == sha256_of(bag)
+    assert not (target.episodes_dir / 'ep0' / 'stray.tmp').exists()
+
+
+def test_an_unreachable_source_raises_and_leaves_the_root_as_it_was(
+        source: tuple[DataRoot, EpisodeServer], target: DataRoot) -> None:
+    root, server = source
+    _record(root, 'ep0', 0)
+    url = _url(server)
+    server.stop()
+    with pytest.raises(MirrorError, match='refused'):
+        EpisodeMirror(target, url).sync()
+    assert target.load_index() == []
+
+
+def test_mirroring_a_root_into_itself_is_refused(
+        source: tuple[DataRoot, EpisodeServer]) -> None:
+    root, server = source
+    with pytest.raises(MirrorError, match='this very data root'):
+        EpisodeMirror(root, _url(server)).sync()
+
+
+def _get(url: str, headers: dict[str, str] | None = None) -> tuple[int, dict[str, str], bytes]:
+    request = urllib.request.Request(url, headers=headers or {})
+    try:
+        with urllib.request.urlopen(request, timeout=5) as response:
+            return response.status, dict(response.headers), response.read()
+    except urllib.error.HTTPError as exc:
+        return exc.code, dict(exc.headers), exc.read()
+
+
+def test_the_server_serves_finished_episodes_only_with_ranges(
+        source: tuple[DataRoot, EpisodeServer]) -> None:
+    root, server = source
+    record = _record(root, 'ep0', 0)
+    in_progress = root.begin(make_meta('ep1', DEV, 10**18 + 500 * S))   # still recording
+    base = _url(server) + API
+    status, _, body = _get(base)
+    listing = json.loads(body)
+    assert status == 200 and listing == {'root_id': root.root_id(), 'episodes': ['ep0']}
+    manifest = Manifest.from_dict(json.loads(_get(f'{base}/ep0/manifest')[2]))
+    assert {f.name for f in manifest.files} == {p.name for p in record.path.iterdir()}
+    name = next(f.name for f in manifest.files if f.name.endswith('.mcap'))
+    data = (record.path / name).read_bytes()
+    status, headers, body = _get(f'{base}/ep0/files/{name}', {'Range': 'bytes=10-19'})
+    assert (status, body) == (206, data[10:20])
+    assert headers['Content-Range'] == f'bytes 10-19/{len(data)}'
+    assert _get(f'{base}/ep0/files/{name}', {'Range': 'bytes=7-'})[2] == data[7:]
+    assert _get(f'{base}/ep0/files/{name}')[2] == data
+    for path in ('/ep1/manifest', '/ep0/files/..%2Findex.jsonl', '/ep0/files/nope',
+                 '/../index.jsonl', '/ep0/files'):
+        assert _get(base + path)[0] == 404, path
+    assert _get(f'{base}/ep0/files/{name}', {'Range': 'lines=1-2'})[0] == 416
+    in_progress.finish('complete', 10**18 + 501 * S)
