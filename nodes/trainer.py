@@ -179,7 +179,10 @@ class TrainerNode(Node):
 
     def _publish_status(self) -> None:
         status = self.finetuner.status if self.finetuner is not None else self._waiting
-        self._status_pub.publish(json_to_msg(status.to_dict()))
+        report = status.to_dict()
+        if self.mirror is not None:
+            report['mirror'] = self.mirror.report()
+        self._status_pub.publish(json_to_msg(report))
 
     def destroy_node(self) -> None:
         """Stop the training thread before the node goes."""

@@ -17,7 +17,7 @@ import threading
 import urllib.error
 import urllib.request
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 from urllib.parse import quote
@@ -195,6 +195,11 @@ class MirrorWorker:
         """Failed syncs in a row (0: the last one succeeded)."""
         self.last_error = ''
         self._thread = threading.Thread(target=self._run, name='episode-mirror', daemon=True)
+
+    def report(self) -> dict[str, Any]:
+        """JSON-ready state: source, stats, failures in a row and the last error."""
+        return {'url': self.mirror.url, **asdict(self.mirror.stats),
+                'failures': self.failures, 'last_error': self.last_error}
 
     def start(self) -> None:
         """Start the thread; the first sync (the backfill) begins at once."""

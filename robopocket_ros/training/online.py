@@ -90,11 +90,11 @@ class OnlineStatus:
     version: str | None = None
     published: int = 0
     scans: int = 0
+    """Dataset index scans so far (an idle trainer adds one per ``rescan_s``)."""
     started_from: str | None = None
     """The version this process started from: the base, or its own last saved model."""
     resumed: bool = False
     """Whether it resumed from its own saved state (after a restart)."""
-    """Dataset index scans so far (an idle trainer adds one per ``rescan_s``)."""
     demos: int = 0
     corrections: int = 0
     demo_samples: int = 0
