@@ -30,6 +30,8 @@ dataset_writer:
     max_extras: 32
     # A device with no message and no open episode for this long keeps only its tcp_pose subscription (s)
     idle_device_s: 300.0
+    # How often the data root's size and free disk are published on /dataset/status (s)
+    status_period_s: 5.0
     serve:
       # interface to serve finished episodes on over HTTP, for trainers on other hosts ('': off; 0.0.0.0: every interface)
       host: ''

@@ -41,7 +41,7 @@ phone_bridge:
       devices: []
       # destroy a device's topics once it has had no session for this long (s)
       idle_device_s: 300.0
-      # serve the web phone at GET / (and its files) on this host and port; false: plain HTTP requests get 404
+      # serve the web phone (GET /) and the fleet dashboard (GET /dashboard, WebSocket /dashboard/v1) on this host and port; false: plain HTTP requests get 404
       web: true
       # a start that no dataset writer acknowledges within this long (s) is given up: error not_ready
       start_ack_timeout_s: 2.0

@@ -38,6 +38,7 @@ from robopocket_ros.dataset.index import EpisodeRecord
 from robopocket_ros.dataset.queues import DeviceQueues, Forget, Item
 from robopocket_ros.dataset.recorder import Ack, Incoming, Outcome, Recorder, Saved
 from robopocket_ros.dataset.serving import EpisodeServer, ServeSettings
+from robopocket_ros.dataset.usage import UsageMeter
 from robopocket_ros.events import EventError
 from robopocket_ros.wire import topics
 
@@ -92,6 +93,9 @@ class DatasetWriterConfig:
     idle_device_s: float = setting(300.0, 'A device with no message and no open episode for '
                                    'this long keeps only its tcp_pose subscription (s)',
                                    range=(0.1, 86400.0))
+    status_period_s: float = setting(5.0, 'How often the data root\'s size and free disk '
+                                     'are published on /dataset/status (s)',
+                                     range=(0.5, 3600.0))
     serve: ServeSettings = field(default_factory=ServeSettings)
 
 
@@ -166,6 +170,10 @@ class DatasetWriterNode(Node):
         self._thread = threading.Thread(target=self._disk_loop, name='dataset-disk',
                                         daemon=True)
         self._thread.start()
+        self._usage = UsageMeter(self.root, cfg.min_free_mb * 10**6)
+        self._status_pub = self.create_publisher(String, topics.DATASET_STATUS, LATCHED)
+        self.create_timer(cfg.status_period_s, self._publish_status)
+        self._publish_status()
         self.create_timer(cfg.discovery_period_s, self._look)
         self._look()
         self.get_logger().info(f'recording episodes into {self.root.root}')
@@ -368,6 +376,14 @@ class DatasetWriterNode(Node):
                 if pub is not None:
                     pub.publish(json_to_msg(
                         outcome.payload if isinstance(outcome, Ack) else outcome.replay))
+
+    def _publish_status(self) -> None:
+        """``/dataset/status``: episodes, hours, disk use and free disk of the root."""
+        try:
+            self._status_pub.publish(json_to_msg(self._usage.measure()))
+        except OSError as exc:
+            self.get_logger().warning(f'cannot measure {self.root.root}: {exc}',
+                                      throttle_duration_sec=60.0)
 
     def _announce(self, record: EpisodeRecord) -> None:
         """``/dataset/episodes``: the episode, with where its bytes can be fetched."""

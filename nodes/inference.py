@@ -248,7 +248,8 @@ class _Device:
             widths=[float(w) for w in traj.widths], dt=traj.dt,
             exec_horizon=result.exec_horizon, server_latency_ms=round(result.latency_ms, 3),
             extra={'device': self.device, 'trigger': request.trigger,
-                   'model_ms': round(result.model_ms, 3), 'batch': result.batch_size})
+                   'model_ms': round(result.model_ms, 3), 'batch': result.batch_size,
+                   'queue': result.waiting})
         self.meta_pub.publish(foresight_meta_to_msg(meta))
         self.path_pub.publish(trajectory_to_path(traj, stamp_ns=key))
         self.markers_pub.publish(trajectory_to_markers(traj, f'{self.device}/foresight',

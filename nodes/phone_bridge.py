@@ -31,6 +31,7 @@ from msg_adapters.image import compressed_to_msg
 from msg_adapters.pose import pose7_to_msg, pose_stamped_to_msg
 from msg_adapters.time import to_time_msg
 from msg_adapters.trajectory import foresight_meta_from_msg, foresight_path_from_msg
+from nodes.fleet import FleetFeed
 from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from nodes.runner import run_node
@@ -45,6 +46,7 @@ from robopocket_ros.bridge.relay import (
     foresight_message,
     replay_message,
 )
+from robopocket_ros.dashboard import FleetBoard
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
@@ -150,7 +152,9 @@ class _Device:
         if pair is None:
             return None
         path, meta = pair
-        return foresight_message(path, meta, self.frames.seq_of(path.stamp_ns))
+        message = foresight_message(path, meta, self.frames.seq_of(path.stamp_ns))
+        self._node.board.on_foresight(self.device, meta, time.time_ns())
+        return message
 
     def _on_validity(self, msg: DiagnosticArray) -> None:
         try:
@@ -162,6 +166,7 @@ class _Device:
         for verdict in verdicts:
             if verdict.device != self.device:
                 continue
+            self._node.board.on_verdict(self.device, verdict.valid, verdict.reasons, now)
             try:
                 seq = self.frames.seq_of(verdict.stamp_ns)
             except RelayError as exc:
@@ -171,7 +176,12 @@ class _Device:
                 self._node.server.send(self.device, feedback_message(verdict, seq))
 
     def _on_ack(self, msg: String) -> None:
-        self._relay('episode_ack', lambda: episode_ack_message(json.loads(msg.data)))
+        def build() -> Any:
+            payload = json.loads(msg.data)
+            message = episode_ack_message(payload)
+            self._node.board.on_ack(self.device, payload, time.time_ns())
+            return message
+        self._relay('episode_ack', build)
 
     def _on_replay(self, msg: String) -> None:
         self._relay('replay', lambda: replay_message(json.loads(msg.data)))
@@ -186,7 +196,11 @@ class PhoneBridgeNode(Node):
                                      apply=self._reconfigure)
         self._devices: dict[str, _Device] = {}
         self._devices_lock = threading.Lock()
-        self.server = PhoneBridgeServer(self.config.bridge, self)
+        self.board = FleetBoard()
+        """What the fleet dashboard shows (docs/dashboard.md)."""
+        self.server = PhoneBridgeServer(self.config.bridge, self,
+                                        dashboard=self.board.snapshot_json)
+        FleetFeed(self, self.board, self.server.sessions)
         if not self.config.bridge.token:
             self.get_logger().warning('no token configured: pairing token for this run is '
                                       f'{self.server.token}')
@@ -227,6 +241,7 @@ class PhoneBridgeNode(Node):
             self.get_logger().warning(f'/model/version version must be a string or null, '
                                       f'got {version!r}')
             return
+        self.board.on_model(version, time.time_ns())
         if version != self.server.model_version:
             self.server.model_version = version
             self.server.broadcast(Model(version=version))
@@ -274,6 +289,7 @@ class PhoneBridgeNode(Node):
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         """Publish an episode event."""
         self._devices[info.device].episode.publish(event_to_msg(event))
+        self.board.on_episode_event(event)
 
     def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
         """Publish the button press."""

@@ -14,6 +14,7 @@ import asyncio
 import contextlib
 import dataclasses
 import hmac
+import json
 import logging
 import math
 import os
@@ -42,6 +43,7 @@ from robopocket_ros.bridge.session import (
     PhoneSession,
     SessionInfo,
     SessionStats,
+    SessionView,
     WorldFrame,
 )
 from robopocket_ros.config_meta import setting
@@ -81,6 +83,14 @@ PRE_AUTH_MAX_BYTES = 64 * 1024
 FD_RESERVE = 64
 """File descriptors kept free beyond the connections (DDS, logs, bags): connections beyond
 RLIMIT_NOFILE minus the fds open at start minus this are closed at once (1013)."""
+DASHBOARD_PATH = '/dashboard/v1'
+"""The fleet dashboard's WebSocket (docs/dashboard.md)."""
+DASHBOARD_PERIOD_S = 1.0
+"""A dashboard viewer gets a snapshot this often."""
+MAX_DASHBOARDS = 8
+"""Dashboard viewers at once (more: 1013)."""
+DASHBOARD_SEND_TIMEOUT_S = 5.0
+"""A viewer that takes no snapshot for this long is closed (1013)."""
 START_CHECK_INTERVAL_S = 0.1
 """How often each session looks for a start that no dataset writer acknowledged."""
 LOOP_ERROR_LOG_PERIOD_S = 10.0
@@ -126,8 +136,9 @@ class BridgeSettings:
                                  'name is closed 4011')
     idle_device_s: float = setting(300.0, "destroy a device's topics once it has had no "
                                    'session for this long (s)', range=(0.0, 86400.0))
-    web: bool = setting(True, 'serve the web phone at GET / (and its files) on this host '
-                        'and port; false: plain HTTP requests get 404')
+    web: bool = setting(True, 'serve the web phone (GET /) and the fleet dashboard (GET '
+                        '/dashboard, WebSocket /dashboard/v1) on this host and port; false: '
+                        'plain HTTP requests get 404')
     start_ack_timeout_s: float = setting(2.0, 'a start that no dataset writer acknowledges '
                                          'within this long (s) is given up: error not_ready',
                                          range=(0.1, 600.0))
@@ -170,8 +181,13 @@ class PhoneBridgeServer:
     """The protocol v1 WebSocket server in its own thread; one session per device name."""
 
     def __init__(self, settings: BridgeSettings, sink: BridgeSink,
-                 log: logging.Logger | None = None) -> None:
+                 log: logging.Logger | None = None,
+                 dashboard: Callable[[], str] | None = None) -> None:
+        """``dashboard`` gives the fleet dashboard's current snapshot (JSON text); without
+        it, or with ``settings.web`` false, there is no dashboard WebSocket."""
         self.settings = settings
+        self._dashboard = dashboard if settings.web else None
+        self._dashboards = 0
         self._sink = sink
         self._log = log or LOG
         self.token = settings.token or generate_token()
@@ -250,6 +266,15 @@ class PhoneBridgeServer:
         with self._lock:
             return {device: dataclasses.replace(conn.session.stats)
                     for device, conn in self._connections.items()}
+
+    def sessions(self) -> list[SessionView]:
+        """Every live session: its hello, its stats (a copy) and the take it records."""
+        with self._lock:
+            connections = list(self._connections.values())
+        return [SessionView(conn.session.info, dataclasses.replace(conn.session.stats),
+                            None if conn.session.active_episode is None
+                            else conn.session.active_episode.episode)
+                for conn in connections]
 
     def _run(self) -> None:
         loop = asyncio.new_event_loop()
@@ -414,8 +439,11 @@ class PhoneBridgeServer:
         await ws.close(code, reason.encode()[:MAX_CLOSE_REASON].decode(errors='ignore'))
 
     async def _serve(self, ws: ServerConnection, ticket: Ticket) -> None:
-        if ws.request is None or ws.request.path.split('?', 1)[0] != PATH:
-            path = ws.request.path if ws.request is not None else '?'
+        path = ws.request.path.split('?', 1)[0] if ws.request is not None else '?'
+        if path == DASHBOARD_PATH and self._dashboard is not None:
+            await self._serve_dashboard(ws, ticket)
+            return
+        if path != PATH:
             await self._refuse(ws, codes.CLOSE_BAD_PATH, f'unknown path {path!r}: use {PATH}')
             return
         try:
@@ -492,15 +520,7 @@ class PhoneBridgeServer:
                                f'protocol {protocol!r} is not supported; this server speaks '
                                f'{PROTOCOL_VERSION}')
             return None
-        if not self._gate.may_try_token(address, time.monotonic_ns()):
-            await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'too many bad tokens: wait before '
-                               'trying again')
-            return None
-        token = raw.get('token')
-        if not isinstance(token, str) or not hmac.compare_digest(token.encode(), self._token):
-            self._gate.bad_token(address, time.monotonic_ns())
-            await asyncio.sleep(BAD_TOKEN_DELAY_S)     # slows down guessing
-            await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'bad token')
+        if not await self._token_ok(ws, raw.get('token'), address):
             return None
         try:
             hello = parse_client(raw)
@@ -509,6 +529,58 @@ class PhoneBridgeServer:
             return None
         assert isinstance(hello, Hello)
         return hello
+
+    async def _token_ok(self, ws: ServerConnection, token: object, address: str) -> bool:
+        """Whether ``token`` is the pairing token; refuses the connection (4001) if not,
+        within the bad-token budgets and after the delay that slows down guessing."""
+        if not self._gate.may_try_token(address, time.monotonic_ns()):
+            await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'too many bad tokens: wait before '
+                               'trying again')
+            return False
+        if not isinstance(token, str) or not hmac.compare_digest(token.encode(), self._token):
+            self._gate.bad_token(address, time.monotonic_ns())
+            await asyncio.sleep(BAD_TOKEN_DELAY_S)
+            await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'bad token')
+            return False
+        return True
+
+    async def _serve_dashboard(self, ws: ServerConnection, ticket: Ticket) -> None:
+        """A dashboard viewer: a JSON ``{"token": …}`` text frame first, then a snapshot
+        every DASHBOARD_PERIOD_S until it goes (or stops reading: 1013)."""
+        assert self._dashboard is not None
+        try:
+            async with asyncio.timeout(self.settings.hello_timeout_s):
+                data = await ws.recv()
+        except TimeoutError:
+            await self._refuse(ws, codes.CLOSE_HELLO_TIMEOUT,
+                               f'no token within {self.settings.hello_timeout_s:g} s')
+            return
+        try:
+            login = json.loads(data) if isinstance(data, str) else None
+        except json.JSONDecodeError:
+            login = None
+        if not isinstance(login, dict):
+            await self._refuse(ws, codes.CLOSE_BAD_HELLO, 'send {"token": TOKEN} as a JSON '
+                               'text frame first')
+            return
+        if not await self._token_ok(ws, login.get('token'), ticket.address):
+            return
+        ticket.release()
+        if self._dashboards >= MAX_DASHBOARDS:
+            await self._refuse(ws, codes.CLOSE_TRY_AGAIN, f'{MAX_DASHBOARDS} dashboards are '
+                               'open already: try again later')
+            return
+        self._dashboards += 1
+        try:
+            while True:
+                try:
+                    await asyncio.wait_for(ws.send(self._dashboard()), DASHBOARD_SEND_TIMEOUT_S)
+                except TimeoutError:
+                    await ws.close(codes.CLOSE_TRY_AGAIN, 'the dashboard did not read')
+                    return
+                await asyncio.sleep(DASHBOARD_PERIOD_S)
+        finally:
+            self._dashboards -= 1
 
     async def _run_session(self, conn: _Connection) -> str:
         tasks = [asyncio.create_task(self._write(conn)), asyncio.create_task(self._ping(conn)),

@@ -141,6 +141,26 @@ class SessionStats:
     received: int = 0
     accepted: int = 0
     refused: int = 0
+    frames: int = 0
+    """Frames published (accepted frames, once their extras topics exist)."""
+    images: int = 0
+    """Published frames that carried a JPEG."""
+    tracking: str | None = None
+    """The tracking state of the last published frame."""
+    clock_offset_ns: float | None = None
+    """The phone's clock minus the server's (None before the first pong)."""
+    clock_bound_ns: float | None = None
+    """The true offset lies within ``clock_offset_ns`` ± this."""
+
+
+@dataclass(frozen=True)
+class SessionView:
+    """One live session as the server shows it: who, what it sent, what it records."""
+
+    info: SessionInfo
+    stats: SessionStats
+    recording: str | None
+    """The episode being recorded (its phone id), if any."""
 
 
 class PhoneSession:
@@ -308,6 +328,9 @@ class PhoneSession:
 
     def _publish(self, frame: WorldFrame) -> None:
         self._sink.frame(self.info, frame)
+        self.stats.frames += 1
+        self.stats.images += frame.image is not None
+        self.stats.tracking = frame.tracking
         if self.active_episode is not None:
             self.take_frames += 1
 
@@ -329,6 +352,10 @@ class PhoneSession:
         except ClockError as exc:
             raise ProtocolError(codes.MALFORMED, f'pong {pong.id}: {exc.message}') from exc
         self.last_pong_ns = rx_ns
+        estimate = self.clock.estimate
+        if estimate is not None:
+            self.stats.clock_offset_ns = estimate.offset_at(rx_ns)
+            self.stats.clock_bound_ns = estimate.bound_ns
 
     def _episode(self, episode: Episode, rx_ns: int) -> None:
         stamp = (rx_ns if episode.stamp_ns is None

@@ -63,6 +63,8 @@ class QueryResult:
     error: str = ''
     observation: Observation | None = None
     """What the policy was given (None if the frame gave no observation)."""
+    waiting: int = 0
+    """Queries of other devices still waiting when this one's batch started."""
 
 
 @dataclass(frozen=True)
@@ -116,6 +118,7 @@ class InferenceServer:
         self._loads: queue.Queue[tuple[bytes, str] | None] = queue.Queue()
         self._stop = False
         self.batches = 0
+        self._waiting = 0
         self._failures: dict[str, tuple[str, float]] = {}
         self._listeners: list[Callable[[QueryResult], None]] = []
         self._worker = threading.Thread(target=self._work, name='inference-worker', daemon=True)
@@ -245,6 +248,7 @@ class InferenceServer:
             taken = sorted(self._pending.values(), key=lambda r: r.received_s)[:self.max_batch]
             for request in taken:
                 del self._pending[request.device]
+            self._waiting = len(self._pending)
             return taken, self._policy, event
 
     def _work(self) -> None:
@@ -287,7 +291,8 @@ class InferenceServer:
                 continue
             self._emit(QueryResult(
                 request, policy.version, traj, act, cfg.exec_horizon, model_ms, len(good),
-                (time.monotonic() - request.received_s) * 1e3, observation=obs))
+                (time.monotonic() - request.received_s) * 1e3, observation=obs,
+                waiting=self._waiting))
 
     def _fail(self, request: QueryRequest, policy: DiffusionPolicy, error: str,
               observation: Observation | None) -> None:

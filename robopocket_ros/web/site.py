@@ -19,6 +19,9 @@ STATIC_FOLDER = 'static'
 INDEX = 'index.html'
 PAGE_PATHS = ('/', '/index.html')
 """URL paths that serve the phone page."""
+DASHBOARD = 'dashboard.html'
+DASHBOARD_PAGE = '/dashboard'
+"""The URL path of the fleet dashboard page."""
 
 CONTENT_TYPES = MappingProxyType({
     '.html': 'text/html; charset=utf-8',
@@ -62,6 +65,8 @@ class WebSite:
         self._files = dict(files)
         for path in PAGE_PATHS:
             self._files[path] = files['/' + INDEX]
+        if '/' + DASHBOARD in files:
+            self._files[DASHBOARD_PAGE] = files['/' + DASHBOARD]
 
     @classmethod
     def packaged(cls) -> WebSite:

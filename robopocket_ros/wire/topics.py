@@ -63,6 +63,7 @@ REPLAY = 'replay'                          # std_msgs/String JSON, dataset_write
 # Global -------------------------------------------------------------------------------------
 DATASET_EPISODES = '/dataset/episodes'     # std_msgs/String JSON, dataset_writer → trainer
 DATASET_SOURCE = '/dataset/source'         # std_msgs/String JSON, latched: root_id, url
+DATASET_STATUS = '/dataset/status'         # std_msgs/String JSON, latched: size, disk
 MODEL_VERSION = '/model/version'           # std_msgs/String JSON, latched: model in service
 MODEL_CHECKPOINT = '/model/checkpoint'     # checkpoint bytes, trainer → inference (docs)
 TRAINER_STATUS = '/trainer/status'         # std_msgs/String JSON, trainer
