@@ -25,6 +25,8 @@ trainer:
       encoder_lr: 1.0e-05
       # publish new weights every this many steps (live)
       sync_every: 100
+      # after a new correction joins the pool, publish once this many steps trained on it (then every sync_every again); 0: only every sync_every (live)
+      sync_after_new: 10
       # seed of the batch sampler
       seed: 0
       # how often to rescan the dataset index (s) (live)

@@ -56,7 +56,8 @@ class TrainerConfig:
     online: OnlineConfig = field(default_factory=OnlineConfig)
 
 
-LIVE = frozenset({'online.sync_every', 'online.rescan_s', 'online.max_steps'})
+LIVE = frozenset({'online.sync_every', 'online.sync_after_new', 'online.rescan_s',
+                  'online.max_steps'})
 """Parameters applied while running, from the next training step or index scan."""
 
 

@@ -108,6 +108,24 @@ def test_publishes_every_sync_every_steps_with_the_step_in_the_version(
     assert finetuner.status.drawn['fix_1'] == 7 * 4
 
 
+def test_a_new_correction_is_published_after_sync_after_new_steps_on_it(
+        data_root: DataRoot, base_checkpoint: Path) -> None:
+    _record(data_root, 'fix_1', 'correction', 30, 20)
+    published: list[Checkpoint] = []
+    finetuner = _finetuner(data_root, base_checkpoint, published, sync_every=50,
+                           sync_after_new=4)
+    finetuner.ingest()                                    # picked up at step 0
+    for _ in range(6):
+        finetuner.train_step()
+    _record(data_root, 'fix_2', 'correction', 30, 30)
+    finetuner.ingest()                                    # picked up at step 6
+    for _ in range(44):
+        finetuner.train_step()
+    steps = [int(c.version.rsplit('-s', 1)[1]) for c in published]
+    assert steps == [4, 10, 50]                           # then the sync_every cadence
+    assert finetuner.status.picked_up == {'fix_1': 0, 'fix_2': 6}
+
+
 def test_restart_resumes_from_the_last_published_model_and_step(
         data_root: DataRoot, base_checkpoint: Path) -> None:
     _record(data_root, 'fix_1', 'correction', 30, 20)

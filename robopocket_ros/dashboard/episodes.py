@@ -63,8 +63,8 @@ class EpisodeTally:
         row = self._row(take_user, kind)
         if status == 'discarded':
             row.discarded += 1
-        elif status == 'rejected':
-            row.rejected += 1
+        elif status == 'rejected' and payload.get('action') == 'start':
+            row.rejected += 1        # (a rejected stop or abort is of a take never started)
         else:
             return
         self._hour(now_ns)[status] += 1

@@ -58,6 +58,9 @@ class OnlineConfig:
                                 range=(0.0, 1.0))
     sync_every: int = setting(100, 'publish new weights every this many steps',
                               range=(1, 1000000))
+    sync_after_new: int = setting(
+        10, 'after a new correction joins the pool, publish once this many steps trained '
+        'on it (then every sync_every again); 0: only every sync_every', range=(0, 1000000))
     seed: int = setting(0, 'seed of the batch sampler', range=(0, 2**31 - 1))
     rescan_s: float = setting(10.0, 'how often to rescan the dataset index (s)',
                               range=(0.1, 3600.0))
@@ -240,6 +243,8 @@ class OnlineFinetuner:
         self.trainer = finetuning_trainer(start, config, fresh=not resumed)
         self.model = start
         self._synced_step = self.trainer.step_count
+        self._early_sync: int | None = None
+        """The step at which a model trained on the newest correction is published."""
         self.batches = MixedBatches(start, config.batch_size, config.online_fraction,
                                     config.seed)
         self.demos = self.batches.demos
@@ -291,6 +296,9 @@ class OnlineFinetuner:
             added += 1
             if pool is self.corrections:
                 self.status.picked_up[episode_id] = self.trainer.step_count
+                if self.config.sync_after_new:
+                    due = self.trainer.step_count + self.config.sync_after_new
+                    self._early_sync = min(due, self._early_sync or due)
             LOG.info('picked up %s %s: %d samples', record.meta.kind, episode_id, samples)
         self.status.demos = len(self.demos.episode_ids)
         self.status.corrections = len(self.corrections.episode_ids)
@@ -309,7 +317,10 @@ class OnlineFinetuner:
         self.status.last_batch = dict(owners)
         for episode_id, count in owners.items():
             self.status.drawn[episode_id] = self.status.drawn.get(episode_id, 0) + count
-        if self.trainer.step_count % self.config.sync_every == 0:
+        step = self.trainer.step_count
+        if step % self.config.sync_every == 0 or (
+                self._early_sync is not None and step >= self._early_sync):
+            self._early_sync = None
             self.sync()
         return loss
 
