@@ -180,3 +180,16 @@ def test_the_dashboard_socket_needs_the_token_and_shows_the_live_fleet(
     assert snap['models']['current'] == 'dash-v1'
     assert devices['pocket_left']['top_reasons'] == [['unreachable', 1]]
     assert snap['dataset']['episodes'] == 1 and snap['dataset']['disk_bytes'] > 0
+
+
+def test_non_finite_inputs_never_break_the_snapshot() -> None:
+    board = FleetBoard()
+    board.on_trainer({'state': 'training', 'step': 3, 'loss': float('nan'), 'version': 'v'})
+    board.on_foresight('pocket_left', _meta('v', float('inf'), 1), S)
+    board.tick([], 2 * S)
+    snap = board.snapshot()
+    assert snap['models']['trainer']['loss'] is None and snap['models']['loss_curve'] == []
+    assert snap['inference']['queries'] == 1 and snap['inference']['latency_p95_ms'] is None
+    board.on_dataset({'episodes': 1, 'hours': float('nan')})
+    board.tick([], 3 * S)
+    assert board.bad_snapshots == 1 and board.snapshot()['server_time_ns'] == 2 * S

@@ -8,6 +8,7 @@ snapshot (docs/dashboard.md has its schema), which the server sends to every vie
 from __future__ import annotations
 
 import json
+import logging
 import threading
 from typing import Any
 
@@ -19,6 +20,8 @@ from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.trajectory import ForesightMeta
 
 __all__ = ['FleetBoard', 'SessionView']
+
+LOG = logging.getLogger(__name__)
 
 MAX_DEVICES = 4096
 """Device rows kept (the bridge's own cap on device names is lower)."""
@@ -35,7 +38,9 @@ class FleetBoard:
         self._models = ModelTrack()
         self._inference = InferenceStats()
         self._dataset: dict[str, Any] | None = None
-        self._snapshot = json.dumps(self._build(0))
+        self.bad_snapshots = 0
+        """Ticks whose snapshot could not be made (strict JSON refused a value)."""
+        self._snapshot = json.dumps(self._build(0), allow_nan=False)
 
     # ---- inputs (any thread) -----------------------------------------------------------
 
@@ -101,7 +106,13 @@ class FleetBoard:
                 self._row(device)
             for device, row in self._devices.items():
                 row.update(live.get(device), now_ns)
-            snapshot = json.dumps(self._build(now_ns), separators=(',', ':'))
+            try:
+                snapshot = json.dumps(self._build(now_ns), separators=(',', ':'),
+                                      allow_nan=False)
+            except ValueError as exc:     # a non-finite number got in: keep the last one
+                self.bad_snapshots += 1
+                LOG.warning('dashboard snapshot not updated: %s', exc)
+                return
         self._snapshot = snapshot
 
     def snapshot_json(self) -> str:

@@ -38,9 +38,12 @@ class ModelTrack:
             self._history.append({'version': version, 't_ns': now_ns})
 
     def trainer(self, status: dict[str, Any]) -> None:
-        """A ``/trainer/status`` message."""
-        self._trainer = status
+        """A ``/trainer/status`` message (a loss that is not a finite number counts as
+        none: the snapshot is strict JSON)."""
         step, loss, version = status.get('step'), status.get('loss'), status.get('version')
+        if not _finite(loss):
+            status, loss = {**status, 'loss': None}, None
+        self._trainer = status
         if isinstance(step, int) and isinstance(loss, int | float):
             if not self._loss or self._loss[-1][0] != step:
                 self._loss.append((step, float(loss)))
@@ -99,7 +102,8 @@ class InferenceStats:
     def foresight(self, latency_ms: float, extra: dict[str, Any]) -> None:
         """One foresight's metadata."""
         self.queries += 1
-        self._latency.append(float(latency_ms))
+        if _finite(latency_ms):
+            self._latency.append(float(latency_ms))
         batch, queue = extra.get('batch'), extra.get('queue')
         if isinstance(batch, int):
             self._batches.append(batch)
@@ -120,3 +124,9 @@ class InferenceStats:
                              'counts': [int(c) for c in counts]},
             'batch_sizes': {str(k): n for k, n in sorted(Counter(self._batches).items())},
             'queue_last': self._queue}
+
+
+def _finite(value: object) -> bool:
+    """Whether ``value`` is a finite int or float (not a bool)."""
+    return (isinstance(value, int | float) and not isinstance(value, bool)
+            and bool(np.isfinite(value)))
