@@ -151,6 +151,8 @@ async def loop_latency(port: int, data: Path, timeout_s: float) -> dict[str, flo
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--sync-every', type=int, default=100)
+    parser.add_argument('--sync-after-new', type=int, default=10,
+                        help="the trainer's online.sync_after_new (default: its default)")
     parser.add_argument('--demos', type=int, default=6)
     parser.add_argument('--bare-steps', type=int, default=10)
     parser.add_argument('--timeout', type=float, default=900.0)
@@ -170,7 +172,8 @@ def main() -> None:
             default_spec('validator'),
             default_spec('inference', {'device': 'cpu'}),
             default_spec('trainer', {'data_root': str(data), 'base_checkpoint': str(base),
-                                     'online.sync_every': str(args.sync_every)}),
+                                     'online.sync_every': str(args.sync_every),
+                                     'online.sync_after_new': str(args.sync_after_new)}),
         ], env=env, log_dir=out / 'logs')
         supervisor.start()
         try:
@@ -180,12 +183,17 @@ def main() -> None:
             supervisor.stop()
     print(f"{'figure':<40}{'value':>12}")
     print(f"{'stop -> foresight from trained model (s)':<40}{loop['stop_to_foresight_s']:>12.1f}")
+    step_times = loop['stop_to_foresight_s'] * rates['ours_steps_per_s']
+    print(f"{'  in training-step times (goal <= 30)':<40}{step_times:>12.1f}")
     print(f"{'sync_every (steps)':<40}{args.sync_every:>12d}")
+    print(f"{'sync_after_new (steps)':<40}{args.sync_after_new:>12d}")
     print(f"{'finetuning steps/s, our Trainer':<40}{rates['ours_steps_per_s']:>12.2f}")
     print(f"{'finetuning steps/s, bare torch loop':<40}{rates['bare_steps_per_s']:>12.2f}")
     print(json.dumps({
         'bench': 'instant_loop', 'stop_to_foresight_s': round(loop['stop_to_foresight_s'], 2),
-        'goal_s': 30.0, 'sync_every': args.sync_every, 'picked_up_step': loop['picked_up_step'],
+        'goal_s': 30.0, 'step_times': round(step_times, 1), 'goal_step_times': 30,
+        'sync_every': args.sync_every, 'sync_after_new': args.sync_after_new,
+        'picked_up_step': loop['picked_up_step'],
         'version_step': loop['version_step'], 'trainer_step_at_end': state['step'],
         'ours_steps_per_s': round(rates['ours_steps_per_s'], 3),
         'bare_steps_per_s': round(rates['bare_steps_per_s'], 3),

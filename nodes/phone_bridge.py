@@ -65,6 +65,8 @@ class PhoneBridgeConfig:
     bridge: BridgeSettings = field(default_factory=lambda: BridgeSettings(host='0.0.0.0'))
 
 
+INFERENCE_WATCH_S = 1.0
+"""How often the bridge looks whether an inference node still publishes /model/version."""
 LIVE = frozenset({'bridge.feedback_rate_hz'})
 """Parameters applied while running (the feedback rate: from every phone's next verdict)."""
 
@@ -205,6 +207,7 @@ class PhoneBridgeNode(Node):
             self.get_logger().warning('no token configured: pairing token for this run is '
                                       f'{self.server.token}')
         self.create_subscription(String, topics.MODEL_VERSION, self._on_model_version, LATCHED)
+        self.create_timer(INFERENCE_WATCH_S, self._watch_inference)
         self.server.start()
         self.get_logger().info(f'serving phones at {self.server.url}')
         if self.server.page_url is not None:
@@ -231,6 +234,24 @@ class PhoneBridgeNode(Node):
                 self._devices[device] = dev
             return dev
 
+    def _watch_inference(self) -> None:
+        """Tell the phones (``model`` null) when no inference node publishes
+        ``/model/version`` any more: stopped, crashed, or its host unreachable (noticed
+        when DDS drops the participant, within its lease). Its return re-latches the
+        version."""
+        if self.server.model_version is not None and not self.count_publishers(
+                topics.MODEL_VERSION):
+            self.get_logger().warning(
+                f'no inference node publishes {topics.MODEL_VERSION} any more: the phones '
+                'are told there is no model (no foresight until one is back)')
+            self._set_model(None)
+
+    def _set_model(self, version: str | None) -> None:
+        self.board.on_model(version, time.time_ns())
+        if version != self.server.model_version:
+            self.server.model_version = version
+            self.server.broadcast(Model(version=version))
+
     def _on_model_version(self, msg: String) -> None:
         try:
             version = json.loads(msg.data).get('version')
@@ -241,10 +262,7 @@ class PhoneBridgeNode(Node):
             self.get_logger().warning(f'/model/version version must be a string or null, '
                                       f'got {version!r}')
             return
-        self.board.on_model(version, time.time_ns())
-        if version != self.server.model_version:
-            self.server.model_version = version
-            self.server.broadcast(Model(version=version))
+        self._set_model(version)
 
     # ---- BridgeSink: entities (the server's worker thread) -------------------------------
 

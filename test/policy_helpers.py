@@ -97,3 +97,10 @@ def tiny_model(config: PolicyConfig, seed: int = 0) -> DiffusionModel:
     """A freshly initialised model with fixed weights."""
     torch.manual_seed(seed)
     return DiffusionModel(config)
+
+
+def tiny_pose_checkpoint(version: str) -> Checkpoint:
+    """An untrained tiny TCP pose + gripper policy (no image): what a phone without images
+    is served by, in the multi-host tests and bench."""
+    config = tiny_image_config(observation=ObservationSpec(image_size=None))
+    return Checkpoint(config, tiny_image_normalizer(), tiny_model(config).state_dict(), version)

@@ -406,6 +406,24 @@ def test_model_version_goes_into_welcome_and_to_live_phones(ros_context, executo
         assert _run(go()) == (None, 'ckpt-0007', 'ckpt-0007')
 
 
+def test_phones_are_told_there_is_no_model_when_the_inference_node_goes(
+        ros_context, executor, port):
+    from rclpy.node import Node
+
+    inference = Node('inference', context=ros_context)     # what it publishes, nothing more
+    pub = inference.create_publisher(String, '/model/version', LATCHED)
+    pub.publish(String(data=json.dumps({'version': 'v9'})))
+    with running_bridge(ros_context, executor, port):
+        async def go():
+            async with phone(port) as p:
+                while p.model_version != 'v9':
+                    await asyncio.wait_for(p.model.get(), 10)
+                inference.destroy_node()
+                gone = await asyncio.wait_for(p.model.get(), 10)
+                return gone.version
+        assert _run(go()) is None
+
+
 def test_frame_before_first_pong_is_not_synced(ros_context, executor, port):
     from bridge_rig import CAMERA
     from websockets.asyncio.client import connect
