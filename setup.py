@@ -40,6 +40,8 @@ setup(
             'trainer = nodes.trainer:main',
             'dataset_writer = nodes.dataset_writer:main',
             'bag_replay = nodes.bag_replay:main',
+            'policy_runner = nodes.policy_runner:main',
+            'sim_robot = nodes.sim_robot:main',
             'robopocket = robopocket_ros.cli:main',
         ],
     },

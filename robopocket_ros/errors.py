@@ -30,6 +30,7 @@ Catch ``RobopocketError`` or a subpackage's error, not ValueError::
     ├── WebError                   robopocket_ros.web
     │   └── CertificateError, PairingError
     ├── SimError                   robopocket_ros.sim
+    ├── RobotError                 robopocket_ros.robot
     ├── DemoError                  robopocket_ros.demo
     └── UsageError                 robopocket_ros.cli (the command exits 2)
 """

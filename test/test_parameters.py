@@ -30,7 +30,7 @@ from nodes.parameters import ParameterError, config_defaults, declare_config, le
 from robopocket_ros.config_meta import DESCRIPTION, setting
 
 ROOT = Path(__file__).resolve().parent.parent
-HELPER_MODULES = {'kit', 'parameters', 'qos', 'runner'}
+HELPER_MODULES = {'kit', 'parameters', 'qos', 'robot_description', 'runner'}
 
 
 def _positive(value: float, name: str) -> None:

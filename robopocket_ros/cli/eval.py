@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+from pathlib import Path
 
 from robopocket_ros.cli import LiteralChoices, UsageError
 
@@ -29,6 +30,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='torch device: %(choices)s (default %(default)s)')
     parser.add_argument('--threads', type=int, default=1,
                         help='torch CPU threads (1: on a busy CPU more threads are slower)')
+    parser.add_argument('--through-ros', action='store_true',
+                        help='run the policy through ROS: policy_runner driving sim_robot, '
+                             'each its own process (docs/robot.md)')
+    parser.add_argument('--timeout', type=float, default=600.0,
+                        help='--through-ros: seconds before the run is given up')
 
 
 def run(args: argparse.Namespace) -> int:
@@ -73,15 +79,24 @@ def run(args: argparse.Namespace) -> int:
         return policy.predict(observations, seed=args.seed + queries)
 
     seeds = range(args.seed, args.seed + args.episodes)
-    log.info('policy %s, %d episodes (seeds %d..%d), %s layouts', policy.version,
-             args.episodes, seeds[0], seeds[-1], args.difficulty)
-    try:
-        result = evaluate(predict, cfg.observation, seeds,
-                          SimConfig(difficulty=DIFFICULTIES[args.difficulty]),
-                          exec_horizon=cfg.exec_horizon, max_steps=args.max_steps)
-    except (ObservationError, SimError) as exc:
-        raise UsageError(f'evaluation failed: {exc} (the simulator provides image, tcp_pose, '
-                         "gripper and the 'sim_state' extra)") from exc
+    log.info('policy %s, %d episodes (seeds %d..%d), %s layouts%s', policy.version,
+             args.episodes, seeds[0], seeds[-1], args.difficulty,
+             ', through ROS' if args.through_ros else '')
+    if args.through_ros:
+        from robopocket_ros.robot.evaluation import RosEvalRequest, evaluate_through_ros
+
+        result = evaluate_through_ros(RosEvalRequest(
+            Path(args.checkpoint).resolve(), args.seed, args.episodes, args.difficulty,
+            args.max_steps, args.device, args.threads,
+            need_image=cfg.observation.image_size is not None, timeout_s=args.timeout))
+    else:
+        try:
+            result = evaluate(predict, cfg.observation, seeds,
+                              SimConfig(difficulty=DIFFICULTIES[args.difficulty]),
+                              exec_horizon=cfg.exec_horizon, max_steps=args.max_steps)
+        except (ObservationError, SimError) as exc:
+            raise UsageError(f'evaluation failed: {exc} (the simulator provides image, '
+                             "tcp_pose, gripper and the 'sim_state' extra)") from exc
     block_mean = [sum(s.block_points[i] for s in result.scores) / len(result.scores)
                   for i in range(len(BLOCK_NAMES))]
     print(f'{"episodes":<22}{len(result.scores):>8}')
@@ -96,5 +111,6 @@ def run(args: argparse.Namespace) -> int:
         'episodes': len(result.scores), 'first_seed': args.seed,
         'mean_score': round(result.mean_score, 4),
         'success_rate': round(result.success_rate, 4),
-        'points': [s.points for s in result.scores], 'queries': result.queries}))
+        'points': [s.points for s in result.scores], 'queries': result.queries,
+        'through_ros': bool(args.through_ros)}))
     return 0
