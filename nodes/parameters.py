@@ -245,6 +245,17 @@ def declare_config(node: Node, config_type: type[T], *, live: Collection[str] = 
     return config
 
 
+def flatten(nested: dict[str, Any], prefix: str = '') -> dict[str, Any]:
+    """A parameter file's nested mapping as the dotted names ROS declares."""
+    out: dict[str, Any] = {}
+    for key, value in nested.items():
+        if isinstance(value, dict):
+            out.update(flatten(value, f'{prefix}{key}.'))
+        else:
+            out[f'{prefix}{key}'] = value
+    return out
+
+
 def config_defaults(config_type: type[Any]) -> dict[str, Any]:
     """The defaults of a config dataclass by dotted parameter name, as ROS holds them (what
     config/<node>.yaml holds, nested)."""

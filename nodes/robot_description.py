@@ -13,21 +13,11 @@ from typing import Any
 
 import yaml
 
-from nodes.parameters import ParameterError, build, convert, leaves
+from nodes.parameters import ParameterError, build, convert, flatten, leaves
 from nodes.validator import NODE_NAME as VALIDATOR
 from nodes.validator import ValidatorConfig, load_model
 from robopocket_ros.kinematics import RobotModel
 from robopocket_ros.paths import config_file
-
-
-def _flat(nested: dict[str, Any], prefix: str = '') -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in nested.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f'{prefix}{key}.'))
-        else:
-            out[f'{prefix}{key}'] = value
-    return out
 
 
 def validator_config(path: str) -> ValidatorConfig:
@@ -41,7 +31,7 @@ def validator_config(path: str) -> ValidatorConfig:
                              ) from exc
     given: dict[str, Any] = {}
     for section in ('/**', VALIDATOR, f'/{VALIDATOR}'):
-        given.update(_flat((data.get(section) or {}).get('ros__parameters') or {}))
+        given.update(flatten((data.get(section) or {}).get('ros__parameters') or {}))
     values = {}
     for leaf in leaves(ValidatorConfig):
         raw = given.get(leaf.name)

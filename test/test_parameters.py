@@ -26,7 +26,13 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 import nodes
-from nodes.parameters import ParameterError, config_defaults, declare_config, leaves
+from nodes.parameters import (
+    ParameterError,
+    config_defaults,
+    declare_config,
+    flatten,
+    leaves,
+)
 from robopocket_ros.config_meta import DESCRIPTION, setting
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -79,17 +85,6 @@ def _nested(flat: dict[str, Any]) -> dict[str, Any]:
         for group in groups:
             level = level.setdefault(group, {})
         level[key] = value
-    return out
-
-
-def _flat(nested: dict[str, Any], prefix: str = '') -> dict[str, Any]:
-    """A params file's nested mapping as dotted names (what ROS declares)."""
-    out: dict[str, Any] = {}
-    for key, value in nested.items():
-        if isinstance(value, dict):
-            out.update(_flat(value, f'{prefix}{key}.'))
-        else:
-            out[f'{prefix}{key}'] = value
     return out
 
 
@@ -237,7 +232,7 @@ def yaml_mismatches(node_name: str, config_type: type[Any], path: Path) -> list[
     data = yaml.safe_load(path.read_text()) or {}
     if set(data) != {node_name} or 'ros__parameters' not in (data[node_name] or {}):
         return [f'{path} must hold only {node_name}: ros__parameters: ..., got {sorted(data)}']
-    values = _flat(data[node_name]['ros__parameters'])
+    values = flatten(data[node_name]['ros__parameters'])
     defaults = config_defaults(config_type)
     problems = [f'{key}: missing' for key in defaults if key not in values]
     problems += [f'{key}: not a field of {config_type.__name__}' for key in values
