@@ -82,7 +82,8 @@ while True:
 
 
 def _kill_after(proc: subprocess.Popen[str], delay_s: float) -> list[str]:
-    """SIGKILL ``proc`` ``delay_s`` after it printed 'ready' (unless it died); its lines."""
+    """SIGKILL ``proc`` ``delay_s`` after it printed 'ready' (unless it died); its complete
+    lines (the kill may cut the last one short: it is left out)."""
     assert proc.stdout is not None
     lines = [proc.stdout.readline().strip()]
     assert lines[0].startswith('ready'), lines
@@ -92,7 +93,7 @@ def _kill_after(proc: subprocess.Popen[str], delay_s: float) -> list[str]:
         proc.send_signal(signal.SIGKILL)
     out, _ = proc.communicate(timeout=60)
     assert proc.returncode == -signal.SIGKILL, out
-    return lines + out.split('\n')
+    return lines + out.split('\n')[:-1]
 
 
 def _sync_until_killed(tmp_path: Path, base: Path, crash: str, delay_s: float) -> list[int]:
@@ -241,7 +242,8 @@ def test_writer_killed_while_committing_bags_recovers_each_episode_once(tmp_path
     committed: set[str] = set()
     for round_ in range(6):
         lines = _record_until_killed(data, f'r{round_}', 'random', rng)
-        committed |= {line.split()[1] for line in lines if line.startswith('committed')}
+        committed |= {words[1] for words in map(str.split, lines)
+                      if len(words) == 2 and words[0] == 'committed'}
         root = DataRoot(data)
         root.acquire()                                      # recovery, as a restart does
         try:
