@@ -160,3 +160,31 @@ def test_the_server_serves_finished_episodes_only_with_ranges(
         assert _get(base + path)[0] == 404, path
     assert _get(f'{base}/ep0/files/{name}', {'Range': 'lines=1-2'})[0] == 416
     in_progress.finish('complete', 10**18 + 501 * S)
+
+
+def test_idle_connections_cost_bounded_threads_and_the_server_recovers(
+        source: tuple[DataRoot, EpisodeServer]) -> None:
+    import socket
+    import threading
+    import time
+
+    from robopocket_ros.dataset.serving import MAX_CONNECTIONS
+
+    root, server = source
+    _record(root, 'ep0', 0)
+    before = threading.active_count()
+    idle = [socket.create_connection(('127.0.0.1', server.port)) for _ in range(
+        MAX_CONNECTIONS + 40)]
+    try:
+        deadline = time.monotonic() + 5
+        while server.refused < 40 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert server.refused >= 40
+        assert threading.active_count() <= before + MAX_CONNECTIONS
+    finally:
+        for sock in idle:
+            sock.close()
+    deadline = time.monotonic() + 10
+    while _get(_url(server) + API)[0] != 200:
+        assert time.monotonic() < deadline, 'the server did not recover'
+        time.sleep(0.1)

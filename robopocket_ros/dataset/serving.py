@@ -33,6 +33,8 @@ LOG = logging.getLogger(__name__)
 API = '/v1/episodes'
 MAX_TRANSFERS = 8
 """Requests served at once; a ninth gets 503 and retries."""
+MAX_CONNECTIONS = 32
+"""Open connections at most (each has a thread); more are closed at once."""
 SOCKET_TIMEOUT_S = 30.0
 """A client that sends or reads nothing for this long is dropped."""
 COPY_CHUNK = 1 << 20
@@ -67,13 +69,18 @@ class EpisodeServer:
         self.slots = threading.BoundedSemaphore(MAX_TRANSFERS)
         """Requests in progress take one (non-blocking: none left is 503)."""
         try:
-            self._http = ThreadingHTTPServer((host, port), _Handler)
+            self._http = _BoundedServer((host, port), _Handler)
         except OSError as exc:
             raise DatasetError(f'cannot serve episodes on {host}:{port}: {exc}') from exc
         self._http.daemon_threads = True
         self._http.episodes = self  # type: ignore[attr-defined]
         self._thread = threading.Thread(target=self._http.serve_forever,
                                         name='episode-server', daemon=True)
+
+    @property
+    def refused(self) -> int:
+        """Connections closed at once because MAX_CONNECTIONS were open."""
+        return self._http.refused
 
     @property
     def port(self) -> int:
@@ -100,6 +107,39 @@ class EpisodeServer:
         if episode_id not in {m.episode_id for m in self.root.load_index()}:
             raise DatasetError(f'no finished episode {episode_id!r}')
         return self.root.episodes_dir / check_episode_id(episode_id)
+
+
+class _BoundedServer(ThreadingHTTPServer):
+    """A thread per connection, for at most MAX_CONNECTIONS connections at once: a peer
+    that opens many and sends nothing costs bounded threads (each closed after
+    SOCKET_TIMEOUT_S)."""
+
+    request_queue_size = 64
+    """The listen backlog: connections beyond it wait for the kernel's SYN retries."""
+
+    def __init__(self, address: tuple[str, int], handler: type[BaseHTTPRequestHandler]
+                 ) -> None:
+        self._open = threading.BoundedSemaphore(MAX_CONNECTIONS)
+        self.refused = 0
+        """Connections closed at once because MAX_CONNECTIONS were open."""
+        super().__init__(address, handler)
+
+    def process_request(self, request: Any, client_address: Any) -> None:
+        if not self._open.acquire(blocking=False):
+            self.refused += 1
+            self.shutdown_request(request)
+            return
+        try:
+            super().process_request(request, client_address)
+        except BaseException:
+            self._open.release()
+            raise
+
+    def process_request_thread(self, request: Any, client_address: Any) -> None:
+        try:
+            super().process_request_thread(request, client_address)
+        finally:
+            self._open.release()
 
 
 class _Handler(BaseHTTPRequestHandler):
