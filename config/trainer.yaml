@@ -12,6 +12,8 @@ trainer:
     state_dir: ''
     # torch CPU threads for training (0: torch default)
     torch_threads: 1
+    # how much lower the training thread runs than the rest of the node (a Linux nice increment): inference, the bridge and the writer come first on a shared workstation; 0: same priority
+    nice: 10
     # when the writer's episodes are mirrored from another host: seconds between tries while it is unreachable
     mirror_retry_s: 2.0
     online:

@@ -12,6 +12,7 @@ URL the writer serves them at (docs/deployment.md).
 
 from __future__ import annotations
 
+import os
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -50,6 +51,10 @@ class TrainerConfig:
                              '<data_root>/trainer')
     torch_threads: int = setting(1, 'torch CPU threads for training (0: torch default)',
                                  range=(0, 256))
+    nice: int = setting(10, 'how much lower the training thread runs than the rest of '
+                        'the node (a Linux nice increment): inference, the bridge and the '
+                        'writer come first on a shared workstation; 0: same priority',
+                        range=(0, 19))
     mirror_retry_s: float = setting(2.0, "when the writer's episodes are mirrored from "
                                     'another host: seconds between tries while it is '
                                     'unreachable', range=(0.1, 600.0))
@@ -104,6 +109,7 @@ class TrainerNode(Node):
         return (self._state_dir / LATEST_CHECKPOINT).is_file()
 
     def _train(self) -> None:
+        _lower_priority(self.config.nice)
         if self._base is None and not self._resumable():
             self.get_logger().warning('no base_checkpoint set: nothing to finetune; set it to '
                                       'the output of `robopocket train`')
@@ -196,6 +202,16 @@ class TrainerNode(Node):
         if self._mirror_root is not None:
             self._mirror_root.release()
         super().destroy_node()
+
+
+def _lower_priority(increment: int) -> None:
+    """Raise the calling thread's nice value by ``increment`` (Linux: per thread; torch's
+    worker threads it starts inherit it). Raising is always allowed."""
+    if not increment:
+        return
+    tid = threading.get_native_id()
+    os.setpriority(os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid)
+                                             + increment))
 
 
 def main(args: list[str] | None = None) -> None:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+import threading
 from pathlib import Path
 
 import pytest
@@ -62,6 +64,10 @@ def test_announced_correction_is_trained_on_and_new_weights_are_published(
         spin_until(executor, lambda: versions == ['base-v1'], 30, 'the base model')
         spin_until(executor, lambda: bool(statuses) and
                    statuses[-1]['state'] == 'waiting_for_corrections', 30, 'idle status')
+        # training runs below the node's other threads (`nice`, 10 by default)
+        assert trainer._thread.native_id is not None
+        assert os.getpriority(os.PRIO_PROCESS, trainer._thread.native_id) == min(
+            19, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) + 10)
         meta = make_meta('fix_1', start_ns=START + 20 * 10**9, kind='correction')
         write_episode(root, meta, line_episode('pocket_left', meta.start_ns, 30, images=False))
         announce.publish(json_to_msg({'episode': 'fix_1', 'kind': 'correction'}))
