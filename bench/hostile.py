@@ -65,7 +65,7 @@ from websockets.asyncio.client import connect  # noqa: E402
 
 from robopocket_ros.camera import CameraModel  # noqa: E402
 from robopocket_ros.launcher import Supervisor, default_spec  # noqa: E402
-from robopocket_ros.phone import PhoneClient, PhoneClientError  # noqa: E402
+from robopocket_ros.phone import PhoneClient, PhoneClientError, connect_retrying  # noqa: E402
 from robopocket_ros.protocol import Error, ProtocolError  # noqa: E402
 
 TOKEN = os.environ.setdefault('BENCH_HOSTILE_TOKEN', 'bench-hostile-' + secrets.token_hex(8))
@@ -161,16 +161,7 @@ class RssWatch:
 
 async def connect_phone(url: str, device: str, deadline_s: float = 60.0) -> PhoneClient:
     """A connected reference client, retrying while the bridge starts (or refuses)."""
-    deadline = time.monotonic() + deadline_s
-    while True:
-        phone = PhoneClient(url, TOKEN, device, CAMERA)
-        try:
-            await phone.connect()
-            return phone
-        except PhoneClientError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.5)
+    return await connect_retrying(lambda: PhoneClient(url, TOKEN, device, CAMERA), deadline_s)
 
 
 async def start_take(phone: PhoneClient, task: str, tries: int = 20) -> tuple[str, int]:

@@ -35,7 +35,7 @@ from typing import Any
 from netns import Host
 
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.phone import PhoneClient, PhoneClientError
+from robopocket_ros.phone import PhoneClient, PhoneClientError, connect_retrying
 from robopocket_ros.protocol import Foresight, Model
 
 CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))
@@ -108,16 +108,7 @@ class Phone:
 
 async def _connect(url: str, token: str, device: str, deadline_s: float = 60.0
                    ) -> PhoneClient:
-    deadline = time.monotonic() + deadline_s
-    while True:
-        client = PhoneClient(url, token, device, CAMERA)
-        try:
-            await client.connect()
-            return client
-        except PhoneClientError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.5)
+    return await connect_retrying(lambda: PhoneClient(url, token, device, CAMERA), deadline_s)
 
 
 class PhoneProcess:

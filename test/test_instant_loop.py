@@ -31,7 +31,7 @@ from nodes.qos import EVENTS, LATCHED
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.launcher import Supervisor, default_spec
 from robopocket_ros.observation import ObservationSpec
-from robopocket_ros.phone import PhoneClient, PhoneClientError
+from robopocket_ros.phone import PhoneClient, connect_retrying
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.protocol import Foresight
@@ -105,16 +105,8 @@ def system(tmp_path: Path, ros_env: dict[str, str]) -> Iterator[tuple[Supervisor
 
 
 async def _connect(port: int, deadline_s: float = 60.0) -> PhoneClient:
-    deadline = time.monotonic() + deadline_s
-    while True:
-        phone = PhoneClient(f'ws://127.0.0.1:{port}/v1', TOKEN, DEVICE, CAMERA)
-        try:
-            await phone.connect()
-            return phone
-        except PhoneClientError:
-            if time.monotonic() > deadline:
-                raise
-            await asyncio.sleep(0.5)
+    return await connect_retrying(
+        lambda: PhoneClient(f'ws://127.0.0.1:{port}/v1', TOKEN, DEVICE, CAMERA), deadline_s)
 
 
 async def _foresight_from(phone: PhoneClient, accept: Any, timeout_s: float,

@@ -1,5 +1,5 @@
 """Reference phone client for protocol v1 (docs/phone-protocol.md): asyncio, websockets."""
 
-from robopocket_ros.phone.client import PhoneClient, PhoneClientError
+from robopocket_ros.phone.client import PhoneClient, PhoneClientError, connect_retrying
 
-__all__ = ['PhoneClient', 'PhoneClientError']
+__all__ = ['PhoneClient', 'PhoneClientError', 'connect_retrying']

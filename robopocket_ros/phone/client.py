@@ -360,3 +360,20 @@ class PhoneClient:
         elif self._ws is not None and self._ws.close_code is not None:
             self.close_code = self._ws.close_code
             self.close_reason = self._ws.close_reason or ''
+
+
+async def connect_retrying(make: Callable[[], PhoneClient], deadline_s: float = 60.0,
+                           retry_s: float = 0.5) -> PhoneClient:
+    """A connected client from ``make()``, trying again every ``retry_s`` while the bridge
+    is not up yet or refuses (a new client per try); the last refusal is raised after
+    ``deadline_s``."""
+    deadline = time.monotonic() + deadline_s
+    while True:
+        client = make()
+        try:
+            await client.connect()
+            return client
+        except PhoneClientError:
+            if time.monotonic() > deadline:
+                raise
+            await asyncio.sleep(retry_s)
