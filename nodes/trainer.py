@@ -27,7 +27,7 @@ from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
-from robopocket_ros.dataset import DataRoot, EpisodeRecord
+from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorWorker
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import (
@@ -164,7 +164,12 @@ class TrainerNode(Node):
             self.mirror.mirror.url = url.rstrip('/')
             self.mirror.wake()
             return
-        local.acquire()              # the mirror is the writer of this trainer's root
+        try:
+            local.acquire()          # the mirror is the writer of this trainer's root
+        except (DatasetError, OSError) as exc:
+            self.get_logger().error(f'cannot mirror the writer\'s episodes into {local.root}: '
+                                    f'{exc}')
+            return
         self._mirror_root = local
         self.mirror = MirrorWorker(EpisodeMirror(local, url), self._mirrored,
                                    retry_s=self.config.mirror_retry_s,

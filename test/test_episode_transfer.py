@@ -188,3 +188,30 @@ def test_idle_connections_cost_bounded_threads_and_the_server_recovers(
     while _get(_url(server) + API)[0] != 200:
         assert time.monotonic() < deadline, 'the server did not recover'
         time.sleep(0.1)
+
+
+def test_the_mirror_worker_survives_a_commit_that_fails_here_and_reports_it(
+        source: tuple[DataRoot, EpisodeServer], target: DataRoot) -> None:
+    import threading
+    import time
+
+    from robopocket_ros.dataset.mirror import MirrorWorker
+
+    root, server = source
+    _record(root, 'ep0', 0)
+    (target.episodes_dir / 'ep0').mkdir()          # a stray, unreadable directory in the way
+    arrived: list[EpisodeRecord] = []
+    worker = MirrorWorker(EpisodeMirror(target, _url(server)), arrived.append, retry_s=0.1)
+    worker.start()
+    try:
+        deadline = time.monotonic() + 10
+        while worker.failures < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert worker.failures >= 2 and 'already exists' in worker.last_error
+        assert any(t.name == 'episode-mirror' for t in threading.enumerate())   # still trying
+        (target.episodes_dir / 'ep0').rmdir()
+        while not arrived and time.monotonic() < deadline + 10:
+            time.sleep(0.05)
+    finally:
+        worker.stop()
+    assert [r.meta.episode_id for r in arrived] == ['ep0'] and worker.failures == 0

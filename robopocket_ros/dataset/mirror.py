@@ -180,8 +180,9 @@ class EpisodeMirror:
 
 class MirrorWorker:
     """Runs :meth:`EpisodeMirror.sync` in its own thread whenever woken (a new episode was
-    announced) and every ``rescan_s``; after a failure (link down, source restarting) it
-    retries every ``retry_s``. ``arrived`` is called with each committed episode."""
+    announced) and every ``rescan_s``; after a failure (link down, source restarting, a
+    full disk here) it retries every ``retry_s``. ``arrived`` is called with each committed
+    episode."""
 
     def __init__(self, mirror: EpisodeMirror, arrived: Callable[[EpisodeRecord], None],
                  retry_s: float = 2.0, rescan_s: float = 30.0) -> None:
@@ -225,7 +226,7 @@ class MirrorWorker:
                 return
             try:
                 self.mirror.sync(self._arrived, self._stop)
-            except MirrorError as exc:
+            except (DatasetError, OSError) as exc:   # the link, the source, or our disk
                 if not self.failures:
                     LOG.warning('episode mirror: %s (retrying every %g s)', exc,
                                 self._retry_s)

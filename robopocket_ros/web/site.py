@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import PurePath
 from types import MappingProxyType
 from urllib.parse import quote, urlencode
 
@@ -77,7 +78,7 @@ class WebSite:
                                f'{STATIC_FOLDER} is missing (reinstall the package)')
         files = {}
         for entry in folder.iterdir():
-            suffix = '.' + entry.name.rsplit('.', 1)[-1] if '.' in entry.name else ''
+            suffix = PurePath(entry.name).suffix
             if entry.is_file() and suffix in CONTENT_TYPES:
                 files['/' + entry.name] = StaticFile(entry.read_bytes(), CONTENT_TYPES[suffix])
         return cls(files)
