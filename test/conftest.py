@@ -38,8 +38,12 @@ def pytest_report_header() -> str | None:
 def _domain_ids() -> Iterator[int]:
     """Domain ids 1..229 in a random order per run, each used once before any repeats: a
     test never lands in the domain the previous ones used, and concurrent runs on this
-    machine are unlikely to meet."""
-    ids = list(range(1, 230))
+    machine are unlikely to meet. Under pytest-xdist each worker draws from its own share
+    (ids ≡ worker index mod worker count), so two tests running at once never share one."""
+    worker = os.environ.get('PYTEST_XDIST_WORKER', 'gw0')
+    count = int(os.environ.get('PYTEST_XDIST_WORKER_COUNT', '1'))
+    index = int(worker.removeprefix('gw'))
+    ids = [i for i in range(1, 230) if i % count == index % count]
     while True:
         random.SystemRandom().shuffle(ids)
         yield from ids
@@ -48,10 +52,15 @@ def _domain_ids() -> Iterator[int]:
 _DOMAIN_IDS = _domain_ids()
 
 
+def draw_domain_id() -> int:
+    """A DDS domain no other test of this run uses at the same time (module fixtures)."""
+    return next(_DOMAIN_IDS)
+
+
 @pytest.fixture
 def domain_id() -> int:
     """The DDS domain of this test (also exported to subprocesses via ``ros_env``)."""
-    return next(_DOMAIN_IDS)
+    return draw_domain_id()
 
 
 @pytest.fixture

@@ -4,12 +4,12 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import draw_domain_id
 
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.demo import DemoPlan
@@ -24,7 +24,7 @@ CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'dem
 def ros_env_module() -> dict[str, str]:
     """conftest's ros_env for the whole module (one demo run serves every test here)."""
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(random.SystemRandom().randrange(1, 230))
+    env['ROS_DOMAIN_ID'] = str(draw_domain_id())
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     return env
 

@@ -135,7 +135,8 @@ def test_the_trainer_link_cut_for_10_s_loses_and_duplicates_nothing(lab: Lab) ->
     try:
         cut_at = time.monotonic()
         during = [lab.phone.record()['episode'], lab.phone.record()['episode']]
-        streamed = lab.phone.ask(cmd='count', seconds=max(1.0, CUT_S - (time.monotonic()
+        # at least 5 s of counting: on a loaded machine one second may bring no foresight
+        streamed = lab.phone.ask(cmd='count', seconds=max(5.0, CUT_S - (time.monotonic()
                                                                          - cut_at)))
         saved = _client_episodes(lab.writer_root)
         assert set(during) <= set(saved)                       # the writer kept saving
