@@ -4,7 +4,9 @@ With the phone streams replayed, the validator and inference run on a recorded s
 they do on a live phone. Timing follows the recorded publish times (divided by ``rate``);
 with ``remap_stamps`` every ``builtin_interfaces/Time`` in a message (header stamps, the
 stamps of a Path's poses...) is moved so that the recording happens now; without it the
-recorded bytes are published unchanged.
+recorded bytes are published unchanged. At each episode's start the latched
+``/<device>/session`` of its devices is published from the episode's metadata (a rig take's
+two devices as its left and right arm), so a replayed rig episode is a rig again.
 """
 
 from __future__ import annotations
@@ -20,13 +22,14 @@ from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
+from std_msgs.msg import String
 
 from nodes.kit import message_class
 from nodes.parameters import ParameterError, declare_config
 from nodes.qos import LATCHED, STREAM_PUB, mirror, qos_from_rosbags
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
-from robopocket_ros.dataset import EpisodeReader
+from robopocket_ros.dataset import EpisodeMeta, EpisodeReader
 from robopocket_ros.dataset.recorder import LATCHED_NAMES
 from robopocket_ros.dataset.replay import (
     DEFAULT_EXCLUDE,
@@ -37,6 +40,9 @@ from robopocket_ros.dataset.replay import (
     schedule,
 )
 from robopocket_ros.dataset.tf import DERIVED_TOPICS
+from robopocket_ros.events import Arm
+from robopocket_ros.wire import topics
+from robopocket_ros.wire.session import SessionMeta
 from robopocket_ros.wire.topics import split_device_topic
 
 NODE_NAME = 'bag_replay'
@@ -80,6 +86,18 @@ def remap_stamps(msg: Any, remap: Callable[[int], int]) -> Any:
     return msg
 
 
+def episode_sessions(meta: EpisodeMeta, device: str = '') -> list[SessionMeta]:
+    """The sessions of an episode's devices: a rig take's two as its left and right arm,
+    else its one device as recorded; published under ``device``, one device alone."""
+    if device:
+        return [SessionMeta(device, user=meta.user)]
+    if meta.rig and len(meta.devices) == 2:
+        arms: tuple[Arm, Arm] = ('left', 'right')     # devices: [left, right] (dataset.md)
+        return [SessionMeta(name, meta.rig, arm, meta.user)
+                for name, arm in zip(meta.devices, arms, strict=True)]
+    return [SessionMeta(meta.device, meta.rig, meta.arm, meta.user)]
+
+
 def publisher_qos(topic: str, offered: list[Any]) -> QoSProfile:
     """Publish as recorded: latched if it was transient local (or, with no QoS recorded, if
     it is camera_info or robot_base), best effort if it was."""
@@ -103,9 +121,12 @@ class BagReplayNode(Node):
         if not self.sources:
             raise ParameterError(f'no episode bags under {cfg.path}')
         self._pubs: dict[str, Publisher] = {}
+        self._sessions: dict[str, Publisher] = {}
         derived: set[str] = set()
         for bag in self.sources:
             with EpisodeReader(bag) as reader:
+                for session in episode_sessions(reader.meta, cfg.device):
+                    self._session_publisher(session.device)
                 for topic, (msgtype, _) in reader.topics().items():
                     parts = split_device_topic(topic)
                     if parts is not None and not excluded(parts[1], cfg.exclude):
@@ -135,6 +156,14 @@ class BagReplayNode(Node):
             self._pubs[topic] = pub
         return pub
 
+    def _session_publisher(self, device: str) -> Publisher:
+        pub = self._sessions.get(device)
+        if pub is None:
+            pub = self.create_publisher(String, topics.device_topic(device, topics.SESSION),
+                                        LATCHED)
+            self._sessions[device] = pub
+        return pub
+
     def _play(self) -> None:
         cfg = self.config
         try:
@@ -158,6 +187,8 @@ class BagReplayNode(Node):
     def _play_episode(self, bag: Any) -> None:
         cfg = self.config
         with EpisodeReader(bag) as reader:
+            for session in episode_sessions(reader.meta, cfg.device):
+                self._session_publisher(session.device).publish(String(data=session.to_json()))
             qos = reader.offered_qos()
             start = time.monotonic_ns()
             wall0 = time.time_ns()

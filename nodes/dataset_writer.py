@@ -8,7 +8,9 @@ silent for ``idle_device_s`` keeps only its ``tcp_pose`` subscription (its next 
 it up) and loses its recorder state; once that topic has no publisher it is forgotten.
 Every episode records the URDF latched on ``/robot_description`` (a validator's), and its
 bag gets the virtual robot's link TF derived from it; without one, no link TF (logged once,
-at the first episode). Callbacks only queue the raw bytes, per device
+at the first episode). Every rig's world alignment topics in the graph
+(``/rig/<rig>/right_world_in_left``, ``/rig/<rig>/alignment``) are subscribed latched; the
+recorder puts them into that rig's takes. Callbacks only queue the raw bytes, per device
 (:mod:`~robopocket_ros.dataset.queues`); one disk thread serves the devices in turn, runs the
 :class:`~robopocket_ros.dataset.recorder.Recorder`, and publishes its outcomes: the
 ``episode_ack`` and ``replay`` for the phone, and ``/dataset/episodes`` for the trainer.
@@ -38,8 +40,9 @@ from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.cdr import TYPESTORE
 from robopocket_ros.dataset.index import EpisodeRecord
 from robopocket_ros.dataset.queues import DeviceQueues, Forget, Item
-from robopocket_ros.dataset.recorder import Ack, Incoming, Outcome, Recorder, Saved
+from robopocket_ros.dataset.recorder import RIG_TYPES, Ack, Incoming, Outcome, Recorder, Saved
 from robopocket_ros.dataset.serving import EpisodeServer, ServeSettings
+from robopocket_ros.dataset.tf import LATCHED_QOS
 from robopocket_ros.dataset.usage import UsageMeter
 from robopocket_ros.events import EventError
 from robopocket_ros.wire import topics
@@ -156,6 +159,9 @@ class DatasetWriterNode(Node):
         self._description_lock = threading.Lock()
         self.has_robot_description = False
         self._said_no_description = False
+        self._rig_subs: dict[str, Subscription] = {}     # by topic
+        self._rig_inbox: list[Incoming] = []             # for the disk thread to take
+        self._rig_lock = threading.Lock()
         self.server: EpisodeServer | None = None
         if cfg.serve.host:
             self.server = EpisodeServer(self.root, cfg.serve.host, cfg.serve.port)
@@ -210,6 +216,12 @@ class DatasetWriterNode(Node):
         self._sweep_idle(time.monotonic_ns())
 
     def _consider(self, topic: str, types: list[str]) -> None:
+        rig = topics.split_rig_topic(topic)
+        if rig is not None:
+            self._known.add(topic)
+            if types == [RIG_TYPES.get(rig[1])] and topic not in self._rig_subs:
+                self._subscribe_rig(topic, rig[1], types[0])
+            return
         split = topics.split_device_topic(topic)
         if split is None or not is_recorded(split[1]) or len(types) != 1:
             self._known.add(topic)
@@ -280,6 +292,21 @@ class DatasetWriterNode(Node):
         dev.seen.add(topic)
         dev.extras += name not in RECORDED
         self._known.add(topic)
+
+    def _subscribe_rig(self, topic: str, name: str, msgtype: str) -> None:
+        """A rig's alignment topic, latched (the aligner publishes on it at new sightings
+        only): its messages are handed to the disk thread."""
+        def callback(data: bytes, info: dict[str, int]) -> None:
+            pub_ns = int(info.get('source_timestamp') or 0) or time.time_ns()
+            with self._rig_lock:
+                self._rig_inbox.append(Incoming('', name, topic, msgtype, data, pub_ns,
+                                                (LATCHED_QOS,)))
+
+        self._made += 1
+        # rclpy hands a two-argument callback the MessageInfo too; its hints omit that form.
+        self._rig_subs[topic] = self.create_subscription(
+            message_class(msgtype), topic, callback, LATCHED, raw=True)  # type: ignore[arg-type]
+        self.get_logger().info(f'recording {topic} into the rig\'s takes')
 
     def _on_description(self, data: bytes, info: dict[str, int]) -> None:
         """The URDF on ``/robot_description``: handed to the disk thread."""
@@ -364,6 +391,10 @@ class DatasetWriterNode(Node):
                 if description is not None:    # before the messages that came after it
                     outcomes += self.recorder.robot_description(*description,
                                                                 time.monotonic_ns())
+                with self._rig_lock:
+                    alignments, self._rig_inbox = self._rig_inbox, []
+                for alignment in alignments:
+                    outcomes += self.recorder.rig_message(alignment, time.monotonic_ns())
                 if served.lost is not None:
                     lost = served.lost
                     outcomes += self.recorder.dropped(served.device, lost.count,

@@ -13,18 +13,26 @@ a live device must send what the model observes, and a probe prediction must be 
 and swapped in between queries; every swap or rejection is published on the latched
 ``/model/version``. At each batch's start and end ``/inference/busy`` says how many queries
 run or wait, so the trainer yields to them.
+
+Under a bimanual model (its spec has ``arms``) the node serves rigs: each device's latched
+``/<device>/session`` says its rig and arm; a rig's queries fire on its left arm's schedule
+(or an intervene on either phone), pair the left frame with the right arm's nearest
+(:class:`robopocket_ros.inference.rig.RigPairing`), map the right arm into the left arm's
+world by ``/rig/<rig>/right_world_in_left`` when one is heard, and publish one foresight
+per arm, each in its phone's world, with the same query id and model version.
 """
 
 from __future__ import annotations
 
 import functools
 import threading
+import time
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any
 
 import torch
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.publisher import Publisher
@@ -42,6 +50,7 @@ from msg_adapters.trajectory import (
     trajectory_to_markers,
     trajectory_to_path,
 )
+from msg_adapters.transform import transform_stamped_from_msg
 from nodes.kit import watch_devices
 from nodes.parameters import declare_config
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
@@ -49,17 +58,25 @@ from nodes.runner import run_node
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.config_meta import setting
 from robopocket_ros.errors import RobopocketError
+from robopocket_ros.events import Arm
 from robopocket_ros.foresight import camera_optical_pose, render_overlay
 from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
+from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.inference import (
+    ArmForesight,
+    ArmInput,
     DeviceSession,
     InferenceServer,
     ModelEvent,
+    Pairing,
     Plan,
     QueryRequest,
     QueryResult,
     QueryRules,
+    RigInput,
+    RigPairing,
 )
+from robopocket_ros.inference.session import Trigger
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import PolicyConfig, resolve_backend, resolve_device
 from robopocket_ros.policy.host import PolicyHost
@@ -68,6 +85,7 @@ from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import extras_of, gripper_of, jpeg_of, pose_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
+from robopocket_ros.wire.session import SessionMeta
 
 NODE_NAME = 'inference'
 SAMPLES_DEFAULT = 2
@@ -112,6 +130,8 @@ class InferenceConfig:
 LIVE = frozenset({'rules', 'tcp_in_camera'})
 """Parameters applied while running: the query rules (every device's next frame) and the
 overlay's camera offset (the next overlay)."""
+UNSERVED_LOG_PERIOD_S = 5.0
+"""The same reason a device's trigger made no query is logged at most this often."""
 
 
 class _Device:
@@ -152,6 +172,8 @@ class _Device:
                                      EVENTS),
             node.create_subscription(Header, t(device, topics.INTERVENE), self._on_intervene,
                                      EVENTS),
+            node.create_subscription(String, t(device, topics.SESSION), self._on_session,
+                                     LATCHED),
         ]
 
     def add_extras(self, name: str) -> None:
@@ -226,44 +248,48 @@ class _Device:
             return
         with self._node.lock:
             self.session.on_episode(event)
+            left = self._node.left_of(self.device)
+            if left is not None and left is not self:
+                left.session.on_episode(event)   # a take of either arm is the rig's take
 
     def _on_intervene(self, msg: Header) -> None:
         with self._node.lock:
-            trigger = self.session.on_intervene()
-            if trigger is not None and self.session.latest is not None:
-                self._submit(self.session.latest, trigger)
+            self._node.intervene(self)
+
+    def _on_session(self, msg: String) -> None:
+        try:
+            meta = SessionMeta.from_json(msg.data)
+        except RobopocketError as exc:
+            self._warn('session', exc)
+            return
+        with self._node.lock:
+            self._node.set_member(self.device, meta)
 
     def _frame(self, frame: TimedFrame | None) -> None:
         if frame is None:
             return
         cfg = self._node.server.config
         horizon, dt = (cfg.exec_horizon, cfg.action_dt) if cfg else (8, 0.1)
-        trigger = self.session.on_frame(frame, horizon, dt)
-        if trigger is not None:
-            self._submit(frame, trigger)
+        self._node.route(self, frame, self.session.on_frame(frame, horizon, dt))
 
-    def _submit(self, frame: TimedFrame, trigger: str) -> None:
+    def submit(self, frame: TimedFrame, trigger: Trigger, rig: RigInput | None = None) -> None:
         """Hand a query to the worker (under the node lock); with no model yet, keep the
         trigger armed so the first frame after a model arrives fires."""
         if not self._node.server.ready:
-            self.session.armed = trigger  # type: ignore[assignment]
+            self.session.armed = trigger
             return
         query = self.session.start_query()
         self._node.server.submit(QueryRequest(self.device, query, trigger, frame,
-                                              self.session.robot_base))
+                                              self.session.robot_base, rig=rig))
 
     # -- results (worker thread) ---------------------------------------------------------
-    def publish(self, result: QueryResult) -> None:
-        """Publish a query's foresight (path, meta, markers, overlay)."""
-        request, traj = result.request, result.trajectory
-        plan = None if traj is None else Plan(request.query, request.frame.stamp_ns, traj)
-        with self._node.lock:
-            current = self.session.finish_query(request.query, plan,
-                                                request.trigger)  # type: ignore[arg-type]
-        if not current or traj is None:
-            return
-        key = request.frame.stamp_ns    # both halves carry it: the bridge pairs them by it
-        unsure = result.uncertainty
+    def publish(self, result: QueryResult, part: ArmForesight, rig: str | None = None,
+                partner: str | None = None) -> None:
+        """Publish this device's part of a query's answer (path, meta, markers, overlay);
+        a rig query's names its rig and the other arm's device."""
+        request, traj, frame = result.request, part.trajectory, part.frame
+        key = frame.stamp_ns            # both halves carry it: the bridge pairs them by it
+        unsure = part.uncertainty
         spread = None if unsure is None else [round(float(v), 6) for v in unsure.spread]
         meta = ForesightMeta(
             query=request.query, stamp_ns=key, model_version=result.model_version,
@@ -276,26 +302,73 @@ class _Device:
             gripper_disagreement=None if unsure is None else [
                 float(v) for v in unsure.gripper_disagreement],
             samples=None if unsure is None else [
-                matrix_to_pose7(plan.poses).tolist() for plan in unsure.trajectories])
+                matrix_to_pose7(plan.poses).tolist() for plan in unsure.trajectories],
+            rig=rig, partner=partner)
         self.meta_pub.publish(foresight_meta_to_msg(meta))
         self.path_pub.publish(trajectory_to_path(traj, stamp_ns=key))
-        self.markers_pub.publish(trajectory_to_markers(traj, f'{self.device}/foresight',
-                                                       request.frame.stamp_ns, spread=spread))
+        self.markers_pub.publish(trajectory_to_markers(traj, f'{self.device}/foresight', key,
+                                                       spread=spread))
         if unsure is not None:
             self.uncertainty_pub.publish(json_to_msg({
                 'device': self.device, 'query': request.query, 'stamp_ns': key,
                 'model_version': result.model_version, 'samples': unsure.samples,
                 'spread': spread, 'gripper_disagreement': meta.gripper_disagreement,
                 'max_spread': round(unsure.max_spread, 6)}))
-        if self.overlay_pub is not None and self.camera is not None and request.frame.jpeg:
-            optical = camera_optical_pose(request.frame.tcp_pose, self._node.tcp_in_camera)
+        if self.overlay_pub is not None and self.camera is not None and frame.jpeg:
+            optical = camera_optical_pose(frame.tcp_pose, self._node.tcp_in_camera)
             try:
-                jpeg = render_overlay(request.frame.jpeg, self.camera, optical, traj)
+                jpeg = render_overlay(frame.jpeg, self.camera, optical, traj)
             except RobopocketError as exc:
                 self._warn('overlay', exc)
                 return
-            self.overlay_pub.publish(compressed_to_msg(
-                jpeg, request.frame.stamp_ns, f'{self.device}/camera_optical'))
+            self.overlay_pub.publish(compressed_to_msg(jpeg, key,
+                                                       f'{self.device}/camera_optical'))
+
+
+class _Rig:
+    """ROS wiring of one rig: its world alignment and the pairing of its arms' frames."""
+
+    def __init__(self, node: InferenceNode, name: str) -> None:
+        self.name = name
+        self.pairing = RigPairing()
+        self.alignment: tuple[str, str, FloatArray] | None = None
+        """(left device, right device, the right one's world in the left one's)."""
+        self._node = node
+        self.sub: Subscription | None = None
+        try:
+            self.sub = node.create_subscription(
+                TransformStamped, topics.rig_topic(name, topics.RIG_RIGHT_IN_LEFT),
+                self._on_alignment, LATCHED)
+        except RobopocketError as exc:
+            node.get_logger().error(f'rig {name!r}: no world alignment can be heard ({exc}); '
+                                    'its arms are taken to share one world')
+
+    def world(self, left: str, right: str) -> FloatArray | None:
+        """The right arm's world in the left arm's, if an alignment of these two devices
+        was heard (None: one shared world)."""
+        if self.alignment is not None and self.alignment[:2] == (left, right):
+            return self.alignment[2]
+        return None
+
+    def _on_alignment(self, msg: TransformStamped) -> None:
+        log = self._node.get_logger()
+        try:
+            right_in_left, _, parent, child = transform_stamped_from_msg(msg)
+        except RobopocketError as exc:
+            log.warning(f'rig {self.name!r}: unusable world alignment ignored ({exc})',
+                        throttle_duration_sec=5.0)
+            return
+        left, right = (frame.rpartition('/')[0] for frame in (parent, child))
+        if (topics.device_world_frame(left), topics.device_world_frame(right)) != (parent, child):
+            log.warning(f'rig {self.name!r}: world alignment {parent!r} -> {child!r} does not '
+                        "join two devices' worlds (<device>/world); ignored",
+                        throttle_duration_sec=5.0)
+            return
+        with self._node.lock:
+            known = self.alignment is not None
+            self.alignment = (left, right, right_in_left)
+        if not known:
+            log.info(f'rig {self.name!r}: world alignment of {right} in {left} heard')
 
 
 class InferenceNode(Node):
@@ -315,6 +388,12 @@ class InferenceNode(Node):
         self.need_image = True
         self.need_extras: tuple[str, ...] = ()
         self.devices: dict[str, _Device] = {}
+        self.members: dict[str, tuple[str, Arm]] = {}
+        """The rig and arm of each device that is a rig arm (from its ``session``)."""
+        self.rigs: dict[str, _Rig] = {}
+        self.unserved: dict[str, tuple[str, float]] = {}
+        """Why a device's last trigger made no query (and when it was logged); cleared by
+        its next query."""
         self.version_pub = self.create_publisher(String, topics.MODEL_VERSION, LATCHED)
         self._publish_version(ModelEvent(None, None))
         self._busy_pub = self.create_publisher(String, topics.INFERENCE_BUSY, EVENTS)
@@ -345,6 +424,105 @@ class InferenceNode(Node):
         if name.startswith(topics.EXTRAS_PREFIX) and device in self.devices:
             self.devices[device].add_extras(name[len(topics.EXTRAS_PREFIX):])
 
+    # -- rigs (executor thread, under the lock) ---------------------------------------------
+    def set_member(self, device: str, meta: SessionMeta) -> None:
+        """A device's session: it is an arm of its rig, or (``arm`` single, no rig) of
+        none; a device that held that arm of the rig leaves it."""
+        place = (meta.rig, meta.arm) if meta.rig_arm else None
+        before = self.members.get(device)
+        if place == before:
+            return
+        self.members.pop(device, None)
+        for rig in {p[0] for p in (place, before) if p is not None}:
+            if rig not in self.rigs:
+                self.rigs[rig] = _Rig(self, rig)
+            self.rigs[rig].pairing = RigPairing()      # its arms changed: pair afresh
+        if place is not None:
+            for other, held in list(self.members.items()):
+                if held == place:
+                    del self.members[other]
+            self.members[device] = place
+        self.get_logger().info(f'{device}: ' + (f'{place[1]} arm of rig {place[0]!r}'
+                                                if place else 'in no rig'))
+
+    def rig_arms(self, rig: str) -> dict[Arm, str]:
+        """The devices of a rig by arm."""
+        return {arm: device for device, (name, arm) in self.members.items() if name == rig}
+
+    def _bimanual(self) -> tuple[str, ...]:
+        """The arms the model serving next acts for (() for a single-arm model or none)."""
+        cfg = self.server.config
+        return () if cfg is None else cfg.observation.arms
+
+    def route(self, dev: _Device, frame: TimedFrame, trigger: Trigger | None) -> None:
+        """A device's complete frame and why its rules fire (None: they do not): its own
+        query under a single-arm model (or none yet), its rig's pairing under a bimanual
+        one."""
+        arms = self._bimanual()
+        if not arms:
+            if trigger is not None:
+                dev.submit(frame, trigger)
+            return
+        place = self.members.get(dev.device)
+        if place is None:
+            if trigger is not None:
+                self._unserved(dev.device, f'the model acts for the arms {list(arms)} of a '
+                               f'rig and {dev.device} is no arm of one (its session names no '
+                               'rig, or arm single)')
+            return
+        rig, arm = self.rigs[place[0]], place[1]
+        if arm == 'right':
+            if trigger is not None and 'left' not in self.rig_arms(rig.name):
+                self._unserved(dev.device, f'rig {rig.name}: no phone is connected as its '
+                               "left arm, whose frames schedule the rig's queries")
+            pairing = rig.pairing.on_right(frame)
+        else:
+            pairing = rig.pairing.on_left(frame, trigger)
+        if pairing is not None:
+            self._rig_query(rig, pairing)
+
+    def left_of(self, device: str) -> _Device | None:
+        """Under a bimanual model, the left arm of the device's rig, whose session schedules
+        the rig's queries (None: a single-arm model, no rig, or no left arm)."""
+        place = self.members.get(device) if self._bimanual() else None
+        if place is None:
+            return None
+        return self.devices.get(self.rig_arms(place[0]).get('left', ''))
+
+    def intervene(self, dev: _Device) -> None:
+        """The button of ``dev``: a query from the latest frame now; a rig arm's fires its
+        rig's query from the left arm's latest frame."""
+        target = self.left_of(dev.device) or dev
+        trigger = target.session.on_intervene()
+        if trigger is not None and target.session.latest is not None:
+            self.route(target, target.session.latest, trigger)
+
+    def _rig_query(self, rig: _Rig, pairing: Pairing) -> None:
+        """Submit a rig's query of a decided pairing, or say why there is none (the left
+        arm's trigger stays armed: its next frame tries again)."""
+        arms = self.rig_arms(rig.name)
+        left = self.devices.get(arms.get('left', ''))
+        right = self.devices.get(arms.get('right', ''))
+        if left is None:
+            return
+        if right is None or pairing.right is None:
+            self._unserved(left.device, f'rig {rig.name}: ' + (
+                'no phone is connected as its right arm' if right is None else pairing.reason))
+            left.session.armed = left.session.armed or pairing.trigger
+            return
+        self.unserved.pop(left.device, None)
+        left.submit(pairing.left, pairing.trigger, RigInput(
+            rig.name, ArmInput(left.device, pairing.left, left.session.robot_base),
+            ArmInput(right.device, pairing.right, right.session.robot_base),
+            rig.world(left.device, right.device)))
+
+    def _unserved(self, device: str, reason: str) -> None:
+        now = time.monotonic()
+        last = self.unserved.get(device)
+        if last is None or last[0] != reason or now - last[1] > UNSERVED_LOG_PERIOD_S:
+            self.get_logger().warning(f'{device}: no query: {reason}')
+            self.unserved[device] = (reason, now)
+
     def _reconfigure(self, config: InferenceConfig) -> None:
         """Apply the LIVE parameters."""
         tcp_in_camera = matrix_from_pose7(config.tcp_in_camera)
@@ -363,39 +541,75 @@ class InferenceNode(Node):
 
     # -- worker / loader thread callbacks ----------------------------------------------------
     def _can_serve(self, config: PolicyConfig) -> str | None:
-        """Why no live device can feed a new model's observation (None: one can, or no
-        device is live to tell): a stream it needs has no publisher, or an extras stream
-        sends another number of values than the model takes."""
+        """Why nothing live can feed a new model's observation (None: something can, or
+        nothing is live to tell): a stream it needs has no publisher, or an extras stream
+        sends another number of values than the model takes. A single-arm model needs one
+        such device; a bimanual one a rig whose live arms all send it (no rig live yet is
+        fine)."""
+        with self.lock:
+            if config.observation.arms:
+                units = {f'rig {rig}': list(self.rig_arms(rig).values()) for rig in self.rigs}
+            else:
+                units = {device: [device] for device in self.devices}
+        lacks = []
+        for name, devices in units.items():
+            live = {device: missing for device in devices
+                    if (missing := self._lacks(device, config)) is not None}
+            if not live:
+                continue                          # gone or idle: it cannot tell
+            wanting = [f'{device} lacks {", ".join(missing)}'
+                       for device, missing in live.items() if missing]
+            if not wanting:
+                return None
+            lacks.append('; '.join(wanting) if name in devices
+                         else f'{name}: {"; ".join(wanting)}')
+        if not lacks:
+            return None
+        kind = 'rig' if config.observation.arms else 'device'
+        return f'no {kind} sends what this model observes: {"; ".join(lacks)}'
+
+    def _lacks(self, device: str, config: PolicyConfig) -> list[str] | None:
+        """The streams a live device lacks of what ``config`` observes (None: not live)."""
+        dev = self.devices.get(device)
+        if dev is None or not self.count_publishers(topics.device_topic(device,
+                                                                        topics.TCP_POSE)):
+            return None
         obs = config.observation
         needed = ([topics.IMAGE] if obs.image_size is not None else []) + [
             topics.EXTRAS_PREFIX + name for name in obs.extras]
-        lacks = []
-        for device, dev in list(self.devices.items()):
-            if not self.count_publishers(topics.device_topic(device, topics.TCP_POSE)):
-                continue                          # gone or idle: it cannot tell
-            missing = [name for name in needed
-                       if not self.count_publishers(topics.device_topic(device, name))]
-            with self.lock:
-                latest = dev.session.latest
-            sent = {} if latest is None else latest.extras
-            missing += [f'{topics.EXTRAS_PREFIX}{name} of {size} values (it sends '
-                        f'{sent[name].size})' for name, size in config.extras_dims.items()
-                        if name in obs.extras and name in sent and sent[name].size != size]
-            if not missing:
-                return None
-            lacks.append(f'{device} lacks {", ".join(missing)}')
-        if not lacks:
-            return None
-        return f'no device sends what this model observes: {"; ".join(lacks)}'
+        missing = [name for name in needed
+                   if not self.count_publishers(topics.device_topic(device, name))]
+        with self.lock:
+            latest = dev.session.latest
+        sent = {} if latest is None else latest.extras
+        return missing + [f'{topics.EXTRAS_PREFIX}{name} of {size} values (it sends '
+                          f'{sent[name].size})' for name, size in config.extras_dims.items()
+                          if name in obs.extras and name in sent and sent[name].size != size]
 
     def _publish_busy(self, queries: int) -> None:
         self._busy_pub.publish(json_to_msg({'node': self.get_fully_qualified_name(),
                                             'queries': queries}))
 
     def _on_result(self, result: QueryResult) -> None:
-        dev = self.devices.get(result.request.device)
-        if dev is not None:
-            dev.publish(result)
+        """Publish every device's foresight of a query, unless a newer query of its
+        (left) device superseded it."""
+        request, traj = result.request, result.trajectory
+        dev = self.devices.get(request.device)
+        if dev is None:
+            return
+        plan = None if traj is None else Plan(request.query, request.frame.stamp_ns, traj)
+        with self.lock:
+            current = dev.session.finish_query(request.query, plan,
+                                               request.trigger)  # type: ignore[arg-type]
+        if not current:
+            return
+        rig = None if request.rig is None else request.rig.rig
+        devices = [part.device for part in result.foresights]
+        for part in result.foresights:
+            target = self.devices.get(part.device)
+            partner = next((d for d in devices if d != part.device), None)
+            if target is not None:
+                target.publish(result, part, rig, partner if rig else None)
 
     def _on_model(self, event: ModelEvent) -> None:
         if event.rejected is not None:

@@ -57,6 +57,7 @@ from robopocket_ros.protocol import Foresight, Model, Pose7
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.errors import WireError
+from robopocket_ros.wire.session import SessionMeta
 
 NODE_NAME = 'phone_bridge'
 
@@ -94,6 +95,7 @@ class _Device:
         self.intervene = pub(Header, topics.INTERVENE, EVENTS)
         self.episode = pub(String, topics.EPISODE, EVENTS)
         self.robot_base = pub(PoseStamped, topics.ROBOT_BASE, LATCHED)
+        self.session = pub(String, topics.SESSION, LATCHED)
         self.extras: dict[str, Publisher] = {}
         self._node = node
         self.optical_frame = topics.optical_frame(device)
@@ -127,7 +129,7 @@ class _Device:
         node = self._node
         for pub in (self.image, self.camera_info, self.extrinsic, self.tcp_pose, self.gripper,
                     self.tracking, self.intervene, self.episode, self.robot_base,
-                    *self.extras.values()):
+                    self.session, *self.extras.values()):
             node.destroy_publisher(pub)
         for sub in self.relays:
             node.destroy_subscription(sub)
@@ -277,9 +279,11 @@ class PhoneBridgeNode(Node):
     # ---- BridgeSink: entities (the server's worker thread) -------------------------------
 
     def session_started(self, info: SessionInfo) -> None:
-        """Publishers for the device; latch its CameraInfo, and its camera extrinsic when the
-        hello gives a new one."""
+        """Publishers for the device; latch its session (rig, arm, user) and CameraInfo, and
+        its camera extrinsic when the hello gives a new one."""
         dev = self._device(info.device)
+        dev.session.publish(String(data=SessionMeta(info.device, info.rig, info.arm,
+                                                    info.user).to_json()))
         dev.camera_info.publish(camera_info_to_msg(info.camera, info.connected_ns,
                                                    dev.optical_frame))
         if info.tcp_in_camera != dev.tcp_in_camera:

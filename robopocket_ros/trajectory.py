@@ -73,6 +73,10 @@ class ForesightPath:
         return int(self.poses.shape[0])
 
 
+OPTIONAL = ('spread', 'gripper_disagreement', 'samples', 'rig', 'partner')
+"""ForesightMeta keys left out of the JSON when None."""
+
+
 @dataclass(frozen=True)
 class ForesightMeta:
     """What a foresight carries besides its path (JSON on ``foresight/meta``); ``stamp_ns``
@@ -95,12 +99,16 @@ class ForesightMeta:
     samples: list[list[list[float]]] | None = None
     """Every sampled plan's waypoints, K × N wire poses ``[x, y, z, qx, qy, qz, qw]``
     (world); None when only one was drawn."""
+    rig: str | None = None
+    """A rig query's foresight: the rig (None: a query of this device alone)."""
+    partner: str | None = None
+    """A rig query's foresight: the device of the rig's other arm, whose foresight of the
+    same query carries the same ``query`` and ``model_version``."""
 
     def to_json(self) -> str:
-        """Compact JSON for a std_msgs/String; spread, disagreement and samples only when
-        set (a foresight of one sample reads as before they existed)."""
-        obj = {k: v for k, v in asdict(self).items()
-               if v is not None or k not in ('spread', 'gripper_disagreement', 'samples')}
+        """Compact JSON for a std_msgs/String; the optional fields only when set (a
+        foresight of one sample and one device reads as before they existed)."""
+        obj = {k: v for k, v in asdict(self).items() if v is not None or k not in OPTIONAL}
         return json.dumps(obj, separators=(',', ':'))
 
     @classmethod
@@ -124,6 +132,10 @@ class ForesightMeta:
             value = getattr(meta, key)
             if not isinstance(value, int) or isinstance(value, bool):
                 raise WireError(f'foresight meta {key} must be an integer, got {value!r}')
+        for key in ('rig', 'partner'):
+            value = getattr(meta, key)
+            if value is not None and not isinstance(value, str):
+                raise WireError(f'foresight meta {key} must be a string, got {value!r}')
         meta.check_uncertainty()
         return meta
 

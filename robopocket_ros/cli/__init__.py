@@ -20,8 +20,8 @@ from typing import get_args, overload
 
 from robopocket_ros.errors import RobopocketError
 
-SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'train', 'phone', 'pair', 'cert', 'eval',
-                                'episodes', 'export', 'rig')
+SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'study', 'train', 'phone', 'pair', 'cert',
+                                'eval', 'episodes', 'export', 'rig')
 BAD_INPUT = 2
 FAILURE = 1
 

@@ -7,12 +7,16 @@ import logging
 
 from robopocket_ros.cli import LiteralChoices, UsageError
 
+TASKS = ('block_sorting', 'bimanual')
 HELP = ('the whole RoboPocket loop on this machine with simulated phones: base demos, base '
         'policy, instant PI through the real nodes, controls, report (docs/demo.md)')
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``robopocket demo``."""
+    parser.add_argument('--task', default='block_sorting', choices=TASKS,
+                        help="'block_sorting' (one arm) or 'bimanual' (two-arm rigs: a bar "
+                             "into a bag, simulated rigs of two phones; --obs state only)")
     parser.add_argument('--quick', action='store_true',
                         help='a ≤ 3 minute smoke run of every phase (tiny sizes, scores ≈ 0)')
     parser.add_argument('--out', default='robopocket_demo',
@@ -21,8 +25,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='0..9: changes the demo and PI layouts and the torch seeds')
     parser.add_argument('--obs', default='state', metavar='OBS',
                         choices=LiteralChoices('robopocket_ros.demo.plan', 'ObsKind'),
-                        help="policy input: 'state' (sim extras + TCP pose + gripper; CPU "
-                             "minutes) or 'image' (camera + TCP pose + gripper; needs a GPU)")
+                        help="policy input, each with TCP pose + gripper: 'sim_state' "
+                             "(alias 'state', the privileged sim extra; CPU minutes), "
+                             "'perceived_state' (a simulated wrist-camera detector; CPU "
+                             "minutes) or 'image' (camera; needs a GPU)")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -35,6 +41,8 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from robopocket_ros.demo import DemoError, DemoPlan, run_demo
+    from robopocket_ros.demo.bimanual import run_bimanual_demo
+    from robopocket_ros.demo.bimanual_plan import BimanualDemoPlan
     from robopocket_ros.demo.report import summary_line, table
 
     def terminate(signum: int, frame: object) -> None:
@@ -46,14 +54,17 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format='%(asctime)s [robopocket demo] %(message)s',
                         datefmt='%H:%M:%S')
     log = logging.getLogger('robopocket.demo')
-    preset = DemoPlan.quick if args.quick else DemoPlan.default
+    kind = BimanualDemoPlan if args.task == 'bimanual' else DemoPlan
     try:
-        plan = preset(seed=args.seed, obs=args.obs)
+        plan = (kind.quick if args.quick else kind.default)(seed=args.seed, obs=args.obs)
     except DemoError as exc:
         raise UsageError(str(exc)) from exc
+    out = Path(args.out).expanduser().resolve()
     try:
-        doc = run_demo(plan, Path(args.out).expanduser().resolve(),
-                       progress=not args.no_progress)
+        if isinstance(plan, BimanualDemoPlan):
+            doc = run_bimanual_demo(plan, out, progress=not args.no_progress)
+        else:
+            doc = run_demo(plan, out, progress=not args.no_progress)
     except KeyboardInterrupt:
         log.info('Ctrl-C: every node was stopped; what was recorded stays in %s', args.out)
         return 130

@@ -96,7 +96,8 @@ def run(args: argparse.Namespace) -> int:
                               exec_horizon=cfg.exec_horizon, max_steps=args.max_steps)
         except (ObservationError, SimError) as exc:
             raise UsageError(f'evaluation failed: {exc} (the simulator provides image, '
-                             "tcp_pose, gripper and the 'sim_state' extra)") from exc
+                             "tcp_pose, gripper and the 'sim_state' and 'perceived_state' "
+                             'extras)') from exc
     block_mean = [sum(s.block_points[i] for s in result.scores) / len(result.scores)
                   for i in range(len(BLOCK_NAMES))]
     print(f'{"episodes":<22}{len(result.scores):>8}')

@@ -15,6 +15,10 @@ from robopocket_ros.events import ARMS, KINDS, OUTCOMES, Arm, EpisodeKind, Outco
 
 EpisodeStatus = Literal['complete', 'incomplete']
 STATUSES: tuple[EpisodeStatus, ...] = get_args(EpisodeStatus)
+RigWorlds = Literal['none', 'recorded']
+"""Whether a rig episode recorded its world alignment (``recorded``) or assumes one shared
+world for both arms (``none``)."""
+RIG_WORLDS: tuple[RigWorlds, ...] = get_args(RigWorlds)
 FORMAT_VERSION = 1
 """Version of the robopocket episode layout written into every bag's ``custom_data``."""
 
@@ -55,6 +59,8 @@ class EpisodeMeta:
     ``frames`` counts the recorded ``tcp_pose`` messages (one per phone frame);
     ``checked_frames`` those with a validator verdict and ``invalid_frames`` those judged
     invalid. ``devices`` lists every device recorded in the bag (one, or both arms of a rig).
+    ``alignment`` is a rig episode's: whether the bag holds the rig's world alignment; None
+    for one device (and for rig episodes recorded before the field existed).
     """
 
     episode_id: str
@@ -79,6 +85,7 @@ class EpisodeMeta:
     message_count: int = 0
     outcome: Outcome | None = None
     tags: tuple[str, ...] = ()
+    alignment: RigWorlds | None = None
     format_version: int = FORMAT_VERSION
 
     def __post_init__(self) -> None:
@@ -91,6 +98,8 @@ class EpisodeMeta:
             raise DatasetError(f'episode status {self.status!r} not in {STATUSES}')
         if self.outcome is not None and self.outcome not in OUTCOMES:
             raise DatasetError(f'episode outcome {self.outcome!r} not in {OUTCOMES}')
+        if self.alignment is not None and self.alignment not in RIG_WORLDS:
+            raise DatasetError(f'episode alignment {self.alignment!r} not in {RIG_WORLDS}')
         if not self.devices:
             object.__setattr__(self, 'devices', (self.device,))
 

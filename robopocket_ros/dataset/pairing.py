@@ -1,8 +1,14 @@
-"""How well the two arms of a rig take line up in time (docs/rigs.md, *Rig takes*).
+"""How the two arms of a rig take line up, in time and in space (docs/rigs.md).
 
 Both phones' frames are stamped in the server clock by the bridge, so a frame of the left
 arm and the right arm's frame nearest to it in stamp were captured that far apart (phones
 capturing at the same instants: the clock-sync error of the two phones together).
+
+Each phone tracks in its own AR world; a rig take records the rig's world alignment, the
+right phone's world in the left phone's (``/rig/<rig>/right_world_in_left``), whenever the
+rig aligner published one (:func:`rig_alignments`). The alignment in force at a stamp is
+the newest published at or before it, and before the first one, the first. A take without
+one assumes one shared world.
 """
 
 from __future__ import annotations
@@ -14,9 +20,14 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.dataset.cdr import deserialize
 from robopocket_ros.dataset.meta import DatasetError
 from robopocket_ros.dataset.reader import EpisodeReader
+from robopocket_ros.geometry import GeometryError, matrix_from_pose7
+from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.observation import TimedFrame
+from robopocket_ros.rig.world import frame_in_world
+from robopocket_ros.wire.topics import RIG_RIGHT_IN_LEFT, device_world_frame, split_rig_topic
 
 IntArray = npt.NDArray[np.int64]
 RIG_PAIR_SLACK_NS = 50_000_000
@@ -75,14 +86,61 @@ def rig_frame_pairs(reader: EpisodeReader) -> FramePairs:
     return pair_nearest(left, right)
 
 
+@dataclass(frozen=True)
+class RigAlignments:
+    """A rig episode's recorded world alignments: the right phone's world in the left
+    phone's (4×4, ``p_left = T · p_right``), each from its publish time (its log time)."""
+
+    stamps_ns: IntArray          # (N,) ascending
+    transforms: FloatArray       # (N, 4, 4)
+
+    def at(self, stamps_ns: Sequence[int]) -> FloatArray:
+        """The alignment in force at each stamp (M, 4, 4): the newest published at or
+        before it; before the first, the first."""
+        index = np.searchsorted(self.stamps_ns, np.asarray(stamps_ns, dtype=np.int64),
+                                side='right') - 1
+        return self.transforms[np.clip(index, 0, None)]
+
+
+def rig_alignments(reader: EpisodeReader) -> RigAlignments | None:
+    """The world alignments a rig episode recorded, None if it recorded none (or is not a
+    rig take): its arms then share one world. An alignment that does not join the
+    episode's two devices' worlds (``<left>/world → <right>/world``) is refused."""
+    meta = reader.meta
+    if len(meta.devices) != 2:
+        return None
+    wanted = [t for t in reader.topics() if split_rig_topic(t) == (meta.rig, RIG_RIGHT_IN_LEFT)]
+    frames = tuple(device_world_frame(d) for d in meta.devices)
+    stamps, transforms = [], []
+    for msg in reader.messages(wanted):
+        value = deserialize(msg.data, msg.msgtype)
+        joins = (str(value.header.frame_id), str(value.child_frame_id))
+        if joins != frames:
+            raise DatasetError(f'episode {meta.episode_id}: {msg.topic} joins {joins[0]} → '
+                               f'{joins[1]}, not its devices\' {frames[0]} → {frames[1]}')
+        t, q = value.transform.translation, value.transform.rotation
+        try:
+            transforms.append(matrix_from_pose7([t.x, t.y, t.z, q.x, q.y, q.z, q.w]))
+        except GeometryError as exc:
+            raise DatasetError(f'episode {meta.episode_id}: {msg.topic} at {msg.log_ns} ns: '
+                               f'{exc}') from exc
+        stamps.append(msg.log_ns)
+    if not stamps:
+        return None
+    return RigAlignments(np.asarray(stamps, dtype=np.int64), np.stack(transforms))
+
+
 def paired_rig_frames(left: Sequence[TimedFrame], right: Sequence[TimedFrame],
-                      slack_ns: int = RIG_PAIR_SLACK_NS
+                      slack_ns: int = RIG_PAIR_SLACK_NS,
+                      alignments: RigAlignments | None = None,
                       ) -> tuple[list[TimedFrame], list[TimedFrame]]:
     """The left frames and, index for index, the right frame nearest to each in stamp
     (both in stamp order).
 
     Both frames of a pair further than ``slack_ns`` apart are marked invalid, so no training
-    window spans them. Without frames of either arm there are no pairs.
+    window spans them. Without frames of either arm there are no pairs. With
+    ``alignments``, each right frame's TCP pose is in the left phone's world (mapped by the
+    alignment in force at its stamp); without, as recorded (one shared world).
     """
     if not left or not right:
         return [], []
@@ -95,4 +153,7 @@ def paired_rig_frames(left: Sequence[TimedFrame], right: Sequence[TimedFrame],
             other = dataclasses.replace(other, valid=False)
         lefts.append(frame)
         rights.append(other)
+    if alignments is not None:
+        worlds = alignments.at([f.stamp_ns for f in rights])
+        rights = [frame_in_world(f, w) for f, w in zip(rights, worlds, strict=True)]
     return lefts, rights

@@ -23,11 +23,15 @@ DDS does not order messages across topics:
 A rig take (docs/rigs.md) is one episode of both arms of a rig: the start of either arm's
 phone opens it for both devices (if the other arm's phone is connected and streaming), and
 a stop, discard or abort of either ends it; one bag holds both devices' topics, cut at the
-same events, and every ack goes to both phones.
+same events, and every ack goes to both phones. A rig take also records the rig's world
+alignment (``/rig/<rig>/right_world_in_left`` and ``/rig/<rig>/alignment``, latched, from
+the rig aligner) that names its two devices: the newest at its start, like the devices'
+latched messages, and each new one published before its stop.
 """
 
 from __future__ import annotations
 
+import json
 import logging
 import shutil
 from collections import Counter, deque
@@ -37,19 +41,24 @@ from typing import Any
 
 from rosbags.interfaces import Qos
 
+from robopocket_ros.dataset.cdr import deserialize
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
 from robopocket_ros.dataset.reader import align_frames, replay_trajectory
 from robopocket_ros.dataset.store import DataRoot, EpisodeRecord, EpisodeWriter
-from robopocket_ros.dataset.tf import LATCHED_QOS, STRING
+from robopocket_ros.dataset.tf import LATCHED_QOS, STRING, TRANSFORM_STAMPED
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.wire.topics import (
     CAMERA_EXTRINSIC,
     CAMERA_INFO,
     JOINT_STATES,
+    RIG_ALIGNMENT,
+    RIG_RIGHT_IN_LEFT,
     ROBOT_BASE,
     ROBOT_DESCRIPTION,
     TCP_POSE,
     VALIDITY,
+    device_world_frame,
+    split_rig_topic,
 )
 
 LOG = logging.getLogger(__name__)
@@ -69,6 +78,8 @@ DRAIN_LIMIT_NS = 10_000_000_000
 PARTNER_FRESH_NS = 1_000_000_000
 """A rig take starts only if the other arm's newest frame was published at most this long
 before the start."""
+RIG_TYPES: Mapping[str, str] = {RIG_RIGHT_IN_LEFT: TRANSFORM_STAMPED, RIG_ALIGNMENT: STRING}
+"""Per-rig topics (``/rig/<rig>/<name>``) recorded into the rig's takes, with their types."""
 
 
 @dataclass(frozen=True)
@@ -121,6 +132,33 @@ class _Recording:
     ended: bool = False
 
 
+@dataclass(frozen=True)
+class _Alignment:
+    """The newest message of one of a rig's alignment topics, and the devices it joins."""
+
+    rig: str
+    devices: tuple[str, str]          # (left, right)
+    msg: Incoming
+
+
+def _aligned_devices(msg: Incoming) -> tuple[str, str] | None:
+    """The (left, right) devices whose worlds a rig alignment message joins, None if it is
+    not a usable one: a TransformStamped ``<left>/world → <right>/world`` or the JSON with
+    ``left`` and ``right``."""
+    try:
+        value = deserialize(msg.data, msg.msgtype)
+        if msg.msgtype == STRING:
+            data = json.loads(value.data)
+            return str(data['left']), str(data['right'])
+        frames = (str(value.header.frame_id), str(value.child_frame_id))
+    except (DatasetError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+    left, right = (frame.removesuffix('/world') for frame in frames)
+    if (device_world_frame(left), device_world_frame(right)) != frames:
+        return None
+    return left, right
+
+
 @dataclass
 class _DeviceState:
     latched: dict[str, Incoming] = field(default_factory=dict)
@@ -166,6 +204,7 @@ class Recorder:
         self.min_free_bytes = min_free_bytes
         self._devices: dict[str, _DeviceState] = {}
         self._description: Incoming | None = None
+        self._alignments: dict[str, _Alignment] = {}      # by topic
 
     def recording(self, device: str) -> bool:
         """Whether an episode of ``device`` is open (including its stop grace)."""
@@ -212,6 +251,30 @@ class Recorder:
                 out += self._write(rec, replace(self._description, device=rec.start.device,
                                                 pub_ns=max(pub_ns, rec.start_pub)), now_ns)
         return out
+
+    def rig_message(self, msg: Incoming, now_ns: int) -> list[Outcome]:
+        """Take a message of a rig's world alignment (``msg.topic`` = ``/rig/<rig>/<name>``,
+        a name of RIG_TYPES): each take of that rig whose two devices it joins records the
+        newest at its start, and an open one every new one published before its stop."""
+        split = split_rig_topic(msg.topic)
+        devices = _aligned_devices(msg)
+        if split is None or devices is None:
+            LOG.warning('%s: not a world alignment of two devices; not recorded', msg.topic)
+            return []
+        alignment = self._alignments[msg.topic] = _Alignment(split[0], devices, msg)
+        out: list[Outcome] = []
+        for rec in _unique(state.rec for state in self._devices.values()):
+            if (self._aligns(alignment, rec.meta) and not rec.ended
+                    and (rec.stop is None or msg.pub_ns <= rec.stop_pub)):
+                out += self._write(rec, replace(msg, pub_ns=max(msg.pub_ns, rec.start_pub)),
+                                   now_ns)
+        return out
+
+    @staticmethod
+    def _aligns(alignment: _Alignment, meta: EpisodeMeta) -> bool:
+        """Whether the alignment is the world alignment of that episode's rig take."""
+        return (len(meta.devices) == 2 and meta.rig == alignment.rig
+                and meta.devices == alignment.devices)
 
     def message(self, msg: Incoming, now_ns: int) -> list[Outcome]:
         """Take one message (at monotonic ``now_ns``): record it, or keep it back for an
@@ -354,6 +417,7 @@ class Recorder:
         latched = [m for state in states for m in state.latched.values()]
         if self._description is not None:
             latched.append(replace(self._description, device=event.device))
+        latched += [a.msg for a in self._alignments.values() if self._aligns(a, meta)]
         for early in latched:
             out += self._write(rec, replace(early, pub_ns=msg.pub_ns), now_ns)
         out += self._write(rec, msg, now_ns)

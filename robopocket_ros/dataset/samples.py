@@ -16,6 +16,12 @@ A bimanual spec (``arms``) samples rig episodes only: each left frame is paired 
 right frame nearest in stamp (:func:`~robopocket_ros.dataset.pairing.paired_rig_frames`),
 the ticks run on the left arm's stamps, a pair counts as invalid when either frame is, and
 the action is both arms' (:func:`robopocket_ros.actions.encode_arm_actions`, 20 values).
+When the take recorded the rig's world alignment
+(:func:`~robopocket_ros.dataset.pairing.rig_alignments`), each observation has the right
+arm's TCP pose and robot base in the left phone's world, mapped by the alignment in force
+at the tick's right frame (:func:`robopocket_ros.rig.world.rig_in_left_world`, what the
+inference node does live); each arm's actions are relative to its own TCP, in its own
+world, so a new alignment mid-take is no motion. Without one the arms share one world.
 Episodes of one device are skipped by a bimanual spec, rig episodes by a single-arm spec
 unless ``device`` names the arm to take.
 """
@@ -34,16 +40,19 @@ from torch.utils.data import Dataset
 
 from robopocket_ros.actions import ACTION_DIM, encode_arm_actions
 from robopocket_ros.dataset.meta import DatasetError
-from robopocket_ros.dataset.pairing import paired_rig_frames
+from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments
 from robopocket_ros.dataset.reader import HOLD_SLACK_NS, EpisodeReader, hold_indices, tick_stamps
 from robopocket_ros.dataset.store import EpisodeRecord
+from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.observation import (
     ObservationError,
     ObservationSpec,
+    RigFrames,
     RigReferences,
     TimedFrame,
     build_observation,
 )
+from robopocket_ros.rig.world import rig_in_left_world
 
 F32 = npt.NDArray[np.float32]
 LOG = logging.getLogger(__name__)
@@ -92,9 +101,12 @@ def episode_samples(
     pred_horizon: int = 16,
     period_ns: int = 100_000_000,
     min_valid_steps: int = 1,
+    right_world: FloatArray | None = None,
 ) -> EpisodeSamples:
     """Samples of one device's frames (stamp order), as defined in the module docstring;
-    for a bimanual spec, the rig's paired frames by arm (index for index) and references."""
+    for a bimanual spec, the rig's paired frames by arm (index for index), each in its
+    phone's world, and references, with ``right_world`` the rig's alignment in force at
+    each right frame (N, 4, 4; None: one shared world)."""
     if pred_horizon < 1:
         raise DatasetError(f'pred_horizon must be at least 1, got {pred_horizon}')
     if not 1 <= min_valid_steps <= pred_horizon:
@@ -102,6 +114,9 @@ def episode_samples(
     rig = isinstance(frames, Mapping)
     arms = _arm_frames(frames, spec)
     timeline = arms[0]
+    if right_world is not None and (not rig or len(right_world) != len(timeline)):
+        raise DatasetError(f'right_world needs one alignment per paired frame of a rig '
+                           f'({len(timeline)}), got {len(right_world)}')
     size = spec.image_size
     stamps = [f.stamp_ns for f in timeline]
     if not timeline:
@@ -128,9 +143,15 @@ def episode_samples(
         if size is not None and any(f.jpeg is None for f in current):
             unobservable += 1  # before the episode's first image
             continue
+        observed: TimedFrame | RigFrames = current[0]
+        references = reference
+        if rig:
+            observed = dict(zip(spec.arms, current, strict=True))
+            if right_world is not None and not isinstance(reference, np.ndarray):
+                observed, references = rig_in_left_world(observed, reference,
+                                                         right_world[first], spec.arms[1])
         try:
-            obs = build_observation(spec, dict(zip(spec.arms, current, strict=True))
-                                    if rig else current[0], reference)
+            obs = build_observation(spec, observed, references)
         except ObservationError as exc:
             raise DatasetError(f'tick {ticks[k]}: {exc}') from exc
         future = [[arm[held[k + 1 + j]] for j in range(steps)] for arm in arms]
@@ -227,10 +248,10 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
                     self.skipped.append(meta.episode_id)
                     continue
                 devices = meta.devices if spec.arms else (device,)
-                frames, reference = self._read(reader, devices, use_robot_base)
+                frames, reference, right_world = self._read(reader, devices, use_robot_base)
                 try:
                     part = episode_samples(frames, spec, reference, pred_horizon,
-                                           round(period_s * 1e9), min_valid_steps)
+                                           round(period_s * 1e9), min_valid_steps, right_world)
                 except DatasetError as exc:
                     raise DatasetError(f'episode {meta.episode_id}: {exc}') from exc
                 self.episode_ids.append(meta.episode_id)
@@ -261,8 +282,9 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
     def _read(self, reader: EpisodeReader, devices: Sequence[str | None], use_robot_base: bool
               ) -> tuple[Sequence[TimedFrame] | dict[str, Sequence[TimedFrame]],
                          npt.NDArray[np.float64] | dict[str, npt.NDArray[np.float64] | None]
-                         | None]:
-        """The frames and robot bases of one device, or of a rig's arms paired by stamp."""
+                         | None, FloatArray | None]:
+        """The frames and robot bases of one device, or of a rig's arms paired by stamp
+        with the alignment in force at each right frame (None: none recorded)."""
         spec = self.spec
         arm_frames = [reader.frames(d, images=spec.image_size is not None) for d in devices]
         for frames in arm_frames:
@@ -272,10 +294,12 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
             LOG.warning('episode %s recorded no robot_base: its TCP poses stay in world',
                         reader.meta.episode_id)
         if not spec.arms:
-            return arm_frames[0], bases[0]
+            return arm_frames[0], bases[0], None
         left, right = paired_rig_frames(arm_frames[0], arm_frames[1])
+        alignments = rig_alignments(reader)
         return dict(zip(spec.arms, (left, right), strict=True)), dict(
-            zip(spec.arms, bases, strict=True))
+            zip(spec.arms, bases, strict=True)), (
+            None if alignments is None else alignments.at([f.stamp_ns for f in right]))
 
     def _note_extras(self, episode_id: str, frames: Sequence[TimedFrame]) -> None:
         for frame in frames:

@@ -31,7 +31,14 @@ from robopocket_ros.dataset.index import EpisodeRecord
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 from robopocket_ros.dataset.tf import DERIVED_TOPICS, TF_TYPE, EpisodeTf
 from robopocket_ros.verdict import EpisodeSummary, Verdict
-from robopocket_ros.wire.topics import GRIPPER, TCP_POSE, VALIDITY, device_topic
+from robopocket_ros.wire.topics import (
+    GRIPPER,
+    RIG_RIGHT_IN_LEFT,
+    TCP_POSE,
+    VALIDITY,
+    device_topic,
+    split_rig_topic,
+)
 
 if TYPE_CHECKING:
     from robopocket_ros.dataset.store import DataRoot
@@ -77,6 +84,9 @@ class EpisodeWriter:
         self._validity_topics = {device_topic(d, VALIDITY) for d in meta.devices}
         self._track_topics = self._frame_topics | self._validity_topics | {
             device_topic(d, GRIPPER) for d in meta.devices}
+        self._alignment = (meta.rig, RIG_RIGHT_IN_LEFT) if len(meta.devices) == 2 else None
+        self.alignments = 0
+        """The rig's ``right_world_in_left`` messages written (a rig take's only)."""
         self.track: list[RawMessage] = []
         """The pose, gripper and validity messages written (small): the replay trajectory
         is built from them without reading the bag back."""
@@ -98,6 +108,8 @@ class EpisodeWriter:
         self.last_ns = max(self.last_ns, stamp_ns)
         if topic in self._track_topics:
             self.track.append(RawMessage(topic, msgtype, stamp_ns, bytes(data)))
+        elif self._alignment is not None and split_rig_topic(topic) == self._alignment:
+            self.alignments += 1
         derived = None
         try:
             if topic in self._frame_topics:
@@ -155,6 +167,8 @@ class EpisodeWriter:
             self.meta, status=status, stop_ns=stop_ns, reason=reason, frames=self.frames,
             checked_frames=summary.frames, invalid_frames=summary.invalid_frames,
             invalid_reasons=dict(summary.reasons), message_count=self.messages,
+            alignment=None if self._alignment is None else
+            'recorded' if self.alignments else 'none',
         )
         for key, value in meta.to_custom_data().items():
             self._writer.set_custom_data(key, value)

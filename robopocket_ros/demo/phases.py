@@ -6,9 +6,10 @@ import asyncio
 import contextlib
 import logging
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Awaitable, Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
+from typing import TYPE_CHECKING, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -30,7 +31,13 @@ from robopocket_ros.sim.recording import record_segments
 from robopocket_ros.training import TrainResult, train_data_root
 from robopocket_ros.training.online import finetune
 
+if TYPE_CHECKING:
+    from robopocket_ros.sim.phone import PIResult
+
 LOG = logging.getLogger(__name__)
+T = TypeVar('T')
+Hold = Callable[[int], Awaitable[None]]
+"""Stream still frames for n control steps (a phone's or a rig's ``hold``)."""
 TASK = 'block_sorting'
 SYNTH_DEVICE = 'sim_synth'
 
@@ -48,7 +55,8 @@ class Synthesised:
 def synthesise_demos(root: Path, seeds: Sequence[int], plan: DemoPlan, prefix: str
                      ) -> Synthesised:
     """Expert demos of ``seeds`` written into ``root`` in the dataset writer's bag format
-    (images only for an image policy); the root must not be held by a dataset writer."""
+    (images only for an image policy, the plan's simulated extras); the root must not be
+    held by a dataset writer."""
     config = SimConfig()
     renderer = Renderer(geometry=config.geometry) if plan.obs == 'image' else None
     segments: list[Segment] = [expert_demo(s, config) for s in seeds]
@@ -57,20 +65,24 @@ def synthesise_demos(root: Path, seeds: Sequence[int], plan: DemoPlan, prefix: s
     try:
         records = record_segments(data, segments, device=SYNTH_DEVICE, user='sim_expert',
                                   task=TASK, robot_base=config.robot_base_pose(),
-                                  start_ns=time.time_ns(), prefix=prefix, renderer=renderer)
+                                  start_ns=time.time_ns(), prefix=prefix, renderer=renderer,
+                                  extras=plan.sim_extras())
     finally:
         data.release()
     return Synthesised(tuple(records), sum(s.steps for s in segments))
 
 
-def demos_for_steps(plan: DemoPlan, steps: int) -> list[int]:
-    """The fewest control-demo seeds whose expert demos add up to at least ``steps``."""
+def demos_for_steps(plan: DemoPlan, steps: int,
+                    steps_of: Callable[[int], int] | None = None) -> list[int]:
+    """The fewest control-demo seeds whose expert demos add up to at least ``steps``
+    (``steps_of(seed)``: a demo's expert steps; default the block-sorting expert's)."""
+    config = SimConfig()
+    demo_steps = steps_of or (lambda seed: expert_demo(seed, config).steps)
     seeds: list[int] = []
     total = 0
-    config = SimConfig()
     while total < steps:
         seed = plan.control_seed(len(seeds))
-        total += expert_demo(seed, config).steps
+        total += demo_steps(seed)
         seeds.append(seed)
     return seeds
 
@@ -91,9 +103,10 @@ def train_base(plan: DemoPlan, data_root: Path, out: Path, progress: bool = True
         torch.set_num_threads(1)
 
 
-def evaluate_checkpoint(checkpoint: Checkpoint, plan: DemoPlan) -> EvalResult:
-    """Score ``checkpoint`` on the plan's held-out layouts (batched, seeded queries)."""
-    policy = DiffusionPolicy.from_checkpoint(checkpoint, 'auto')
+def seeded_predictor(policy: DiffusionPolicy, plan: DemoPlan
+                     ) -> Callable[[list[Observation]], npt.NDArray[np.float32]]:
+    """``policy.predict`` with the n-th query seeded from the plan's seed and n (every arm
+    of a run draws the same noise)."""
     queries = 0
 
     def predict(observations: list[Observation]) -> npt.NDArray[np.float32]:
@@ -101,8 +114,14 @@ def evaluate_checkpoint(checkpoint: Checkpoint, plan: DemoPlan) -> EvalResult:
         queries += 1
         return policy.predict(observations, seed=plan.seed * 10_000 + queries)
 
-    return evaluate(predict, policy.config.observation, plan.eval_seeds(), SimConfig(),
-                    exec_horizon=policy.config.exec_horizon)
+    return predict
+
+
+def evaluate_checkpoint(checkpoint: Checkpoint, plan: DemoPlan) -> EvalResult:
+    """Score ``checkpoint`` on the plan's held-out layouts (batched, seeded queries)."""
+    policy = DiffusionPolicy.from_checkpoint(checkpoint, 'auto')
+    return evaluate(seeded_predictor(policy, plan), policy.config.observation,
+                    plan.eval_seeds(), SimConfig(), exec_horizon=policy.config.exec_horizon)
 
 
 def bare_model_ms(checkpoint: Checkpoint, samples: int = 40) -> list[float]:
@@ -156,17 +175,21 @@ async def _connect(phone: object, deadline: float, check: Callable[[], None]) ->
         await asyncio.sleep(0.5)
 
 
-async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], None]) -> None:
-    """Stream still frames and probe with throw-away episodes until the dataset writer
-    answers one: from then on the writer has discovered this phone's topics."""
+async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], None],
+                           hold: Hold | None = None) -> None:
+    """Stream still frames (``hold``: default the phone's) and probe with throw-away
+    episodes until the dataset writer records one: from then on the writer has discovered
+    this phone's topics (and, for a rig phone, heard the other arm's frames)."""
     from robopocket_ros.protocol import EpisodeAck
     from robopocket_ros.sim.phone import SimPhone
 
     assert isinstance(phone, SimPhone)
+    still = hold or phone.hold
     acks: set[tuple[str, str]] = set()
 
     def note(message: object) -> None:
-        if isinstance(message, EpisodeAck):
+        if isinstance(message, EpisodeAck) and (message.action != 'start'
+                                                or message.status != 'rejected'):
             acks.add((message.episode, message.action))
 
     phone.client.on('episode_ack', note)
@@ -174,13 +197,13 @@ async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], N
         check()
         probe = f'probe-{phone.config.device}-{attempt}'
         await phone.client.start_episode('demo', task=TASK, episode=probe)
-        await phone.hold(5)
+        await still(5)
         await phone.client.discard_episode(probe)
         if (probe, 'start') in acks:
             for _ in range(30):
                 if (probe, 'discard') in acks:
                     break
-                await phone.hold(1)
+                await still(1)
             return
         if time.monotonic() > deadline:
             raise DemoError(f'{phone.config.device}: the dataset writer never acknowledged an'
@@ -188,7 +211,9 @@ async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], N
 
 
 async def _wait_for_model(phones: Sequence[object], deadline: float,
-                          check: Callable[[], None]) -> None:
+                          check: Callable[[], None], hold: Hold | None = None) -> None:
+    """Stream still frames (``hold``, default each phone's own) until every phone has heard
+    of a model."""
     from robopocket_ros.sim.phone import SimPhone
 
     while True:
@@ -198,7 +223,10 @@ async def _wait_for_model(phones: Sequence[object], deadline: float,
         if time.monotonic() > deadline:
             raise DemoError('the inference node announced no model: see logs/trainer.log '
                             'and logs/inference.log')
-        await asyncio.gather(*(p.hold(1) for p in phones if isinstance(p, SimPhone)))
+        if hold is not None:
+            await hold(1)
+        else:
+            await asyncio.gather(*(p.hold(1) for p in phones if isinstance(p, SimPhone)))
 
 
 async def _watch(check: Callable[[], None]) -> None:
@@ -234,7 +262,7 @@ async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[
     image_every = 3 if plan.obs == 'image' else 0
     phones = [SimPhone(settings.url, settings.token, SimPhoneConfig(
         device=f'sim_pocket_{i + 1}', user=f'sim_user_{i + 1}', scene=f'table_{i + 1}',
-        image_every=3, timeout_s=30.0)) for i in range(plan.phones)]
+        image_every=3, timeout_s=30.0, extras=plan.sim_extras())) for i in range(plan.phones)]
     t0 = time.monotonic()
     deadline = t0 + startup_timeout_s
     async with contextlib.AsyncExitStack() as stack:
@@ -248,21 +276,9 @@ async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[
 
         t1 = time.monotonic()
         demo_phones = phones[:plan.streamed_demos]
-        recording = asyncio.Event()
-
-        async def record(phone: SimPhone, seed: int) -> DemoResult:
-            try:
-                return await phone.record_demo(seed)
-            finally:
-                recording.set()
-
-        async def idle(phone: SimPhone) -> None:
-            while not recording.is_set():      # the others keep streaming still frames
-                await phone.hold(1)
-
-        demos = (await _run_all([*(record(p, s) for p, s in zip(
-            demo_phones, plan.streamed_seeds(), strict=True)),
-            *(idle(p) for p in phones[plan.streamed_demos:])], check))[:len(demo_phones)]
+        demos = await stream_demos(
+            [p.record_demo(s) for p, s in zip(demo_phones, plan.streamed_seeds(), strict=True)],
+            [p.hold for p in phones[plan.streamed_demos:]], check)
         for phone, demo in zip(demo_phones, demos, strict=True):
             assert isinstance(demo, DemoResult)
             out.streamed.append({'device': phone.config.device, 'seed': demo.seed,
@@ -277,41 +293,72 @@ async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[
                                max_steps=plan.pi_max_steps)
         await _wait_for_model(phones, time.monotonic() + startup_timeout_s, check)
 
-        t2 = time.monotonic()
-        next_index = 0
-        in_flight = 0
-
-        def expected_steps() -> float:
-            """Expert steps the running episodes will likely add (mean of finished ones)."""
-            if not out.episodes:
-                return 0.0
-            mean = out.expert_steps / len(out.episodes)
-            return in_flight * mean
-
-        async def worker(phone: SimPhone) -> None:
-            nonlocal next_index, in_flight
-            while out.expert_steps + expected_steps() < plan.budget:
-                if time.monotonic() - t2 > plan.pi_timeout_s:
-                    LOG.warning('%s: PI round timed out at %d of %d expert steps',
-                                phone.config.device, out.expert_steps, plan.budget)
-                    return
-                seed = plan.pi_seed(next_index)
-                next_index += 1
-                in_flight += 1
-                try:
-                    result = await phone.run_pi_episode(seed)
-                finally:
-                    in_flight -= 1
-                _add(out, phone.config.device, result)
-                LOG.info('PI %s seed %d: %d/9 points, %d corrections (%d expert steps); '
-                         'budget %d/%d', phone.config.device, seed, result.score.points,
-                         len(result.corrections), result.expert_steps, out.expert_steps,
-                         plan.budget)
-
-        await _run_all([worker(p) for p in phones], check)
-        out.pi_s = time.monotonic() - t2
-        out.budget_reached = out.expert_steps >= plan.budget
+        await pi_round(out, plan, [(p.config.device, p.run_pi_episode) for p in phones],
+                       check)
     return out
+
+
+async def stream_demos(recordings: Sequence[Awaitable[T]], idle: Sequence[Hold],
+                       check: Callable[[], None]) -> list[T]:
+    """Run ``recordings`` at once while the streamers of ``idle`` hold still (until the
+    first recording ends; at once when there is none); their results in order."""
+    recording = asyncio.Event()
+    if not recordings:
+        recording.set()
+
+    async def record(demo: Awaitable[T]) -> T:
+        try:
+            return await demo
+        finally:
+            recording.set()
+
+    async def still(hold: Hold) -> None:
+        while not recording.is_set():      # the others keep streaming still frames
+            await hold(1)
+
+    done = await _run_all([*(record(r) for r in recordings), *(still(h) for h in idle)], check)
+    return done[:len(recordings)]  # type: ignore[return-value]
+
+
+async def pi_round(out: PhoneRound, plan: DemoPlan,
+                   workers: Sequence[tuple[str, Callable[[int], Awaitable[PIResult]]]],
+                   check: Callable[[], None]) -> None:
+    """Instant PI on every worker at once (its name, its ``run_pi_episode``: a phone or a
+    rig), fresh layouts, until the saved corrections reach the plan's budget of expert
+    steps (or ``pi_timeout_s``); adds every episode to ``out``."""
+    t2 = time.monotonic()
+    next_index = 0
+    in_flight = 0
+
+    def expected_steps() -> float:
+        """Expert steps the running episodes will likely add (mean of finished ones)."""
+        if not out.episodes:
+            return 0.0
+        mean = out.expert_steps / len(out.episodes)
+        return in_flight * mean
+
+    async def worker(name: str, run: Callable[[int], Awaitable[PIResult]]) -> None:
+        nonlocal next_index, in_flight
+        while out.expert_steps + expected_steps() < plan.budget:
+            if time.monotonic() - t2 > plan.pi_timeout_s:
+                LOG.warning('%s: PI round timed out at %d of %d expert steps', name,
+                            out.expert_steps, plan.budget)
+                return
+            seed = plan.pi_seed(next_index)
+            next_index += 1
+            in_flight += 1
+            try:
+                result = await run(seed)
+            finally:
+                in_flight -= 1
+            _add(out, name, result)
+            LOG.info('PI %s seed %d: %d points, %d corrections (%d expert steps); budget '
+                     '%d/%d', name, seed, result.score.points, len(result.corrections),
+                     result.expert_steps, out.expert_steps, plan.budget)
+
+    await _run_all([worker(n, r) for n, r in workers], check)
+    out.pi_s = time.monotonic() - t2
+    out.budget_reached = out.expert_steps >= plan.budget
 
 
 def _add(out: PhoneRound, device: str, result: object) -> None:

@@ -5,21 +5,34 @@ diffusion policy (U-Net widths 32/64/128, clean-sample prediction, LR 1e-3 cosin
 trained on 150 expert demos, then every arm adds the same expert effort (``budget``
 expert-controlled steps) and finetunes ``finetune_steps`` steps at a constant LR 3e-4 on
 batches that are half base demos, half new data.
+
+``obs`` picks the policy input: ``sim_state`` (privileged scene state; ``state`` is its
+older name and stays its alias), ``perceived_state`` (what a colour detector on the wrist
+camera could report) or ``image`` (docs/simulation.md, *Observations*).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.policy import PolicyConfig
-from robopocket_ros.sim import SIM_STATE_DIM, SIM_STATE_EXTRA, SIM_STATE_SPEC
+from robopocket_ros.sim import (
+    PERCEIVED_STATE_DIM,
+    PERCEIVED_STATE_EXTRA,
+    PERCEIVED_STATE_SPEC,
+    SIM_STATE_DIM,
+    SIM_STATE_EXTRA,
+    SIM_STATE_SPEC,
+)
 from robopocket_ros.training import TrainConfig
 from robopocket_ros.training.online import OnlineConfig
 
-ObsKind = Literal['state', 'image']
+ObsKind = Literal['state', 'sim_state', 'perceived_state', 'image']
+"""The policy inputs; ``state`` is an alias of ``sim_state``."""
+OBS_KINDS: tuple[ObsKind, ...] = get_args(ObsKind)
 EVAL_SEED = 1_000_000
 """First held-out evaluation layout (``robopocket eval``'s default range); the same for
 every arm and every ``--seed``."""
@@ -39,7 +52,7 @@ class DemoPlan:
     seed: int = 0
     obs: ObsKind = 'state'
     base_demos: int = 150
-    """Expert demos synthesised straight into the data root (no images for 'state')."""
+    """Expert demos synthesised straight into the data root (images only for 'image')."""
     streamed_demos: int = 4
     """Expert demos recorded through the running system by simulated phones (with images)."""
     base_steps: int = 3000
@@ -65,8 +78,8 @@ class DemoPlan:
         if not 0 <= self.seed < 10:
             raise DemoError(f'--seed must be in 0..9 (layout seeds stay below the evaluation '
                             f'range {EVAL_SEED}), got {self.seed}')
-        if self.obs not in ('state', 'image'):
-            raise DemoError(f"--obs must be 'state' or 'image', got {self.obs!r}")
+        if self.obs not in OBS_KINDS:
+            raise DemoError(f'--obs must be one of {", ".join(OBS_KINDS)}, got {self.obs!r}')
         for name in ('base_demos', 'base_steps', 'eval_episodes', 'budget', 'finetune_steps',
                      'sync_every', 'phones', 'pi_max_steps'):
             if getattr(self, name) < 1:
@@ -118,12 +131,20 @@ class DemoPlan:
 
     def spec(self) -> ObservationSpec:
         """What the policy observes."""
-        return SIM_STATE_SPEC if self.obs == 'state' else IMAGE_SPEC
+        if self.obs == 'perceived_state':
+            return PERCEIVED_STATE_SPEC
+        return IMAGE_SPEC if self.obs == 'image' else SIM_STATE_SPEC
+
+    def sim_extras(self) -> tuple[str, ...]:
+        """The simulated extras streams the demos and phones record: the policy's one
+        (``sim_state`` for an image policy, as before; it does not observe it)."""
+        return (PERCEIVED_STATE_EXTRA,) if self.obs == 'perceived_state' else (SIM_STATE_EXTRA,)
 
     def policy_config(self) -> PolicyConfig:
         """The prototype's policy: small U-Net, clean-sample prediction."""
-        extras = {SIM_STATE_EXTRA: SIM_STATE_DIM} if self.obs == 'state' else {}
-        return PolicyConfig(observation=self.spec(), extras_dims=extras,
+        dims = {SIM_STATE_EXTRA: SIM_STATE_DIM, PERCEIVED_STATE_EXTRA: PERCEIVED_STATE_DIM}
+        spec = self.spec()
+        return PolicyConfig(observation=spec, extras_dims={e: dims[e] for e in spec.extras},
                             down_dims=(32, 64, 128), prediction_type='sample')
 
     def train_config(self) -> TrainConfig:

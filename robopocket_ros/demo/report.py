@@ -52,7 +52,8 @@ def plot_scores(report: Mapping[str, Any], path: Path) -> Path:
                 label=f"{ARM_LABELS[name]}: {arm['score']:.3f}")
     ax.axhline(base, color='grey', lw=0.8, ls='--', label=f'base: {base:.3f}')
     ax.set_xlabel('added expert-controlled steps')
-    ax.set_ylabel(f"mean score (points / 9, {report['eval']['episodes']} layouts)")
+    ax.set_ylabel(f"mean score (points / {report['eval'].get('max_points', 9)}, "
+                  f"{report['eval']['episodes']} layouts)")
     ax.set_title(f"score after {report['plan']['finetune_steps']} finetuning steps "
                  f"(seed {report['plan']['seed']})")
     ax.legend(fontsize=8)
@@ -107,7 +108,8 @@ def plot_latency(latencies_ms: Sequence[float], path: Path) -> Path:
 def table(report: Mapping[str, Any]) -> str:
     """The human-readable report."""
     arms = report['arms']
-    lines = [f"robopocket demo, seed {report['plan']['seed']}, obs {report['plan']['obs']}, "
+    task = f", task {report['task']}" if 'task' in report else ''
+    lines = [f"robopocket demo{task}, seed {report['plan']['seed']}, obs {report['plan']['obs']}, "
              f"{report['eval']['episodes']} held-out layouts from seed "
              f"{report['eval']['first_seed']}", '']
     lines.append(f"{'arm':<28}{'score':>8}{'change':>9}{'expert steps':>14}"
@@ -155,7 +157,8 @@ def summary_line(report: Mapping[str, Any]) -> str:
     """The final JSON line of figures."""
     arms = report['arms']
     return json.dumps({
-        'demo': 'robopocket', 'seed': report['plan']['seed'], 'obs': report['plan']['obs'],
+        'demo': 'robopocket', **({'task': report['task']} if 'task' in report else {}),
+        'seed': report['plan']['seed'], 'obs': report['plan']['obs'],
         'eval_episodes': report['eval']['episodes'],
         'base_score': round(arms['base']['score'], 4),
         **{f'{name}_score': round(arms[name]['score'], 4) for name in ARMS},

@@ -6,8 +6,9 @@ import asyncio
 import json
 import logging
 import time
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Coroutine, Iterator, Mapping
 from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -66,6 +67,55 @@ def _timed(timer: Timer, name: str, fn: Callable[[], T]) -> T:
         return fn()
 
 
+@dataclass(frozen=True)
+class PIArm:
+    """What the instant-PI arm gave through the running nodes."""
+
+    round: phases.PhoneRound
+    state: dict[str, Any]
+    """The trainer's ``online_state.json`` at its last step."""
+    model: Checkpoint
+    """The trainer's model at base step + F (``latest.ckpt``)."""
+    exit_codes: dict[str, int]
+
+
+RoundFn = Callable[[SystemSettings, Any, Callable[[], None]], Coroutine[Any, Any,
+                                                                       phases.PhoneRound]]
+"""The simulated operators' round through the running nodes (settings, plan, node check)."""
+
+
+def run_pi_arm(plan: DemoPlan, data_root: Path, base_checkpoint: Path, base_step: int,
+               log_dir: Path, env: Mapping[str, str] | None, timer: Timer,
+               extra: Mapping[str, Mapping[str, str]] | None = None,
+               round_fn: RoundFn = phases.phone_round) -> PIArm:
+    """Start the five nodes on ``data_root`` (the trainer finetuning ``base_checkpoint`` up to
+    ``base_step`` + F), run ``round_fn`` (the phones' round; the bimanual demo's rigs), wait
+    for the trainer's last step and stop every node (also on any error). ``extra``: more
+    node parameters (e.g. the device). Leaves torch at one thread."""
+    import torch
+
+    max_steps = base_step + plan.finetune_steps
+    online = plan.online_config()
+    settings = SystemSettings.create(
+        data_root, base_checkpoint, log_dir, max_steps=max_steps,
+        sync_every=plan.sync_every, batch_size=online.batch_size, lr=online.lr,
+        encoder_lr=online.encoder_lr, online_fraction=online.online_fraction, seed=plan.seed)
+    system = DemoSystem(settings, node_env(env), extra)
+    torch.set_num_threads(1)
+    try:
+        with timer.phase('start_system'):
+            system.start()
+        with timer.phase('phones'):
+            round_ = asyncio.run(round_fn(settings, plan, system.check))
+        with timer.phase('trainer_finish'):
+            state = system.wait_for_trainer(max_steps, plan.trainer_timeout_s)
+            pi_model = Checkpoint.load(system.latest_checkpoint())
+    finally:
+        with timer.phase('stop_system'):
+            codes = system.stop()
+    return PIArm(round_, state, pi_model, codes)
+
+
 def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
              progress: bool = True) -> dict[str, Any]:
     """Run every phase into ``out``; returns the report (also written to report.json)."""
@@ -95,25 +145,8 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
     base_losses = list((base.training or {}).get('losses', []))
 
     # 4.-6. the running system: streamed demos, instant PI, the trainer's last step ---------
-    max_steps = trained.steps + plan.finetune_steps
-    online = plan.online_config()
-    settings = SystemSettings.create(
-        data_root, trained.checkpoint, out / 'logs', max_steps=max_steps,
-        sync_every=plan.sync_every, batch_size=online.batch_size, lr=online.lr,
-        encoder_lr=online.encoder_lr, online_fraction=online.online_fraction, seed=plan.seed)
-    system = DemoSystem(settings, node_env(env))
-    torch.set_num_threads(1)
-    try:
-        with timer.phase('start_system'):
-            system.start()
-        with timer.phase('phones'):
-            round_ = asyncio.run(phases.phone_round(settings, plan, system.check))
-        with timer.phase('trainer_finish'):
-            state = system.wait_for_trainer(max_steps, plan.trainer_timeout_s)
-            pi_model = Checkpoint.load(system.latest_checkpoint())
-    finally:
-        with timer.phase('stop_system'):
-            codes = system.stop()
+    pi = run_pi_arm(plan, data_root, trained.checkpoint, trained.steps, out / 'logs', env, timer)
+    round_, state, pi_model, codes = pi.round, pi.state, pi.model, pi.exit_codes
     bare_ms = phases.bare_model_ms(pi_model)    # one torch thread, as the inference node
     torch.set_num_threads(plan.base_threads)
     LOG.info('system stopped: %s', codes)

@@ -1,6 +1,9 @@
-"""The inference server's core (no ROS): per-device sessions, query rules, the model worker."""
+"""The inference server's core (no ROS): per-device sessions, query rules, rig queries, the
+model worker."""
 
+from robopocket_ros.inference.rig import ArmInput, Pairing, RigInput, RigPairing
 from robopocket_ros.inference.server import (
+    ArmForesight,
     InferenceServer,
     ModelEvent,
     QueryRequest,
@@ -18,14 +21,19 @@ from robopocket_ros.inference.session import (
 
 __all__ = [
     'QUERY_POLICIES',
+    'ArmForesight',
+    'ArmInput',
     'DeviceSession',
     'InferenceError',
     'InferenceServer',
     'ModelEvent',
+    'Pairing',
     'Plan',
     'QueryRequest',
     'QueryResult',
     'QueryRules',
+    'RigInput',
+    'RigPairing',
     'foresight_trajectory',
     'query_seeds',
 ]

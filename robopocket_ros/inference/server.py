@@ -11,6 +11,12 @@ weights) is reported and the old model keeps serving.
 With ``samples`` K > 1 every query draws K plans in that same pass (B devices × K rows),
 each from its own seed (:func:`query_seeds`); the medoid is the foresight and the result
 carries the spread of all K (:mod:`robopocket_ros.foresight.uncertainty`).
+
+A rig query (``QueryRequest.rig``, :mod:`robopocket_ros.inference.rig`) takes the same path:
+one observation of both arms, one row per sample, its actions split into each arm's and
+decoded from that arm's own frame, so each arm's foresight is in its phone's world. A
+bimanual model answers rig queries only, a single-arm model single devices only: a query
+of the other kind fails with the reason.
 """
 
 from __future__ import annotations
@@ -26,9 +32,10 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.actions import decode_actions
+from robopocket_ros.actions import ACTION_DIM, decode_actions
 from robopocket_ros.errors import RobopocketError
-from robopocket_ros.foresight.uncertainty import PlanSpread, plan_spread
+from robopocket_ros.foresight.uncertainty import PlanSpread
+from robopocket_ros.inference.rig import RigInput, arm_spreads
 from robopocket_ros.inference.session import InferenceError
 from robopocket_ros.inference.timing import probe_observation
 from robopocket_ros.observation import Observation, TimedFrame, build_observation
@@ -49,7 +56,8 @@ FAILURE_LOG_PERIOD_S = 5.0
 
 @dataclass(frozen=True)
 class QueryRequest:
-    """One query: a device's frame (and robot base) to predict from."""
+    """One query: a device's frame (and robot base) to predict from; a rig query's
+    ``device``, ``frame`` and ``robot_base`` are its left arm's, ``rig`` holds both arms."""
 
     device: str
     query: int
@@ -57,6 +65,36 @@ class QueryRequest:
     frame: TimedFrame
     robot_base: npt.NDArray[np.float64] | None = None
     received_s: float = field(default_factory=time.monotonic)
+    rig: RigInput | None = None
+
+    def observation(self, config: PolicyConfig) -> Observation:
+        """What the policy of ``config`` is given (raises ObservationError or InferenceError
+        when this query does not fit it)."""
+        spec = config.observation
+        if self.rig is None:
+            return build_observation(spec, self.frame, self.robot_base)
+        if not spec.arms:
+            raise InferenceError(f'a single-arm model serves single devices, not the rig '
+                                 f'{self.rig.rig}')
+        return build_observation(spec, *self.rig.observed(spec.arms))
+
+    @property
+    def arm_frames(self) -> list[tuple[str, TimedFrame]]:
+        """Each arm's device and frame (its phone's world), in action order."""
+        if self.rig is None:
+            return [(self.device, self.frame)]
+        return [(arm.device, arm.frame) for arm in self.rig.arms]
+
+
+@dataclass(frozen=True)
+class ArmForesight:
+    """One device's part of a query's answer: its foresight, from its own query frame, in
+    its phone's world (a rig query has one per arm)."""
+
+    device: str
+    frame: TimedFrame
+    trajectory: Trajectory
+    uncertainty: PlanSpread | None = None
 
 
 @dataclass(frozen=True)
@@ -79,6 +117,9 @@ class QueryResult:
     uncertainty: PlanSpread | None = None
     """The K sampled plans and their spread (None when one plan was drawn); ``trajectory``
     and ``actions`` are its chosen plan's."""
+    foresights: tuple[ArmForesight, ...] = ()
+    """Every device's foresight (one; a rig query's: left, then right); ``trajectory`` and
+    ``uncertainty`` are the first's, ``actions`` all arms' (empty when it failed)."""
 
 
 @dataclass(frozen=True)
@@ -359,8 +400,7 @@ class InferenceServer:
         good: list[tuple[QueryRequest, Observation]] = []
         for request in requests:
             try:
-                good.append((request, build_observation(cfg.observation, request.frame,
-                                                        request.robot_base)))
+                good.append((request, request.observation(cfg)))
             except (RobopocketError, ValueError) as exc:  # ours, or cv2/numpy on odd data
                 self._fail(request, policy, f'bad observation: {exc}', None)
         if not good:
@@ -377,17 +417,25 @@ class InferenceServer:
         model_ms = (time.perf_counter() - start) * 1e3
         self.batches += 1
         for (request, obs), plans in zip(good, actions, strict=True):
+            arms = request.arm_frames
             try:
-                trajs = [foresight_trajectory(request.frame, act, cfg) for act in plans]
-                spread = plan_spread(trajs) if len(trajs) > 1 else None
+                trajs = [[foresight_trajectory(frame, act[:, i * ACTION_DIM:(i + 1) * ACTION_DIM],
+                                               cfg) for act in plans]
+                         for i, (_, frame) in enumerate(arms)]
+                spreads = arm_spreads(trajs)
             except RobopocketError as exc:
                 self._fail(request, policy, f'prediction cannot be decoded: {exc}', obs)
                 continue
-            chosen = 0 if spread is None else spread.chosen
+            chosen = 0 if spreads is None else spreads[0].chosen
+            parts = tuple(ArmForesight(device, frame, arm[chosen],
+                                       None if spreads is None else spreads[i])
+                          for i, ((device, frame), arm) in enumerate(zip(arms, trajs,
+                                                                         strict=True)))
             self._emit(QueryResult(
-                request, policy.version, trajs[chosen], plans[chosen], cfg.exec_horizon,
+                request, policy.version, parts[0].trajectory, plans[chosen], cfg.exec_horizon,
                 model_ms, len(good), (time.monotonic() - request.received_s) * 1e3,
-                observation=obs, waiting=self._waiting, uncertainty=spread))
+                observation=obs, waiting=self._waiting, uncertainty=parts[0].uncertainty,
+                foresights=parts))
 
     def _fail(self, request: QueryRequest, policy: ServingPolicy, error: str,
               observation: Observation | None) -> None:

@@ -15,8 +15,8 @@ from robopocket_ros.policy.policy import DiffusionPolicy
 def probe_observation(config: PolicyConfig) -> Observation:
     """A zero observation of the shape ``config`` takes (the prediction time does not
     depend on the values)."""
-    size = config.observation.image_size
-    return Observation(image=None if size is None else np.zeros((size, size, 3), np.uint8),
+    shape = config.observation.image_shape
+    return Observation(image=None if shape is None else np.zeros(shape, np.uint8),
                        low_dim=np.zeros(config.low_dim_size, dtype=np.float32))
 
 

@@ -15,11 +15,13 @@ from robopocket_ros.sim.corrections import (
 from robopocket_ros.sim.executor import (
     EXEC_HORIZON,
     MAX_STEPS,
+    SIM_EXTRAS,
     EvalResult,
     PredictFn,
     check_actions,
     evaluate,
     observe,
+    sim_extras,
     sim_frame,
 )
 from robopocket_ros.sim.expert import (
@@ -45,6 +47,15 @@ from robopocket_ros.sim.intervention import (
     InterventionRule,
     PlanComparison,
     compare_plans,
+)
+from robopocket_ros.sim.perceived import (
+    DEFAULT_DETECTOR,
+    PERCEIVED_STATE_DIM,
+    PERCEIVED_STATE_EXTRA,
+    PERCEIVED_STATE_LABELS,
+    PERCEIVED_STATE_SPEC,
+    Detector,
+    encode_perceived_state,
 )
 from robopocket_ros.sim.render import DEFAULT_CAMERA, CameraMount, Renderer, project_points
 from robopocket_ros.sim.scoring import (
@@ -77,12 +88,18 @@ __all__ = [
     'BLOCK_NAMES',
     'CONTROL_DT',
     'DEFAULT_CAMERA',
+    'DEFAULT_DETECTOR',
     'DIFFICULTIES',
     'EXEC_HORIZON',
     'GRIP_THRESHOLD',
     'MAX_POINTS',
     'MAX_STEPS',
+    'PERCEIVED_STATE_DIM',
+    'PERCEIVED_STATE_EXTRA',
+    'PERCEIVED_STATE_LABELS',
+    'PERCEIVED_STATE_SPEC',
     'PRED_HORIZON',
+    'SIM_EXTRAS',
     'SIM_STATE_DIM',
     'SIM_STATE_EXTRA',
     'SIM_STATE_LABELS',
@@ -90,6 +107,7 @@ __all__ = [
     'CameraMount',
     'CorrectionRun',
     'Decision',
+    'Detector',
     'Difficulty',
     'DifficultyName',
     'EpisodeRecord',
@@ -115,6 +133,7 @@ __all__ = [
     'collect_corrections',
     'compare_plans',
     'decode_sim_state',
+    'encode_perceived_state',
     'encode_sim_state',
     'evaluate',
     'expert_demo',
@@ -128,6 +147,7 @@ __all__ = [
     'scene_from_observation',
     'score_episode',
     'score_points',
+    'sim_extras',
     'sim_frame',
     'top_down_pose',
 ]

@@ -3,7 +3,8 @@
 From any state it opens a gripper that is closed without holding its end, brings each free
 arm above its end of the bar and down to its grasp point (an arm that holds its end waits),
 closes both at once, lifts both together, carries the bar over the bag (turning it along the
-bag), lowers it in, opens both at once and lifts both away. Moves of both arms that carry
+bag; a bar already over the bag is not lifted again, so replanning every step converges),
+lowers it in, opens both at once and lifts both away. Moves of both arms that carry
 the bar take the same number of steps, so the grasp points stay level. The plans are 10 Hz
 windows like the single-arm expert's (:class:`~robopocket_ros.sim.expert.ExpertPlan`), one
 per arm and of equal length.
@@ -81,10 +82,12 @@ def plan_bimanual(state: BimanualState, bar: BarGeometry | None = None,
     else:
         offsets = state.ends - state.tcps[:, :3, 3]
     here = pair.positions()
-    pair.move(np.column_stack([here[:, :2], travel_z - offsets[:, 2]]), cfg.closed_width)
     goal = np.array([[0.0, geo.grasp_half, 0.0], [0.0, -geo.grasp_half, 0.0]])
     goal[:, :2] += state.bag[:2]
-    pair.move(np.column_stack([goal[:, :2], np.full(2, travel_z)]) - offsets, cfg.closed_width)
+    if np.linalg.norm(here[:, :2] + offsets[:, :2] - goal[:, :2], axis=1).max() > 0.01:
+        pair.move(np.column_stack([here[:, :2], travel_z - offsets[:, 2]]), cfg.closed_width)
+        pair.move(np.column_stack([goal[:, :2], np.full(2, travel_z)]) - offsets,
+                  cfg.closed_width)
     rest = floor + geo.bar_size / 2 + 0.01
     pair.move(np.column_stack([goal[:, :2], np.full(2, rest)]) - offsets, cfg.closed_width)
     pair.gripper(cfg.open_width)

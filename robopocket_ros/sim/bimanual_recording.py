@@ -15,11 +15,8 @@ from collections.abc import Iterator, Sequence
 
 from robopocket_ros.dataset import DataRoot, EpisodeMeta, EpisodeRecord
 from robopocket_ros.observation import TimedFrame
-from robopocket_ros.sim.bimanual import (
-    BIMANUAL_STATE_EXTRA,
-    BimanualConfig,
-    encode_bimanual_state,
-)
+from robopocket_ros.sim.bimanual import BimanualConfig
+from robopocket_ros.sim.bimanual_executor import arm_frame
 from robopocket_ros.sim.bimanual_expert import BimanualSegment
 from robopocket_ros.sim.recording import STEP_NS, Message, frame_messages, write_episode
 from robopocket_ros.sim.world import SimError
@@ -28,9 +25,7 @@ from robopocket_ros.sim.world import SimError
 def arm_frames(segment: BimanualSegment, arm: int) -> Iterator[TimedFrame]:
     """Arm ``arm``'s frames of ``segment``, one per control step."""
     for k, state in enumerate(segment.states):
-        yield TimedFrame(stamp_ns=k * STEP_NS, tcp_pose=state.tcps[arm],
-                         gripper_width=state.widths[arm], seq=k,
-                         extras={BIMANUAL_STATE_EXTRA: encode_bimanual_state(state, arm)})
+        yield arm_frame(state, arm, k * STEP_NS, k)
 
 
 def bimanual_messages(segment: BimanualSegment, devices: tuple[str, str], start_ns: int,

@@ -126,7 +126,8 @@ def collect_corrections(predict: PredictFn, spec: ObservationSpec, seeds: Sequen
     running = list(range(len(worlds)))
     queries = 0
     while running:
-        observations = [observe(worlds[i].state, spec, reference, renderer) for i in running]
+        observations = [observe(worlds[i].state, spec, reference, renderer, int(seeds[i]))
+                        for i in running]
         plans = _plans(predict(observations), len(running), exec_horizon, sampled)
         queries += 1
         for j, i in enumerate(running):

@@ -9,7 +9,7 @@ that training and live inference use, from the frame the simulated phone would s
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +25,7 @@ from robopocket_ros.observation import (
     encode_jpeg,
 )
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA, encode_sim_state
+from robopocket_ros.sim.perceived import DEFAULT_DETECTOR, PERCEIVED_STATE_EXTRA, Detector
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
 from robopocket_ros.sim.world import CONTROL_DT, SceneState, SimConfig, SimError, World
@@ -35,21 +36,45 @@ PredictFn = Callable[[list[Observation]], npt.ArrayLike]
 EXEC_HORIZON = 8
 MAX_STEPS = 400
 """Control steps per evaluation episode (40 s; the expert needs about 120)."""
+SIM_EXTRAS: tuple[str, ...] = (SIM_STATE_EXTRA, PERCEIVED_STATE_EXTRA)
+"""The extras streams the simulator can produce (both SIMULATION ONLY)."""
+
+
+def sim_extras(scene: SceneState, names: Iterable[str], seed: int = -1,
+               detector: Detector = DEFAULT_DETECTOR) -> dict[str, npt.NDArray[np.float32]]:
+    """The simulated extras ``names`` of ``scene`` in the episode of layout ``seed`` (the
+    seed keys the ``perceived_state`` noise); raises SimError for a name not in
+    :data:`SIM_EXTRAS`."""
+    out: dict[str, npt.NDArray[np.float32]] = {}
+    for name in names:
+        if name == SIM_STATE_EXTRA:
+            out[name] = encode_sim_state(scene)
+        elif name == PERCEIVED_STATE_EXTRA:
+            out[name] = detector.encode(scene, seed)
+        else:
+            raise SimError(f'the simulator has no extras stream {name!r}; it provides '
+                           f'{list(SIM_EXTRAS)}')
+    return out
 
 
 def sim_frame(scene: SceneState, renderer: Renderer | None = None, seq: int = -1,
-              jpeg_quality: int = 85) -> TimedFrame:
-    """The frame a simulated phone sends for ``scene`` (image only with a renderer)."""
+              jpeg_quality: int = 85, *, extras: Iterable[str] = (SIM_STATE_EXTRA,),
+              seed: int = -1) -> TimedFrame:
+    """The frame a simulated phone sends for ``scene`` in the episode of layout ``seed``
+    (image only with a renderer; the extras named, see :func:`sim_extras`)."""
     jpeg = None if renderer is None else encode_jpeg(renderer.render(scene), jpeg_quality)
     return TimedFrame(stamp_ns=round(scene.step * CONTROL_DT * 1e9), tcp_pose=scene.tcp,
                       gripper_width=scene.width, jpeg=jpeg,
-                      extras={SIM_STATE_EXTRA: encode_sim_state(scene)}, seq=seq)
+                      extras=sim_extras(scene, extras, seed), seq=seq)
 
 
 def observe(scene: SceneState, spec: ObservationSpec, reference: npt.NDArray[np.float64],
-            renderer: Renderer | None = None) -> Observation:
-    """The policy observation of ``scene`` (rendered only if the spec takes an image)."""
-    frame = sim_frame(scene, renderer if spec.image_size is not None else None)
+            renderer: Renderer | None = None, seed: int = -1) -> Observation:
+    """The policy observation of ``scene`` in the episode of layout ``seed`` (rendered only
+    if the spec takes an image; only the simulated extras the spec names are computed, so
+    an extra the simulator lacks fails in ``build_observation``)."""
+    frame = sim_frame(scene, renderer if spec.image_size is not None else None,
+                      extras=[name for name in spec.extras if name in SIM_EXTRAS], seed=seed)
     return build_observation(spec, frame, reference)
 
 
@@ -72,13 +97,14 @@ class EvalResult:
         return float(np.mean([s.points == 9 for s in self.scores])) if self.scores else 0.0
 
 
-def check_actions(actions: npt.ArrayLike, batch: int,
-                  exec_horizon: int) -> npt.NDArray[np.float64]:
-    """``predict``'s output as float64 (B, H, 10), checked for shape and finiteness."""
+def check_actions(actions: npt.ArrayLike, batch: int, exec_horizon: int,
+                  action_dim: int = ACTION_DIM) -> npt.NDArray[np.float64]:
+    """``predict``'s output as float64 (B, H, ``action_dim``), checked for shape and
+    finiteness."""
     a = np.asarray(actions, dtype=np.float64)
-    if a.ndim != 3 or a.shape[0] != batch or a.shape[1] < exec_horizon or a.shape[2] != ACTION_DIM:
+    if a.ndim != 3 or a.shape[0] != batch or a.shape[1] < exec_horizon or a.shape[2] != action_dim:
         raise SimError(f'predict returned actions of shape {a.shape}; expected ({batch}, '
-                       f'>= {exec_horizon}, {ACTION_DIM}) for {batch} observations')
+                       f'>= {exec_horizon}, {action_dim}) for {batch} observations')
     if not np.all(np.isfinite(a)):
         raise SimError('predict returned non-finite actions')
     return a
@@ -101,7 +127,8 @@ def evaluate(predict: PredictFn, spec: ObservationSpec, seeds: Sequence[int],
     running = list(range(len(worlds)))
     queries = 0
     while running:
-        observations = [observe(worlds[i].state, spec, reference, renderer) for i in running]
+        observations = [observe(worlds[i].state, spec, reference, renderer, int(seeds[i]))
+                        for i in running]
         actions = check_actions(predict(observations), len(running), exec_horizon)
         queries += 1
         for j, i in enumerate(running):

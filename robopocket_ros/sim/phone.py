@@ -2,7 +2,9 @@
 
 It holds a simulated world and streams what a real phone would, in real time: 30 Hz frames
 (interpolated between the world's 10 Hz control steps) with the ARKit camera pose, the
-gripper width, a rendered fisheye JPEG and, SIMULATION ONLY, the ``sim_state`` extra.
+gripper width, a rendered fisheye JPEG and, SIMULATION ONLY, the extras streams of its
+config (``sim_state`` by default; ``perceived_state`` computed with the phone's own camera
+and mount, :mod:`robopocket_ros.sim.perceived`).
 
 - :meth:`SimPhone.record_demo`: the expert solves a layout inside a ``demo`` episode.
 - :meth:`SimPhone.run_pi_episode`: PI mode. The operator follows the foresight (the TCP
@@ -26,7 +28,7 @@ from types import TracebackType
 import numpy as np
 
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeKind
+from robopocket_ros.events import Arm, EpisodeKind
 from robopocket_ros.geometry import (
     arkit_to_world,
     matrix_from_pose7,
@@ -36,15 +38,17 @@ from robopocket_ros.geometry import (
 from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import EpisodeAck, Foresight, Pose7, Welcome
-from robopocket_ros.sim.executor import MAX_STEPS
+from robopocket_ros.sim.bimanual_scoring import BimanualScore
+from robopocket_ros.sim.executor import MAX_STEPS, SIM_EXTRAS, sim_extras
 from robopocket_ros.sim.expert import ExpertConfig, plan
-from robopocket_ros.sim.extras import SIM_STATE_EXTRA, encode_sim_state
+from robopocket_ros.sim.extras import SIM_STATE_EXTRA
 from robopocket_ros.sim.intervention import (
     Decision,
     InterventionOperator,
     InterventionRule,
     compare_plans,
 )
+from robopocket_ros.sim.perceived import Detector
 from robopocket_ros.sim.render import DEFAULT_CAMERA, CameraMount, Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
 from robopocket_ros.sim.world import (
@@ -78,6 +82,10 @@ class SimPhoneConfig:
     scene: str = ''
     """Scene label sent with every episode (distinct users work in distinct scenes)."""
     task: str = TASK
+    rig: str = ''
+    """The rig this phone is an arm of ('' for a single phone; hello ``rig``)."""
+    arm: Arm = 'single'
+    """Its arm in the rig (hello ``arm``)."""
     sim: SimConfig = field(default_factory=SimConfig)
     expert: ExpertConfig = field(default_factory=ExpertConfig)
     rule: InterventionRule = field(default_factory=InterventionRule)
@@ -91,12 +99,17 @@ class SimPhoneConfig:
     """Still control steps before a layout's first episode starts and at the end of it."""
     timeout_s: float = 10.0
     """How long to wait for an episode acknowledgement or for the first foresight."""
+    extras: tuple[str, ...] = (SIM_STATE_EXTRA,)
+    """Simulated extras streams every frame carries (``executor.SIM_EXTRAS``)."""
 
     def __post_init__(self) -> None:
         if self.fps <= 0 or self.fps % round(1 / CONTROL_DT):
             raise SimError(f'fps must be a positive multiple of 10, got {self.fps}')
         if self.image_every < 0 or self.settle_steps < 0 or self.timeout_s <= 0:
             raise SimError('image_every and settle_steps must be ≥ 0 and timeout_s > 0')
+        if len(set(self.extras)) != len(self.extras) or not set(self.extras) <= set(SIM_EXTRAS):
+            raise SimError(f'extras must be distinct names of {list(SIM_EXTRAS)}, got '
+                           f'{list(self.extras)}')
 
 
 @dataclass(frozen=True)
@@ -131,7 +144,7 @@ class PIResult:
     """One PI-mode episode: the assisted score, the corrections and the foresight seen."""
 
     seed: int
-    score: EpisodeScore
+    score: EpisodeScore | BimanualScore
     corrections: tuple[Correction, ...]
     policy_steps: int
     foresights: int
@@ -150,13 +163,17 @@ class SimPhone:
     """A simulated phone session (``async with SimPhone(...) as phone:``)."""
 
     def __init__(self, url: str, token: str, config: SimPhoneConfig,
-                 camera: CameraModel = DEFAULT_CAMERA, mount: CameraMount | None = None
-                 ) -> None:
+                 camera: CameraModel = DEFAULT_CAMERA, mount: CameraMount | None = None,
+                 robot_base: FloatArray | None = None) -> None:
+        """``robot_base``: the robot base this phone announces (world; default the sim's)."""
         self.config = config
+        self.robot_base = config.sim.robot_base_pose() if robot_base is None else robot_base
         self.mount = mount or CameraMount()
         self.renderer = Renderer(camera, self.mount, config.sim.geometry)
+        self.detector = Detector(camera, self.mount)
         self.client = PhoneClient(url, token, config.device, camera,
-                                  _pose7(self.mount.tcp_in_arkit_camera()), user=config.user)
+                                  _pose7(self.mount.tcp_in_arkit_camera()), rig=config.rig,
+                                  arm=config.arm, user=config.user)
         self.world = World.from_seed(0, config.sim)
         self._frames: OrderedDict[int, tuple[int, SceneState]] = OrderedDict()
         self._acks: dict[tuple[str, str], EpisodeAck] = {}
@@ -170,8 +187,7 @@ class SimPhone:
     async def connect(self) -> Welcome:
         """Connect, then tell the server where the robot base is."""
         welcome = await self.client.connect(self.config.timeout_s)
-        await self.client.send_robot_base(_pose7(world_to_arkit(
-            self.config.sim.robot_base_pose())))
+        await self.client.send_robot_base(_pose7(world_to_arkit(self.robot_base)))
         return welcome
 
     async def connect_within(self, deadline_s: float, retry_s: float = 0.5) -> Welcome:
@@ -213,16 +229,20 @@ class SimPhone:
     def _jpeg(self, scene: SceneState) -> bytes:
         return encode_jpeg(self.renderer.render(scene), self.config.jpeg_quality)
 
-    async def _send(self, scene: SceneState) -> None:
+    async def pace(self) -> None:
+        """Wait until the next frame is due at ``fps`` (after a stall, from now on)."""
         now = asyncio.get_running_loop().time()
         due = now if self._next_frame is None else self._next_frame
         if due > now:
             await asyncio.sleep(due - now)
         elif due < now - 0.5:
-            LOG.warning('%s: %.2f s behind the 30 Hz frame clock; catching up',
-                        self.config.device, now - due)
+            LOG.warning('%s: %.2f s behind the %d Hz frame clock; catching up',
+                        self.config.device, now - due, self.config.fps)
             due = now
         self._next_frame = due + 1.0 / self.config.fps
+
+    async def _send(self, scene: SceneState) -> None:
+        await self.pace()
         every = self.config.image_every
         image = None
         if every and self._frame_count % every == 0:
@@ -231,7 +251,8 @@ class SimPhone:
         frame = await self.client.send_frame(
             _pose7(self.mount.arkit_camera_pose(scene.tcp)), gripper_width=scene.width,
             image=image, features=400,
-            extras={SIM_STATE_EXTRA: encode_sim_state(scene).tolist()})
+            extras={name: values.tolist() for name, values in sim_extras(
+                scene, self.config.extras, self.world.layout.seed, self.detector).items()})
         self._frames[frame.seq] = (frame.stamp_ns, scene)
         while len(self._frames) > FRAME_LOG:
             self._frames.popitem(last=False)

@@ -4,7 +4,9 @@ Streaming demonstrations through the bridge happens in real time (the recorded s
 server time), so the demo synthesises the bulk of its expert demonstrations here instead:
 the same topics, types and metadata the dataset writer records from the bridge (tcp_pose,
 gripper, extras, robot_base, optionally the camera image), serialised with rosbags' CDR
-serialiser, frames 100 ms apart. The instant-PI corrections always go through the system.
+serialiser, frames 100 ms apart. The extras streams are the caller's choice (``sim_state``
+unless told otherwise), computed as the simulated phone computes them. The instant-PI
+corrections always go through the system.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.sim.corrections import Segment
 from robopocket_ros.sim.executor import sim_frame
+from robopocket_ros.sim.extras import SIM_STATE_EXTRA
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.world import CONTROL_DT
 from robopocket_ros.wire.topics import (
@@ -105,9 +108,12 @@ def frame_messages(frames: Iterable[TimedFrame], device: str, start_ns: int,
 
 def segment_messages(segment: Segment, device: str, start_ns: int,
                      robot_base: npt.NDArray[np.float64],
-                     renderer: Renderer | None = None) -> Iterator[Message]:
-    """The messages the bridge would publish for ``segment``: one frame per control step."""
-    frames = (sim_frame(scene, renderer, seq=k) for k, scene in enumerate(segment.states))
+                     renderer: Renderer | None = None,
+                     extras: Sequence[str] = (SIM_STATE_EXTRA,)) -> Iterator[Message]:
+    """The messages the bridge would publish for ``segment``: one frame per control step,
+    with the simulated ``extras`` streams (``executor.sim_extras``) of its layout seed."""
+    frames = (sim_frame(scene, renderer, seq=k, extras=extras, seed=segment.seed)
+              for k, scene in enumerate(segment.states))
     return frame_messages(frames, device, start_ns, robot_base)
 
 
@@ -126,10 +132,12 @@ def write_episode(root: DataRoot, meta: EpisodeMeta,
 def record_segments(root: DataRoot, segments: Sequence[Segment], *, device: str,
                     user: str, task: str, robot_base: npt.NDArray[np.float64],
                     start_ns: int, prefix: str, renderer: Renderer | None = None,
-                    gap_s: float = 1.0) -> list[EpisodeRecord]:
+                    gap_s: float = 1.0, extras: Sequence[str] = (SIM_STATE_EXTRA,)
+                    ) -> list[EpisodeRecord]:
     """Write each segment as one finished episode (``root`` must hold the writer lock).
 
-    Episode ``i`` is ``<prefix>-<i>`` and starts ``gap_s`` after the previous one ended.
+    Episode ``i`` is ``<prefix>-<i>`` and starts ``gap_s`` after the previous one ended;
+    every frame carries the simulated ``extras`` streams (``sim_state`` by default).
     """
     records = []
     stamp = start_ns
@@ -138,7 +146,7 @@ def record_segments(root: DataRoot, segments: Sequence[Segment], *, device: str,
                            client_episode=f'{prefix}-{i:04d}', user=user, task=task,
                            scene=f'seed-{segment.seed}', kind=segment.kind)
         record = write_episode(root, meta, segment_messages(segment, device, stamp,
-                                                            robot_base, renderer))
+                                                            robot_base, renderer, extras))
         records.append(record)
         stamp = record.meta.stop_ns + round(gap_s * 1e9)
     return records

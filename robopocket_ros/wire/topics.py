@@ -72,6 +72,7 @@ TRACKING = 'tracking'                      # diagnostic_msgs/DiagnosticStatus, p
 INTERVENE = 'intervene'                    # std_msgs/Header, phone_bridge
 EPISODE = 'episode'                        # std_msgs/String JSON EpisodeEvent, phone_bridge
 ROBOT_BASE = 'robot_base'                  # geometry_msgs/PoseStamped, latched, phone_bridge
+SESSION = 'session'                        # std_msgs/String JSON SessionMeta, latched, bridge
 EXTRAS_PREFIX = 'extras/'                  # sensor_msgs/JointState, stamped, phone_bridge
 VALIDITY = 'validity'                      # diagnostic_msgs/DiagnosticArray, validator
 JOINT_STATES = 'robot/joint_states'        # sensor_msgs/JointState (IK solution), validator
@@ -115,6 +116,15 @@ def rig_topic(rig: str, name: str) -> str:
     if not DEVICE_NAME_PATTERN.fullmatch(rig):
         raise WireError(f'invalid rig name {rig!r}: must match [a-z][a-z0-9_]*')
     return f'/{RIG_NAMESPACE}/{rig}/{name}'
+
+
+def split_rig_topic(topic: str) -> tuple[str, str] | None:
+    """``(rig, relative_name)`` of a per-rig topic (``/rig/<rig>/<name>``), or None."""
+    parts = topic.lstrip('/').split('/', 2)
+    if len(parts) != 3 or parts[0] != RIG_NAMESPACE or not DEVICE_NAME_PATTERN.fullmatch(
+            parts[1]) or not parts[2]:
+        return None
+    return parts[1], parts[2]
 
 
 def extras_topic(device: str, extras_name: str) -> str:

@@ -1,0 +1,7 @@
+"""``robopocket study``: the data-efficiency study, resumable, with bootstrap intervals
+(docs/study.md). ROS-free: the instant-PI arm runs through the nodes as the demo's does."""
+
+from robopocket_ros.study.plan import StudyError, StudyPlan
+from robopocket_ros.study.run import StudyStopped, run_study
+
+__all__ = ['StudyError', 'StudyPlan', 'StudyStopped', 'run_study']
