@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import json
 import os
-import random
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+from conftest import draw_domain_id
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader, EpisodeRecord
 from robopocket_ros.demo.bimanual_phases import evaluate_rig_checkpoint
@@ -27,8 +27,7 @@ ARMS = ('base', 'instant_pi', 'demos', 'finetune_only')
 def quick_run(tmp_path_factory: pytest.TempPathFactory
               ) -> tuple[Path, dict[str, object], dict[str, object]]:
     env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = env.get('ROS_DOMAIN_ID') or str(
-        random.SystemRandom().randrange(1, 230))
+    env['ROS_DOMAIN_ID'] = str(draw_domain_id())
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     out = tmp_path_factory.mktemp('demo_bimanual') / 'out'
     proc = subprocess.run([*CLI, '--quick', '--no-progress', '--out', str(out)], env=env,
