@@ -15,16 +15,10 @@ from robopocket_ros.dataset import DataRoot
 from robopocket_ros.demo import bimanual_phases as rig_phases
 from robopocket_ros.demo import phases, report
 from robopocket_ros.demo.bimanual_plan import BimanualDemoPlan
-from robopocket_ros.demo.run import Timer, _timed, check_out_dir, run_pi_arm
+from robopocket_ros.demo.run import Timer, _score, _timed, check_out_dir, run_pi_arm
 from robopocket_ros.policy import Checkpoint
-from robopocket_ros.sim.bimanual_executor import BimanualEvalResult
 
 LOG = logging.getLogger(__name__)
-
-
-def _score(result: BimanualEvalResult) -> dict[str, Any]:
-    return {'score': round(result.mean_score, 4), 'success_rate': round(result.success_rate, 4),
-            'points': [s.points for s in result.scores]}
 
 
 def run_bimanual_demo(plan: BimanualDemoPlan, out: Path, env: Mapping[str, str] | None = None,

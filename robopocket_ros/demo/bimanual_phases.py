@@ -20,11 +20,12 @@ from robopocket_ros.policy import Checkpoint, DiffusionPolicy
 from robopocket_ros.sim.bimanual import BimanualConfig, BimanualWorld
 from robopocket_ros.sim.bimanual_executor import (
     BIMANUAL_MAX_STEPS,
-    BimanualEvalResult,
     evaluate_bimanual,
 )
 from robopocket_ros.sim.bimanual_expert import BimanualSegment, bimanual_rollout
 from robopocket_ros.sim.bimanual_recording import record_bimanual
+from robopocket_ros.sim.bimanual_scoring import BimanualScore
+from robopocket_ros.sim.executor import EvalResult
 
 LOG = logging.getLogger(__name__)
 TASK = 'bimanual_bagging'
@@ -59,7 +60,7 @@ def control_seeds(plan: BimanualDemoPlan, steps: int) -> list[int]:
 
 
 def evaluate_rig_checkpoint(checkpoint: Checkpoint, plan: BimanualDemoPlan
-                            ) -> BimanualEvalResult:
+                            ) -> EvalResult[BimanualScore]:
     """Score ``checkpoint`` on the plan's held-out layouts (batched, seeded queries)."""
     policy = DiffusionPolicy.from_checkpoint(checkpoint, 'auto')
     return evaluate_bimanual(phases.seeded_predictor(policy, plan), policy.config.observation,

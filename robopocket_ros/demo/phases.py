@@ -20,6 +20,7 @@ from robopocket_ros.demo.system import SystemSettings
 from robopocket_ros.observation import Observation
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy
 from robopocket_ros.sim import (
+    EpisodeScore,
     EvalResult,
     Renderer,
     Segment,
@@ -117,7 +118,8 @@ def seeded_predictor(policy: DiffusionPolicy, plan: DemoPlan
     return predict
 
 
-def evaluate_checkpoint(checkpoint: Checkpoint, plan: DemoPlan) -> EvalResult:
+def evaluate_checkpoint(checkpoint: Checkpoint, plan: DemoPlan
+                        ) -> EvalResult[EpisodeScore]:
     """Score ``checkpoint`` on the plan's held-out layouts (batched, seeded queries)."""
     policy = DiffusionPolicy.from_checkpoint(checkpoint, 'auto')
     return evaluate(seeded_predictor(policy, plan), policy.config.observation,

@@ -57,7 +57,7 @@ def check_out_dir(out: Path) -> None:
                             '--out (or delete that directory)')
 
 
-def _score(result: EvalResult) -> dict[str, Any]:
+def _score(result: EvalResult[Any]) -> dict[str, Any]:
     return {'score': round(result.mean_score, 4), 'success_rate': round(result.success_rate, 4),
             'points': [s.points for s in result.scores]}
 

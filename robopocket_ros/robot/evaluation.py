@@ -68,7 +68,7 @@ def node_specs(request: RosEvalRequest, results: Path) -> list[NodeSpec]:
 
 
 def evaluate_through_ros(request: RosEvalRequest, env: Mapping[str, str] | None = None,
-                         poll_s: float = 0.1) -> EvalResult:
+                         poll_s: float = 0.1) -> EvalResult[EpisodeScore]:
     """Run the episodes through the two nodes and return their scores; a node that exits
     early, or no result within ``timeout_s``, raises RobotError naming its log."""
     with tempfile.TemporaryDirectory(prefix='robopocket-eval-ros-') as tmp:

@@ -11,9 +11,6 @@ and the inference node build it.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
-
-import numpy as np
 
 from robopocket_ros.actions import ACTION_DIM, decode_arm_actions
 from robopocket_ros.geometry import GeometryError
@@ -27,7 +24,7 @@ from robopocket_ros.sim.bimanual import (
     encode_bimanual_state,
 )
 from robopocket_ros.sim.bimanual_scoring import BimanualScore, score_bimanual
-from robopocket_ros.sim.executor import EXEC_HORIZON, PredictFn, check_actions
+from robopocket_ros.sim.executor import EXEC_HORIZON, EvalResult, PredictFn, check_actions
 from robopocket_ros.sim.world import CONTROL_DT, SimError
 
 BIMANUAL_MAX_STEPS = 120
@@ -53,29 +50,10 @@ def observe_rig(state: BimanualState, spec: ObservationSpec, config: BimanualCon
     return build_observation(spec, frames, bases)
 
 
-@dataclass(frozen=True)
-class BimanualEvalResult:
-    """Scores of a bimanual evaluation, one per seed, and the batched queries it took."""
-
-    seeds: tuple[int, ...]
-    scores: tuple[BimanualScore, ...]
-    queries: int
-
-    @property
-    def mean_score(self) -> float:
-        """Mean normalised score (points / 4)."""
-        return float(np.mean([s.normalized for s in self.scores])) if self.scores else 0.0
-
-    @property
-    def success_rate(self) -> float:
-        """Fraction of episodes with all 4 points."""
-        return float(np.mean([s.success for s in self.scores])) if self.scores else 0.0
-
-
 def evaluate_bimanual(predict: PredictFn, spec: ObservationSpec, seeds: Sequence[int],
                       config: BimanualConfig | None = None, *,
                       exec_horizon: int = EXEC_HORIZON,
-                      max_steps: int = BIMANUAL_MAX_STEPS) -> BimanualEvalResult:
+                      max_steps: int = BIMANUAL_MAX_STEPS) -> EvalResult[BimanualScore]:
     """Run ``predict`` ((B, H, 20) actions) closed-loop on the layouts of ``seeds``; score
     each episode with :func:`~robopocket_ros.sim.bimanual_scoring.score_bimanual`.
 
@@ -107,6 +85,6 @@ def evaluate_bimanual(predict: PredictFn, spec: ObservationSpec, seeds: Sequence
         running = [i for i in running
                    if not worlds[i].state.solved and worlds[i].state.step < max_steps]
     scores = tuple(score_bimanual(w.record, w.state) for w in worlds)
-    return BimanualEvalResult(seeds=tuple(int(s) for s in seeds), scores=scores,
+    return EvalResult(seeds=tuple(int(s) for s in seeds), scores=scores,
                               queries=queries)
 

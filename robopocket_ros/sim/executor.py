@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
+from typing import Generic, Protocol, TypeVar
 
 import numpy as np
 import numpy.typing as npt
@@ -78,23 +79,39 @@ def observe(scene: SceneState, spec: ObservationSpec, reference: npt.NDArray[np.
     return build_observation(spec, frame, reference)
 
 
+class TaskScore(Protocol):
+    """What every task's episode score gives (block sorting's, the bimanual task's)."""
+
+    @property
+    def points(self) -> int: ...
+
+    @property
+    def normalized(self) -> float: ...
+
+    @property
+    def success(self) -> bool: ...
+
+
+S = TypeVar('S', bound=TaskScore)
+
+
 @dataclass(frozen=True)
-class EvalResult:
+class EvalResult(Generic[S]):
     """Scores of an evaluation, one per seed, and how many batched queries it took."""
 
     seeds: tuple[int, ...]
-    scores: tuple[EpisodeScore, ...]
+    scores: tuple[S, ...]
     queries: int
 
     @property
     def mean_score(self) -> float:
-        """Mean normalised score (points / 9)."""
+        """Mean normalised score (points / the task's maximum)."""
         return float(np.mean([s.normalized for s in self.scores])) if self.scores else 0.0
 
     @property
     def success_rate(self) -> float:
-        """Fraction of episodes with all 9 points."""
-        return float(np.mean([s.points == 9 for s in self.scores])) if self.scores else 0.0
+        """Fraction of episodes with every point."""
+        return float(np.mean([s.success for s in self.scores])) if self.scores else 0.0
 
 
 def check_actions(actions: npt.ArrayLike, batch: int, exec_horizon: int,
@@ -112,7 +129,8 @@ def check_actions(actions: npt.ArrayLike, batch: int, exec_horizon: int,
 
 def evaluate(predict: PredictFn, spec: ObservationSpec, seeds: Sequence[int],
              config: SimConfig | None = None, *, exec_horizon: int = EXEC_HORIZON,
-             max_steps: int = MAX_STEPS, renderer: Renderer | None = None) -> EvalResult:
+             max_steps: int = MAX_STEPS, renderer: Renderer | None = None
+             ) -> EvalResult[EpisodeScore]:
     """Run ``predict`` closed-loop on the layouts of ``seeds`` and score every episode.
 
     An episode ends when every block is in its own box or after ``max_steps`` steps.

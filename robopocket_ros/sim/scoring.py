@@ -59,6 +59,11 @@ class EpisodeScore:
         """Points / 9."""
         return self.points / MAX_POINTS
 
+    @property
+    def success(self) -> bool:
+        """All 9 points: every block in its own box, in order."""
+        return self.points == MAX_POINTS
+
 
 def score_episode(record: EpisodeRecord, final: SceneState) -> EpisodeScore:
     """Score a finished episode from its record and its final scene."""
