@@ -6,7 +6,10 @@ with ``remap_stamps`` every ``builtin_interfaces/Time`` in a message (header sta
 stamps of a Path's poses...) is moved so that the recording happens now; without it the
 recorded bytes are published unchanged. At each episode's start the latched
 ``/<device>/session`` of its devices is published from the episode's metadata (a rig take's
-two devices as its left and right arm), so a replayed rig episode is a rig again.
+two devices as its left and right arm), and a rig take's recorded world alignment
+(``/rig/<rig>/right_world_in_left`` and ``/rig/<rig>/alignment``, latched) at its recorded
+times, so a replayed rig episode is a rig again, in the worlds it was recorded in. Renamed to
+one ``device``, an episode is no rig: its rig topics are not played.
 """
 
 from __future__ import annotations
@@ -30,11 +33,11 @@ from nodes.qos import LATCHED, STREAM_PUB, mirror, qos_from_rosbags
 from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import EpisodeMeta, EpisodeReader
-from robopocket_ros.dataset.recorder import LATCHED_NAMES
 from robopocket_ros.dataset.replay import (
     DEFAULT_EXCLUDE,
     StampMap,
-    excluded,
+    is_latched,
+    played,
     replay_sources,
     retarget,
     schedule,
@@ -43,7 +46,6 @@ from robopocket_ros.dataset.tf import DERIVED_TOPICS
 from robopocket_ros.events import Arm
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.session import SessionMeta
-from robopocket_ros.wire.topics import split_device_topic
 
 NODE_NAME = 'bag_replay'
 
@@ -100,9 +102,9 @@ def episode_sessions(meta: EpisodeMeta, device: str = '') -> list[SessionMeta]:
 
 def publisher_qos(topic: str, offered: list[Any]) -> QoSProfile:
     """Publish as recorded: latched if it was transient local (or, with no QoS recorded, if
-    it is camera_info or robot_base), best effort if it was."""
-    parts = split_device_topic(topic)
-    if not offered and parts is not None and parts[1] in LATCHED_NAMES:
+    it is latched state: camera_info, robot_base, a rig's alignment...), best effort if it
+    was."""
+    if not offered and is_latched(topic):
         return LATCHED
     return mirror([qos_from_rosbags(q) for q in offered], STREAM_PUB)
 
@@ -128,8 +130,7 @@ class BagReplayNode(Node):
                 for session in episode_sessions(reader.meta, cfg.device):
                     self._session_publisher(session.device)
                 for topic, (msgtype, _) in reader.topics().items():
-                    parts = split_device_topic(topic)
-                    if parts is not None and not excluded(parts[1], cfg.exclude):
+                    if played(topic, reader.meta, cfg.exclude, cfg.device):
                         self._publisher(retarget(topic, cfg.device), msgtype,
                                         reader.offered_qos().get(topic, []))
                     elif topic in DERIVED_TOPICS:
@@ -193,7 +194,8 @@ class BagReplayNode(Node):
             start = time.monotonic_ns()
             wall0 = time.time_ns()
             stamp_map: StampMap | None = None
-            for item in schedule(reader, cfg.rate, cfg.start_offset_s, cfg.exclude):
+            for item in schedule(reader, cfg.rate, cfg.start_offset_s, cfg.exclude,
+                                 cfg.device):
                 msg = item.message
                 pub = self._publisher(retarget(msg.topic, cfg.device), msg.msgtype,
                                       qos.get(msg.topic, []))

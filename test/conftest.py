@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import fcntl
 import os
 import random
 import socket
@@ -55,6 +56,20 @@ _DOMAIN_IDS = _domain_ids()
 def draw_domain_id() -> int:
     """A DDS domain no other test of this run uses at the same time (module fixtures)."""
     return next(_DOMAIN_IDS)
+
+
+@pytest.fixture(scope='module')
+def whole_system_alone(tmp_path_factory: pytest.TempPathFactory) -> Iterator[None]:
+    """Hold this run's lock for whole-system tests (the demos, the study) for a module:
+    each runs every node in real time on two cores, so no two of them run at once under
+    pytest-xdist (the other worker goes on with lighter tests)."""
+    lock = tmp_path_factory.getbasetemp().parent / 'robopocket-whole-system.lock'
+    with open(lock, 'a') as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
 
 
 @pytest.fixture

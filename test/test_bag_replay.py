@@ -1,4 +1,5 @@
-"""bag_replay over real DDS: recorded messages come back in order, bytes or remapped stamps."""
+"""bag_replay over real DDS: recorded messages come back in order, bytes or remapped stamps;
+a rig take's world alignment comes back latched."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import pytest
 from builtin_interfaces.msg import Time
 from conftest import spinning, wait_until
 from dataset_helpers import (
+    Message,
     line_episode,
     make_meta,
     pose_at,
@@ -26,12 +28,18 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.serialization import deserialize_message
+from rclpy.qos import QoSProfile
+from rclpy.serialization import deserialize_message, serialize_message
+from std_msgs.msg import String
 
+from msg_adapters.transform import transform_stamped_to_msg
 from nodes.bag_replay import BagReplayNode, remap_stamps
 from nodes.kit import message_class
 from nodes.qos import LATCHED, RECORD_SUB
 from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.dataset.replay import schedule
+from robopocket_ros.rig import WorldAlignment
+from robopocket_ros.wire import topics
 
 DEV = 'pocket_left'
 T0 = 1_700_000_000_000_000_000
@@ -66,16 +74,15 @@ class Listener:
                  'geometry_msgs/msg/PoseStamped', 'gripper': 'sensor_msgs/msg/JointState',
                  'validity': 'diagnostic_msgs/msg/DiagnosticArray'}
         for name, msgtype in types.items():
-            topic = f'/{device}/{name}'
-            self.node.create_subscription(
-                message_class(msgtype), topic, self._keep(topic),
-                LATCHED if name == 'robot_base' else RECORD_SUB, raw=True)
+            self.listen(f'/{device}/{name}', msgtype,
+                        LATCHED if name == 'robot_base' else RECORD_SUB)
 
-    def _keep(self, topic: str) -> Any:
+    def listen(self, topic: str, msgtype: str, qos: QoSProfile, key: str = '') -> None:
+        """Keep what ``topic`` brings under ``key`` (default: the topic)."""
         def keep(data: bytes) -> None:
             with self._lock:
-                self.got[topic].append(data)
-        return keep
+                self.got[key or topic].append(data)
+        self.node.create_subscription(message_class(msgtype), topic, keep, qos, raw=True)
 
 
 def replay(context: Context, path: Path, **params: Any) -> BagReplayNode:
@@ -219,3 +226,83 @@ def test_offline_pi_a_replayed_session_is_checked_by_the_validator(
     assert sorted(v.stamp_ns for v in verdicts) == [s.sec * 10**9 + s.nanosec
                                                      for s in replayed]
     assert {v.device for v in verdicts} == {DEV}
+
+
+# -- a rig take: its world alignment is played too ---------------------------------------------
+
+RIGHT, RIG = 'pocket_right', 'bench'
+TRANSFORM_T = 'geometry_msgs/msg/TransformStamped'
+RIG_TOPICS = {topics.rig_topic(RIG, topics.RIG_RIGHT_IN_LEFT): TRANSFORM_T,
+              topics.rig_topic(RIG, topics.RIG_ALIGNMENT): 'std_msgs/msg/String'}
+MID_TAKE = 6 * PERIOD + 1
+"""When the rig's second alignment was published, after the start (ns)."""
+
+
+def alignment_messages(x: float, log_ns: int) -> list[Message]:
+    """Both topics of the rig's world alignment as the aligner publishes them: the right
+    phone's world ``x`` m along the left phone's x axis."""
+    world = pose_at(x)
+    transform = transform_stamped_to_msg(world, log_ns, topics.device_world_frame(DEV),
+                                         topics.device_world_frame(RIGHT))
+    text = WorldAlignment(RIG, DEV, RIGHT, world, 0.001, 0.1, {'left': 10, 'right': 10},
+                          log_ns).to_json()
+    return [(topic, msgtype, serialize_message(
+        transform if msgtype == TRANSFORM_T else String(data=text)), log_ns)
+        for topic, msgtype in RIG_TOPICS.items()]
+
+
+def rig_recorded(root: DataRoot, n: int = 12) -> Path:
+    """A rig take of both arms (no images) whose alignment changed mid-take; no QoS
+    recorded (a bag written elsewhere), so latching is the replay's own rule."""
+    msgs = [robot_base_message(d, pose_at(0.5), T0) for d in (DEV, RIGHT)]
+    msgs += alignment_messages(0.8, T0) + alignment_messages(0.9, T0 + MID_TAKE)
+    for device in (DEV, RIGHT):
+        msgs += line_episode(device, T0, n, images=False)
+    meta = make_meta('rig', start_ns=T0, devices=(DEV, RIGHT), rig=RIG, arm='left',
+                     alignment='recorded')
+    return write_episode(root, meta, sorted(msgs, key=lambda m: m[3])).path
+
+
+def test_a_rig_takes_alignment_is_scheduled_held_through_an_offset_and_not_under_one_device(
+        root: DataRoot) -> None:
+    with EpisodeReader(rig_recorded(root)) as reader:
+        plain = [(s.due_ns, s.message.topic) for s in schedule(reader)
+                 if s.message.topic in RIG_TOPICS]
+        skipped = [(s.due_ns, s.message.topic, s.message.log_ns)
+                   for s in schedule(reader, start_offset_s=0.1)]
+        renamed = {s.message.topic for s in schedule(reader, device='replayed')}
+    assert sorted(plain) == sorted([(0, t) for t in RIG_TOPICS]
+                                   + [(MID_TAKE, t) for t in RIG_TOPICS])
+    # the alignment in force at the offset comes first, with the other latched state
+    assert {(t, log) for due, t, log in skipped if due == 0 and t in RIG_TOPICS} == {
+        (t, T0) for t in RIG_TOPICS}
+    assert [(due, log) for due, t, log in skipped if t in RIG_TOPICS and log > T0] == [
+        (MID_TAKE - 100_000_000, T0 + MID_TAKE)] * 2
+    # renamed to one device it is no rig: its alignment would join devices not played
+    assert not renamed & set(RIG_TOPICS)
+    assert {f'/{d}/tcp_pose' for d in (DEV, RIGHT)} <= renamed
+
+
+def test_a_replayed_rig_take_plays_its_alignment_latched_at_its_recorded_times(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    bag = rig_recorded(root)
+    listener = Listener(ros_context)
+    for topic, msgtype in RIG_TOPICS.items():
+        listener.listen(topic, msgtype, RECORD_SUB)
+    with spinning(executor, listener.node):
+        node = replay(ros_context, bag, remap_stamps=False)
+        try:
+            wait_until(node.done.is_set, 20, 'replay done')
+            wait_until(lambda: all(len(listener.got[t]) == 2 for t in RIG_TOPICS), 10,
+                       'both alignments')
+            for topic, msgtype in RIG_TOPICS.items():      # a node joining late
+                listener.listen(topic, msgtype, LATCHED, key=f'late {topic}')
+            wait_until(lambda: all(listener.got[f'late {t}'] for t in RIG_TOPICS), 10,
+                       'the latched alignment')
+        finally:
+            node.destroy_node()
+    want = recorded_bytes(bag)
+    for topic in RIG_TOPICS:
+        assert listener.got[topic] == want[topic], topic
+        assert listener.got[f'late {topic}'] == want[topic][-1:], topic   # the one in force
+    assert node.published == 2 * (1 + 12 * 2) + 4

@@ -20,6 +20,9 @@ PNG = b'\x89PNG\r\n\x1a\n'
 CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'demo']
 
 
+pytestmark = pytest.mark.usefixtures('whole_system_alone')
+
+
 @pytest.fixture(scope='module')
 def ros_env_module() -> dict[str, str]:
     """conftest's ros_env for the whole module (one demo run serves every test here)."""

@@ -23,6 +23,9 @@ CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'dem
 ARMS = ('base', 'instant_pi', 'demos', 'finetune_only')
 
 
+pytestmark = pytest.mark.usefixtures('whole_system_alone')
+
+
 @pytest.fixture(scope='module')
 def quick_run(tmp_path_factory: pytest.TempPathFactory
               ) -> tuple[Path, dict[str, object], dict[str, object]]:

@@ -1,7 +1,7 @@
 """The rig query (docs/policy.md, *The rig query*): two phones of one rig through the real
 bridge into an in-process inference node serving a bimanual policy; and live/bag
-observation parity for a rig episode recorded through the real bridge and writer and
-replayed with bag_replay."""
+observation parity for a rig episode recorded through the real bridge and writer (with and
+without the rig's world alignment) and replayed with bag_replay."""
 
 from __future__ import annotations
 
@@ -25,7 +25,7 @@ from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.parameter import Parameter
 from std_msgs.msg import String
-from writer_rig import writer_node
+from writer_rig import AlignmentPublisher, writer_node
 
 from msg_adapters.transform import transform_stamped_to_msg
 from nodes.bag_replay import BagReplayNode
@@ -34,7 +34,7 @@ from nodes.phone_bridge import PhoneBridgeNode
 from nodes.qos import LATCHED
 from robopocket_ros.actions import decode_actions
 from robopocket_ros.dataset import EpisodeReader
-from robopocket_ros.dataset.pairing import paired_rig_frames
+from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments
 from robopocket_ros.events import Arm
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
 from robopocket_ros.inference import QueryResult, RigPairing
@@ -397,15 +397,24 @@ def test_a_single_arm_model_serves_the_phones_of_a_rig_one_by_one(
 # -- bag parity: a rig take replayed gives the live path the reader's paired observations -------
 
 def _record_rig_take(context: Context, executor: SingleThreadedExecutor, data: Path,
-                     frames: int) -> Path:
-    """One rig take of both phones through the real bridge and writer; its bag."""
+                     frames: int, right_world_in_left: np.ndarray | None = None) -> Path:
+    """One rig take of both phones through the real bridge and writer, with
+    ``right_world_in_left`` latched as the rig aligner does before the take (None: no
+    aligner runs); its bag."""
     port = free_port()
     writer = writer_node(context, data)
     executor.add_node(writer)
+    aligner = None
     try:
         with running_bridge(context, executor, port) as bridge:
+            if right_world_in_left is not None:
+                aligner = AlignmentPublisher(context, RIG, LEFT, RIGHT)
+                aligner.publish(right_world_in_left, 1)
+                wait_until(aligner.heard, 20.0, 'writer subscribed to the rig alignment')
             asyncio.run(_take(bridge, writer, port, frames))
     finally:
+        if aligner is not None:            # gone before the replay: only the bag aligns it
+            aligner.node.destroy_node()
         executor.remove_node(writer)
         writer.destroy_node()
     (name,) = bag_dirs(data)
@@ -449,9 +458,11 @@ async def _take(bridge: PhoneBridgeNode, writer: Any, port: int, frames: int) ->
 
 
 def _live_rig_observations(context: Context, executor: SingleThreadedExecutor, bag: Path,
-                           ckpt: Path) -> dict[int, tuple[int, Observation]]:
+                           ckpt: Path) -> tuple[dict[int, tuple[int, Observation]],
+                                                np.ndarray | None]:
     """Replay ``bag`` (stamps as recorded) into an inference node: by left frame stamp, the
-    right frame stamp and the observation of each rig query."""
+    right frame stamp and the observation of each rig query; and the rig's world alignment
+    the node heard (None: none)."""
     heard: dict[int, tuple[int, Observation]] = {}
     lock = threading.Lock()
 
@@ -481,23 +492,53 @@ def _live_rig_observations(context: Context, executor: SingleThreadedExecutor, b
                 replay.destroy_node()
     assert node.members == {LEFT: (RIG, 'left'), RIGHT: (RIG, 'right')}
     with lock:
-        return dict(heard)
+        return dict(heard), node.rigs[RIG].world(LEFT, RIGHT)
 
 
+@pytest.mark.parametrize('aligned', [False, True], ids=['shared_world', 'aligned'])
 def test_a_replayed_rig_take_gives_the_live_path_the_readers_paired_observations(
-        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
-    bag = _record_rig_take(ros_context, executor, tmp_path / 'data', frames=20)
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path,
+        aligned: bool) -> None:
+    """Replayed, a take with the rig's world alignment is served in the left arm's world by
+    the alignment from the bag, as the reader maps it; one without in one shared world."""
+    bag = _record_rig_take(ros_context, executor, tmp_path / 'data', frames=20,
+                           right_world_in_left=RIGHT_IN_LEFT if aligned else None)
     ckpt = _bimanual_checkpoint(tmp_path / 'parity.ckpt', 'rig-parity', exec_horizon=1,
                                 action_dt=0.001)          # a query at every left frame
     with EpisodeReader(bag) as reader:
         assert reader.meta.devices == (LEFT, RIGHT)
-        lefts, rights = paired_rig_frames(reader.frames(LEFT), reader.frames(RIGHT))
+        assert reader.meta.alignment == ('recorded' if aligned else 'none')
+        alignments = rig_alignments(reader)
+        raw_rights = reader.frames(RIGHT)
+        lefts, rights = paired_rig_frames(reader.frames(LEFT), raw_rights,
+                                          alignments=alignments)
         bases = {'left': reader.robot_base(LEFT), 'right': reader.robot_base(RIGHT)}
     assert len(lefts) == 20 and all(f.valid for f in lefts)
+    assert (alignments is not None) == aligned
+    worlds = (np.tile(np.eye(4), (len(rights), 1, 1)) if alignments is None
+              else alignments.at([f.stamp_ns for f in rights]))
+    if aligned:
+        np.testing.assert_allclose(worlds, np.tile(RIGHT_IN_LEFT, (len(rights), 1, 1)),
+                                   atol=1e-9)
+    right_base = bases['right']
+    assert right_base is not None
     offline = {lf.stamp_ns: (rf.stamp_ns, build_observation(
-        SPEC, {'left': lf, 'right': rf}, bases)) for lf, rf in zip(lefts, rights, strict=True)}
+        SPEC, {'left': lf, 'right': rf}, {'left': bases['left'], 'right': world @ right_base}))
+        for lf, rf, world in zip(lefts, rights, worlds, strict=True)}
+    if aligned:      # the alignment matters: the same frames in one shared world differ
+        shared_lefts, shared_rights = paired_rig_frames(lefts, raw_rights)
+        shared = build_observation(SPEC, {'left': shared_lefts[0], 'right': shared_rights[0]},
+                                   bases)
+        assert not np.allclose(offline[lefts[0].stamp_ns][1].low_dim[18:27],
+                               shared.low_dim[18:27])
 
-    live = _live_rig_observations(ros_context, executor, bag, ckpt)
+    live, heard_world = _live_rig_observations(ros_context, executor, bag, ckpt)
+
+    if aligned:
+        assert heard_world is not None
+        np.testing.assert_allclose(heard_world, RIGHT_IN_LEFT, atol=1e-9)
+    else:
+        assert heard_world is None
 
     assert set(live) <= set(offline)          # the live path saw only recorded left frames
     compared = sorted(live)

@@ -16,18 +16,15 @@ import pytest
 from bridge_rig import JPEG, TCP_IN_CAMERA, phone, running_bridge
 from conftest import free_port, wait_until
 from dataset_helpers import bag_dirs, frame_messages, pose_at
-from geometry_msgs.msg import TransformStamped
 from rclpy.context import Context
 from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from rclpy.serialization import serialize_message
 from rosbags.rosbag2 import Reader
 from std_msgs.msg import String
-from writer_rig import writer_node
+from writer_rig import AlignmentPublisher, writer_node
 
 from msg_adapters.transform import transform_stamped_to_msg
 from nodes.phone_bridge import PhoneBridgeNode
-from nodes.qos import LATCHED
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.cdr import deserialize
 from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments, rig_frame_pairs
@@ -310,28 +307,6 @@ def turn(x: float, y: float, z: float, yaw_deg: float, pitch_deg: float = 0.0) -
     return pose
 
 
-class AlignmentPublisher:
-    """Publishes a rig's world alignment as the rig aligner does (both topics, latched)."""
-
-    def __init__(self, context: Context) -> None:
-        self.node = Node('test_rig_aligner', context=context)
-        self.transform = self.node.create_publisher(
-            TransformStamped, topics.rig_topic(RIG, topics.RIG_RIGHT_IN_LEFT), LATCHED)
-        self.json = self.node.create_publisher(
-            String, topics.rig_topic(RIG, topics.RIG_ALIGNMENT), LATCHED)
-
-    def publish(self, right_world_in_left: F64, stamp_ns: int) -> None:
-        alignment = WorldAlignment(RIG, LEFT, RIGHT, right_world_in_left, 0.001, 0.1,
-                                   {'left': 10, 'right': 10}, stamp_ns)
-        self.json.publish(String(data=alignment.to_json()))
-        self.transform.publish(transform_stamped_to_msg(
-            right_world_in_left, stamp_ns, device_world_frame(LEFT), device_world_frame(RIGHT)))
-
-    def heard(self) -> bool:
-        """Whether the writer subscribes to both topics."""
-        return all(p.get_subscription_count() > 0 for p in (self.transform, self.json))
-
-
 def test_a_rig_take_records_the_world_alignment_and_reads_the_right_arm_in_the_left_world(
         ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
     """The right phone's world is T⁻¹ · the left's (T changes mid-take, as a new sighting
@@ -344,7 +319,7 @@ def test_a_rig_take_records_the_world_alignment_and_reads_the_right_arm_in_the_l
     frames = 6
     stamps: list[int] = []
     sent: dict[str, list[F64]] = {LEFT: [], RIGHT: []}    # shared-world TCPs, per frame
-    publisher = AlignmentPublisher(ros_context)
+    publisher = AlignmentPublisher(ros_context, RIG, LEFT, RIGHT)
 
     def camera_poses(i: int, right_world_in_left: F64) -> dict[str, Pose7]:
         left = camera @ matrix_from_pose7([0.01 * i, 0.0, -0.005 * i, 0.0, 0.0, 0.0, 1.0])

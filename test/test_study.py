@@ -34,6 +34,9 @@ CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'stu
 SERIAL = ('base', 'instant_pi', 'offline_corrections')
 
 
+pytestmark = pytest.mark.usefixtures('whole_system_alone')
+
+
 @pytest.fixture(scope='module')
 def ros_env_module() -> dict[str, str]:
     env = dict(os.environ)

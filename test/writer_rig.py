@@ -1,4 +1,4 @@
-"""Test rig for the dataset writer: the node, a stand-in bridge."""
+"""Test rig for the dataset writer: the node, a stand-in bridge, a stand-in rig aligner."""
 
 from __future__ import annotations
 
@@ -7,8 +7,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from geometry_msgs.msg import PoseStamped
+from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -22,11 +23,13 @@ from msg_adapters.extras import extras_to_msg
 from msg_adapters.gripper import gripper_to_msg
 from msg_adapters.image import compressed_to_msg
 from msg_adapters.pose import pose_stamped_to_msg
+from msg_adapters.transform import transform_stamped_to_msg
 from nodes.dataset_writer import DatasetWriterNode
 from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeAction, EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7
+from robopocket_ros.rig import WorldAlignment
 from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire import topics
 
@@ -111,3 +114,27 @@ class FakeBridge:
             [Verdict(self.device, seq, stamp, valid, Level.OK if valid else Level.ERROR,
                      () if valid else ('unreachable',)) for seq, stamp, valid in items],
             stamp_ns))
+
+
+class AlignmentPublisher:
+    """Publishes a rig's world alignment as the rig aligner does (both topics, latched)."""
+
+    def __init__(self, context: Context, rig: str, left: str, right: str) -> None:
+        self.node = Node('test_rig_aligner', context=context)
+        self.rig, self.left, self.right = rig, left, right
+        self.transform = self.node.create_publisher(
+            TransformStamped, topics.rig_topic(rig, topics.RIG_RIGHT_IN_LEFT), LATCHED)
+        self.json = self.node.create_publisher(
+            String, topics.rig_topic(rig, topics.RIG_ALIGNMENT), LATCHED)
+
+    def publish(self, right_world_in_left: npt.NDArray[np.float64], stamp_ns: int) -> None:
+        alignment = WorldAlignment(self.rig, self.left, self.right, right_world_in_left, 0.001,
+                                   0.1, {'left': 10, 'right': 10}, stamp_ns)
+        self.json.publish(String(data=alignment.to_json()))
+        self.transform.publish(transform_stamped_to_msg(
+            right_world_in_left, stamp_ns, topics.device_world_frame(self.left),
+            topics.device_world_frame(self.right)))
+
+    def heard(self) -> bool:
+        """Whether the writer subscribes to both topics."""
+        return all(p.get_subscription_count() > 0 for p in (self.transform, self.json))

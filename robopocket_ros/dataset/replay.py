@@ -7,11 +7,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from robopocket_ros.dataset.cdr import RawMessage
-from robopocket_ros.dataset.meta import DatasetError
+from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 from robopocket_ros.dataset.reader import EpisodeReader
-from robopocket_ros.dataset.recorder import LATCHED_NAMES
+from robopocket_ros.dataset.recorder import LATCHED_NAMES, RIG_TYPES
 from robopocket_ros.dataset.store import DataRoot, read_bag_meta
-from robopocket_ros.wire.topics import split_device_topic
+from robopocket_ros.wire.topics import split_device_topic, split_rig_topic
 
 DEFAULT_EXCLUDE: tuple[str, ...] = ('episode', 'validity', 'robot/joint_states', 'foresight/')
 """Per-device topics not played by default: episode events (a writer would record the replay
@@ -37,6 +37,30 @@ def excluded(relative: str, exclude: Sequence[str]) -> bool:
     return any(relative.startswith(e) if e.endswith('/') else relative == e for e in exclude)
 
 
+def played(topic: str, meta: EpisodeMeta, exclude: Sequence[str] = DEFAULT_EXCLUDE,
+           device: str = '') -> bool:
+    """Whether the replay of an episode plays its ``topic``: a per-device topic not in
+    ``exclude``, or a rig take's world alignment (``/rig/<rig>/…`` of its own rig), unless
+    the replay renames the devices to one ``device`` (no rig then: the alignment would join
+    two devices that are not played)."""
+    parts = split_device_topic(topic)
+    if parts is not None:
+        return not excluded(parts[1], exclude)
+    rig = split_rig_topic(topic)
+    return (not device and rig is not None and len(meta.devices) == 2 and rig[0] == meta.rig
+            and rig[1] in RIG_TYPES)
+
+
+def is_latched(topic: str) -> bool:
+    """Whether ``topic`` is latched state (camera_info, camera/tcp_to_camera, robot_base, a
+    rig's world alignment): the one in force is played even from a skipped part."""
+    parts = split_device_topic(topic)
+    if parts is not None:
+        return parts[1] in LATCHED_NAMES
+    rig = split_rig_topic(topic)
+    return rig is not None and rig[1] in RIG_TYPES
+
+
 def retarget(topic: str, device: str) -> str:
     """``topic`` moved under ``/<device>/`` (unchanged when ``device`` is empty or the topic
     is not per-device)."""
@@ -57,17 +81,13 @@ class Scheduled:
 
 
 def schedule(reader: EpisodeReader, rate: float = 1.0, start_offset_s: float = 0.0,
-             exclude: Sequence[str] = DEFAULT_EXCLUDE) -> Iterator[Scheduled]:
-    """An episode's messages in log order, timed from its first log time (plus the offset),
-    divided by ``rate``. Latched topics (camera_info, robot_base) skipped by the offset are
-    still played, their last message first, at 0."""
+             exclude: Sequence[str] = DEFAULT_EXCLUDE, device: str = '') -> Iterator[Scheduled]:
+    """An episode's :func:`played` messages in log order, timed from its first log time
+    (plus the offset), divided by ``rate``. :func:`is_latched` topics skipped by the offset
+    are still played, their last message first, at 0."""
     if rate <= 0:
         raise DatasetError(f'replay rate must be positive, got {rate}')
-    wanted = []
-    for topic in reader.topics():
-        parts = split_device_topic(topic)
-        if parts is not None and not excluded(parts[1], exclude):
-            wanted.append(topic)
+    wanted = [t for t in reader.topics() if played(t, reader.meta, exclude, device)]
     t0: int | None = None
     offset_ns = round(start_offset_s * 1e9)
     held: dict[str, RawMessage] = {}
@@ -75,8 +95,7 @@ def schedule(reader: EpisodeReader, rate: float = 1.0, start_offset_s: float = 0
         if t0 is None:
             t0 = msg.log_ns + offset_ns
         if msg.log_ns < t0:
-            parts = split_device_topic(msg.topic)
-            if parts is not None and parts[1] in LATCHED_NAMES:
+            if is_latched(msg.topic):
                 held[msg.topic] = msg
             continue
         for latched in held.values():
