@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import logging
 import os
 import signal
@@ -10,6 +11,7 @@ import sys
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import IO
 
@@ -24,6 +26,21 @@ ALL_NODES: tuple[str, ...] = (
 
 DATA_ROOT_NODES: tuple[str, ...] = ('dataset_writer', 'trainer')
 """The nodes with a ``data_root`` parameter (``robopocket up --data-root``, launch arg)."""
+
+
+PR_SET_PDEATHSIG = 1
+"""prctl(2) option: the signal a child gets when the thread that started it dies."""
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """In the forked child before exec: SIGTERM when the launcher dies, even by SIGKILL.
+
+    A node must not outlive its launcher: orphaned nodes stay on their DDS domain and are
+    heard by whatever runs there next. The signal survives the exec (and the wheels'
+    bootstrapper re-exec); a launcher that died before this ran is caught by its pid."""
+    libc = ctypes.CDLL(None, use_errno=True)
+    if libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0) != 0 or os.getppid() != parent_pid:
+        os._exit(1)
 
 
 @dataclass(frozen=True)
@@ -49,7 +66,10 @@ def default_spec(name: str, overrides: Mapping[str, str] | None = None) -> NodeS
 
 
 class Supervisor:
-    """Owns the node processes; stops all of them when one dies or on request."""
+    """Owns the node processes; stops all of them when one dies or on request.
+
+    Nodes get SIGTERM when the thread that started them dies, so start (and restart) them
+    from a thread that lives as long as they should, such as the main thread."""
 
     def __init__(self, specs: Sequence[NodeSpec], env: Mapping[str, str] | None = None,
                  log_dir: Path | None = None) -> None:
@@ -72,7 +92,7 @@ class Supervisor:
             self._logs.append(out)
         self.processes[spec.name] = subprocess.Popen(
             spec.argv(), env=self._env, stdout=out, stderr=subprocess.STDOUT if out else None,
-            start_new_session=True,
+            start_new_session=True, preexec_fn=partial(_die_with_parent, os.getpid()),
         )
         LOG.info('started %s (pid %d)', spec.name, self.processes[spec.name].pid)
 
