@@ -22,6 +22,8 @@ sim_robot:
     results_path: ''
     # render and publish the wrist camera
     publish_images: true
+    # SIMULATION ONLY extras streams published each step on <extras_prefix><name>: sim_state, perceived_state
+    extras: [sim_state]
     # JPEG quality of the camera images
     jpeg_quality: 85
     # act as the operator holding the enable: publish true on topics.enable while episodes run

@@ -5,7 +5,8 @@ ros2_control's joint_trajectory_controller interpolates them (``robopocket_ros.r
 and publishes at every 10 Hz control step ``/joint_states`` (arm joints + gripper, or the
 gripper on ``topics.gripper_state`` where that is another topic),
 the wrist camera (rendered fisheye JPEG, CameraInfo latched) and the simulation-only extras
-(``<extras_prefix>sim_state``), all with one stamp. Each episode is scored with the paper's
+streams of ``extras`` (``<extras_prefix>sim_state``, ``<extras_prefix>perceived_state``), all
+with one stamp. Each episode is scored with the paper's
 scoring and announced on ``episode_topic``; after ``episodes`` episodes the results go to
 ``results_path`` and the arm stops.
 
@@ -55,12 +56,14 @@ from robopocket_ros.sim import (
     CONTROL_DT,
     DEFAULT_CAMERA,
     DIFFICULTIES,
+    SIM_EXTRAS,
     SIM_STATE_EXTRA,
     DifficultyName,
     EpisodeScore,
     Renderer,
     SimConfig,
-    encode_sim_state,
+    SimError,
+    sim_extras,
 )
 from robopocket_ros.wire.topics import GRIPPER_JOINT
 
@@ -91,6 +94,8 @@ class SimRobotConfig:
     difficulty: DifficultyName = setting('normal', 'layout preset: easy, normal or hard')
     results_path: str = setting('', 'write the scores here (JSON) after the last episode')
     publish_images: bool = setting(True, 'render and publish the wrist camera')
+    extras: list[str] = setting([SIM_STATE_EXTRA], 'SIMULATION ONLY extras streams published '
+                                'each step on <extras_prefix><name>: sim_state, perceived_state')
     jpeg_quality: int = setting(85, 'JPEG quality of the camera images', range=(1, 100))
     hold_enable: bool = setting(False, 'act as the operator holding the enable: publish '
                                 'true on topics.enable while episodes run')
@@ -100,6 +105,11 @@ class SimRobotConfig:
         '', "lockstep: the policy runner's diagnostics topic; a refused chunk or a hold there "
         "makes the arm hold a step at once instead of after idle_advance_s ('' = off)")
     topics: RobotTopics = field(default_factory=RobotTopics)
+
+    def __post_init__(self) -> None:
+        if len(set(self.extras)) != len(self.extras) or not set(self.extras) <= set(SIM_EXTRAS):
+            raise SimError(f'extras must be distinct names of {list(SIM_EXTRAS)}, got '
+                           f'{list(self.extras)}')
 
 
 class SimRobotNode(Node):
@@ -127,8 +137,8 @@ class SimRobotNode(Node):
                             if t.gripper_state and t.gripper_state != t.joint_states else None)
         """The gripper joint on its own topic, where one is configured."""
         self.image_pub = self.create_publisher(CompressedImage, t.image, STREAM_PUB)
-        self.extras_pub = self.create_publisher(
-            JointState, f'{t.extras_prefix}{SIM_STATE_EXTRA}', STREAM_PUB)
+        self.extras_pubs = {name: self.create_publisher(
+            JointState, f'{t.extras_prefix}{name}', STREAM_PUB) for name in cfg.extras}
         self.episode_pub = self.create_publisher(String, cfg.episode_topic, EVENTS)
         self.clock_pub = self.create_publisher(ClockMsg, '/clock', 10) if self.lockstep else None
         info = self.create_publisher(CameraInfo, t.camera_info, LATCHED)
@@ -251,7 +261,9 @@ class SimRobotNode(Node):
         if self.renderer is not None:
             jpeg = encode_jpeg(self.renderer.render(scene), self.config.jpeg_quality)
             self.image_pub.publish(compressed_to_msg(jpeg, stamp, CAMERA_FRAME))
-        self.extras_pub.publish(extras_to_msg(encode_sim_state(scene), stamp, SIM_STATE_EXTRA))
+        seed = -1 if self.arm.seed is None else self.arm.seed  # reset in __init__
+        for name, values in sim_extras(scene, self.config.extras, seed).items():
+            self.extras_pubs[name].publish(extras_to_msg(values, stamp, name))
         if self.gripper_pub is None:
             names = [*self.arm.model.joint_names, GRIPPER_JOINT]
             self.joints_pub.publish(joints_to_msg(names, [*self.arm.joints, scene.width],

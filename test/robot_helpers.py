@@ -10,9 +10,17 @@ import torch
 from torch.utils.data import Dataset
 
 from robopocket_ros.actions import encode_actions
+from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.policy import Checkpoint, DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.config import EncoderConfig
-from robopocket_ros.sim import SIM_STATE_DIM, SIM_STATE_SPEC, SimConfig, expert_demo, observe
+from robopocket_ros.sim import (
+    PERCEIVED_STATE_DIM,
+    SIM_STATE_DIM,
+    SIM_STATE_SPEC,
+    SimConfig,
+    expert_demo,
+    observe,
+)
 from robopocket_ros.training.offline import train
 from robopocket_ros.training.trainer import TrainConfig
 
@@ -23,7 +31,7 @@ class DemoSamples(Dataset[dict[str, torch.Tensor]]):
     """Every state of some expert demos with the 16 steps that followed it (masked past the
     end of the demo)."""
 
-    def __init__(self, seeds: range) -> None:
+    def __init__(self, seeds: range, spec: ObservationSpec = SIM_STATE_SPEC) -> None:
         reference = SimConfig().robot_base_pose()
         low, act, mask = [], [], []
         for seed in seeds:
@@ -32,7 +40,7 @@ class DemoSamples(Dataset[dict[str, torch.Tensor]]):
                 future = list(states[k + 1:k + 1 + HORIZON])
                 valid = len(future)
                 future += [future[-1]] * (HORIZON - valid)
-                low.append(observe(state, SIM_STATE_SPEC, reference).low_dim)
+                low.append(observe(state, spec, reference, seed=seed).low_dim)
                 act.append(encode_actions(state.tcp, np.stack([s.tcp for s in future]),
                                           np.array([s.width for s in future])))
                 mask.append(np.arange(HORIZON) < valid)
@@ -49,12 +57,16 @@ class DemoSamples(Dataset[dict[str, torch.Tensor]]):
                 'action_mask': torch.from_numpy(self.mask[i])}
 
 
-def trained_sim_checkpoint(out: Path, demos: int = 20, steps: int = 300) -> Path:
-    """Train a tiny clean-sample low-dim policy on ``demos`` expert demos into ``out``."""
+def trained_sim_checkpoint(out: Path, demos: int = 20, steps: int = 300,
+                           spec: ObservationSpec = SIM_STATE_SPEC) -> Path:
+    """Train a tiny clean-sample low-dim policy observing ``spec`` (state, a simulated extras
+    stream) on ``demos`` expert demos into ``out``."""
     torch.manual_seed(0)
-    data = DemoSamples(range(demos))
+    data = DemoSamples(range(demos), spec)
     normalizer = Normalizer.from_arrays(data.action[data.mask], data.low_dim)
-    config = PolicyConfig(observation=SIM_STATE_SPEC, extras_dims={'sim_state': SIM_STATE_DIM},
+    dims = {'sim_state': SIM_STATE_DIM, 'perceived_state': PERCEIVED_STATE_DIM}
+    config = PolicyConfig(observation=spec,
+                          extras_dims={name: dims[name] for name in spec.extras},
                           down_dims=(32, 64), step_embed_dim=32, prediction_type='sample')
     train(data, normalizer, config,
           TrainConfig(steps=steps, batch_size=64, lr=1e-3, warmup_steps=20, ema=True,

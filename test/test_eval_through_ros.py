@@ -28,6 +28,7 @@ from nodes.qos import EVENTS, STREAM_SUB
 from nodes.sim_robot import SimRobotNode
 from robopocket_ros.cli import main
 from robopocket_ros.robot.runner import RunnerEvent
+from robopocket_ros.sim import PERCEIVED_STATE_SPEC, SimError, sim_extras
 
 SEED = 1_000_000
 
@@ -36,6 +37,13 @@ SEED = 1_000_000
 def policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
     torch.set_num_threads(1)
     return trained_sim_checkpoint(tmp_path_factory.mktemp('policy') / 'sim.ckpt')
+
+
+@pytest.fixture(scope='module')
+def perceived_policy(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    torch.set_num_threads(1)
+    return trained_sim_checkpoint(tmp_path_factory.mktemp('policy') / 'perceived.ckpt',
+                                  spec=PERCEIVED_STATE_SPEC)
 
 
 def test_a_checkpoint_drives_the_simulated_arm_through_ros(
@@ -83,9 +91,11 @@ def test_a_checkpoint_drives_the_simulated_arm_through_ros(
     assert {e.values['model_version'] for e in sent} == {runner.server.version}
 
 
+@pytest.mark.parametrize('observed', ['sim_state', 'perceived_state'])
 def test_eval_through_ros_scores_the_layouts_like_the_in_process_eval(
-        policy: Path, domain_id: int, monkeypatch: pytest.MonkeyPatch,
-        capsys: pytest.CaptureFixture[str]) -> None:
+        observed: str, request: pytest.FixtureRequest, domain_id: int,
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    policy = request.getfixturevalue('policy' if observed == 'sim_state' else 'perceived_policy')
     monkeypatch.setenv('ROS_DOMAIN_ID', str(domain_id))
     reports = {}
     for through in (False, True):
@@ -102,3 +112,29 @@ def test_eval_through_ros_scores_the_layouts_like_the_in_process_eval(
     assert ros['queries'] > 0
     # the same layouts, the same policy: within the noise of three episodes (one block)
     assert abs(ros['mean_score'] - local['mean_score']) <= 3 / 9 + 1e-9
+
+
+def test_the_arm_publishes_the_extras_it_is_asked_for(ros_context: Context,
+                                                     executor: Executor) -> None:
+    sim = SimRobotNode(context=ros_context, parameter_overrides=[
+        Parameter('mode', value='lockstep'), Parameter('first_seed', value=SEED),
+        Parameter('publish_images', value=False),
+        Parameter('extras', value=['sim_state', 'perceived_state'])])
+    watcher = Node('watcher', context=ros_context)
+    heard: dict[str, list[np.ndarray]] = {'sim_state': [], 'perceived_state': []}
+    for name, values in heard.items():
+        watcher.create_subscription(
+            JointState, f'/wrist/extras/{name}',
+            lambda msg, values=values: values.append(np.array(msg.position)), STREAM_SUB)
+    with spinning(executor, sim, watcher):
+        wait_until(lambda: all(heard.values()), 10.0, 'both extras streams')
+        expected = sim_extras(sim.arm.state, heard, SEED)  # no command: step 0 still
+    for name, values in heard.items():
+        np.testing.assert_allclose(values[-1], expected[name], atol=1e-6)
+    assert heard['perceived_state'][-1][0::4].sum() >= 1  # the camera sees something
+
+
+def test_an_extras_stream_the_simulator_lacks_is_refused(ros_context: Context) -> None:
+    with pytest.raises(SimError, match="extras must be distinct names of"):
+        SimRobotNode(context=ros_context, parameter_overrides=[
+            Parameter('extras', value=['sim_state', 'object_poses'])])

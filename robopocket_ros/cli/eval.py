@@ -88,7 +88,8 @@ def run(args: argparse.Namespace) -> int:
         result = evaluate_through_ros(RosEvalRequest(
             Path(args.checkpoint).resolve(), args.seed, args.episodes, args.difficulty,
             args.max_steps, args.device, args.threads,
-            need_image=cfg.observation.image_size is not None, timeout_s=args.timeout))
+            need_image=cfg.observation.image_size is not None, extras=cfg.observation.extras,
+            timeout_s=args.timeout))
     else:
         try:
             result = evaluate(predict, cfg.observation, seeds,

@@ -19,7 +19,7 @@ from pathlib import Path
 
 from robopocket_ros.launcher import NodeSpec, Supervisor, default_spec
 from robopocket_ros.robot.safety import RobotError
-from robopocket_ros.sim import DifficultyName, EpisodeScore, EvalResult
+from robopocket_ros.sim import SIM_STATE_EXTRA, DifficultyName, EpisodeScore, EvalResult
 
 RUNNER_DIAGNOSTICS = '/policy_runner/diagnostics'
 """After a refused chunk (seen there) the simulated arm holds for one step at once..."""
@@ -41,6 +41,8 @@ class RosEvalRequest:
     device: str = 'auto'
     threads: int = 1
     need_image: bool = True
+    extras: tuple[str, ...] = (SIM_STATE_EXTRA,)
+    """The simulated extras streams the arm publishes (the policy's, ``SIM_EXTRAS``)."""
     timeout_s: float = 600.0
 
 
@@ -59,7 +61,8 @@ def node_specs(request: RosEvalRequest, results: Path) -> list[NodeSpec]:
         'episodes': str(request.episodes), 'max_steps': str(request.max_steps),
         'difficulty': request.difficulty, 'results_path': str(results),
         'publish_images': flag[request.need_image], 'idle_advance_s': str(IDLE_ADVANCE_S),
-        'runner_diagnostics': RUNNER_DIAGNOSTICS})
+        'runner_diagnostics': RUNNER_DIAGNOSTICS,
+        'extras': f'[{",".join(request.extras or (SIM_STATE_EXTRA,))}]'})
     runner = default_spec('policy_runner', {
         'checkpoint': str(request.checkpoint), 'device': request.device,
         'torch_threads': str(request.threads), 'use_sim_time': 'true',
