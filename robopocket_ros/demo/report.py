@@ -52,7 +52,7 @@ def plot_scores(report: Mapping[str, Any], path: Path) -> Path:
                 label=f"{ARM_LABELS[name]}: {arm['score']:.3f}")
     ax.axhline(base, color='grey', lw=0.8, ls='--', label=f'base: {base:.3f}')
     ax.set_xlabel('added expert-controlled steps')
-    ax.set_ylabel(f"mean score (points / {report['eval'].get('max_points', 9)}, "
+    ax.set_ylabel(f"mean score (points / {report['eval']['max_points']}, "
                   f"{report['eval']['episodes']} layouts)")
     ax.set_title(f"score after {report['plan']['finetune_steps']} finetuning steps "
                  f"(seed {report['plan']['seed']})")
@@ -108,10 +108,9 @@ def plot_latency(latencies_ms: Sequence[float], path: Path) -> Path:
 def table(report: Mapping[str, Any]) -> str:
     """The human-readable report."""
     arms = report['arms']
-    task = f", task {report['task']}" if 'task' in report else ''
-    lines = [f"robopocket demo{task}, seed {report['plan']['seed']}, obs {report['plan']['obs']}, "
-             f"{report['eval']['episodes']} held-out layouts from seed "
-             f"{report['eval']['first_seed']}", '']
+    lines = [f"robopocket demo, task {report['task']}, seed {report['plan']['seed']}, "
+             f"obs {report['plan']['obs']}, {report['eval']['episodes']} held-out layouts "
+             f"from seed {report['eval']['first_seed']}", '']
     lines.append(f"{'arm':<28}{'score':>8}{'change':>9}{'expert steps':>14}"
                  f"{'new episodes':>14}{'finetune':>10}")
     base = arms['base']['score']
@@ -157,7 +156,7 @@ def summary_line(report: Mapping[str, Any]) -> str:
     """The final JSON line of figures."""
     arms = report['arms']
     return json.dumps({
-        'demo': 'robopocket', **({'task': report['task']} if 'task' in report else {}),
+        'demo': 'robopocket', 'task': report['task'],
         'seed': report['plan']['seed'], 'obs': report['plan']['obs'],
         'eval_episodes': report['eval']['episodes'],
         'base_score': round(arms['base']['score'], 4),

@@ -6,19 +6,19 @@ import asyncio
 import json
 import logging
 import time
-from collections.abc import Callable, Coroutine, Iterator, Mapping
+from collections.abc import Callable, Coroutine, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
 from robopocket_ros.atomic import write_atomic
-from robopocket_ros.dataset import DataRoot
+from robopocket_ros.dataset import DataRoot, EpisodeRecord
 from robopocket_ros.demo import phases, report
 from robopocket_ros.demo.plan import DemoError, DemoPlan
 from robopocket_ros.demo.system import DemoSystem, SystemSettings, node_env
 from robopocket_ros.policy import Checkpoint
-from robopocket_ros.sim import EvalResult
+from robopocket_ros.sim import MAX_POINTS, EvalResult
 
 LOG = logging.getLogger(__name__)
 T = TypeVar('T')
@@ -116,9 +116,34 @@ def run_pi_arm(plan: DemoPlan, data_root: Path, base_checkpoint: Path, base_step
     return PIArm(round_, state, pi_model, codes)
 
 
+@dataclass(frozen=True)
+class DemoTask:
+    """What a task brings to the demo's phases: its expert demos, its controls' demo seeds,
+    its scoring, its operators' round and what its report adds (block sorting here, the
+    bimanual task in :mod:`robopocket_ros.demo.bimanual`)."""
+
+    name: str
+    synthesise: Callable[[Path, Sequence[int], Any, str], phases.Synthesised]
+    """(root, seeds, plan, prefix): expert demos of ``seeds`` written into ``root``."""
+    control_seeds: Callable[[Any, int], list[int]]
+    """(plan, steps): the fewest control-demo seeds adding up to ``steps`` expert steps."""
+    evaluate: Callable[[Checkpoint, Any], EvalResult[Any]]
+    """(checkpoint, plan): its score on the plan's held-out layouts."""
+    max_points: int
+    round_fn: RoundFn = phases.phone_round
+    report_extras: Callable[[Any, Sequence[EpisodeRecord]], dict[str, dict[str, Any]]] = (
+        lambda plan, corrections: {})
+    """(plan, correction bags): more keys for the report's sections (``data``, ``pi``)."""
+
+
+BLOCK_SORTING = DemoTask('block_sorting', phases.synthesise_demos, phases.demos_for_steps,
+                         phases.evaluate_checkpoint, MAX_POINTS)
+"""The single-arm block-sorting demo with simulated phones."""
+
+
 def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
-             progress: bool = True) -> dict[str, Any]:
-    """Run every phase into ``out``; returns the report (also written to report.json)."""
+             progress: bool = True, task: DemoTask = BLOCK_SORTING) -> dict[str, Any]:
+    """Run every phase of ``task`` into ``out``; returns the report (also report.json)."""
     import torch
 
     check_out_dir(out)
@@ -128,7 +153,7 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
     torch.set_num_threads(plan.base_threads)
 
     # 1. base demos, synthesised (the bulk) ----------------------------------------------
-    synth = _timed(timer, 'synthesise_base_demos', lambda: phases.synthesise_demos(
+    synth = _timed(timer, 'synthesise_base_demos', lambda: task.synthesise(
         data_root, plan.base_seeds(), plan, 'base'))
     LOG.info('%d base demos (%d expert steps) in %s', len(synth.records), synth.expert_steps,
              data_root)
@@ -139,13 +164,14 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
     if trained.interrupted:          # train() saved what it had; the demo stops here
         raise KeyboardInterrupt
     base = Checkpoint.load(trained.checkpoint)
-    base_eval = _timed(timer, 'eval_base', lambda: phases.evaluate_checkpoint(base, plan))
+    base_eval = _timed(timer, 'eval_base', lambda: task.evaluate(base, plan))
     LOG.info('base policy %s: score %.3f on %d layouts', base.version, base_eval.mean_score,
              len(base_eval.scores))
     base_losses = list((base.training or {}).get('losses', []))
 
     # 4.-6. the running system: streamed demos, instant PI, the trainer's last step ---------
-    pi = run_pi_arm(plan, data_root, trained.checkpoint, trained.steps, out / 'logs', env, timer)
+    pi = run_pi_arm(plan, data_root, trained.checkpoint, trained.steps, out / 'logs', env, timer,
+                    round_fn=task.round_fn)
     round_, state, pi_model, codes = pi.round, pi.state, pi.model, pi.exit_codes
     bare_ms = phases.bare_model_ms(pi_model)    # one torch thread, as the inference node
     torch.set_num_threads(plan.base_threads)
@@ -161,8 +187,8 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
 
     # 7. controls at the same expert effort and the same finetuning steps -------------------
     control_steps = max(plan.budget, round_.expert_steps)
-    control = _timed(timer, 'synthesise_control_demos', lambda: phases.synthesise_demos(
-        out / 'control_demos', phases.demos_for_steps(plan, control_steps), plan, 'control'))
+    control = _timed(timer, 'synthesise_control_demos', lambda: task.synthesise(
+        out / 'control_demos', task.control_seeds(plan, control_steps), plan, 'control'))
     controls = _timed(timer, 'finetune_controls', lambda: phases.finetune_controls(
         trained.checkpoint, demos, control.records, plan, out))
     demos_model, demos_losses = controls['demos']
@@ -170,19 +196,18 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
 
     # 8. evaluation of every arm on the same layouts ----------------------------------------
     with timer.phase('eval_arms'):
-        evals = {name: phases.evaluate_checkpoint(model, plan) for name, model in
+        evals = {name: task.evaluate(model, plan) for name, model in
                  (('instant_pi', pi_model), ('demos', demos_model),
                   ('finetune_only', ft_model))}
 
-    plots = [
-        report.plot_losses(base_losses, {'instant_pi': pi_losses, 'demos': demos_losses,
-                                         'finetune_only': ft_losses}, out / 'losses.png'),
-    ]
     streamed_steps = sum(int(d['steps']) for d in round_.streamed)  # type: ignore[call-overload]
+    extras = task.report_extras(plan, correction_bags)
     doc: dict[str, Any] = {
         'out': str(out),
+        'task': task.name,
         'plan': plan.to_dict(),
-        'eval': {'episodes': plan.eval_episodes, 'first_seed': plan.eval_seeds()[0]},
+        'eval': {'episodes': plan.eval_episodes, 'first_seed': plan.eval_seeds()[0],
+                 'max_points': task.max_points},
         'arms': {
             'base': {**_score(base_eval), 'version': base.version, 'steps': trained.steps,
                      'expert_steps': synth.expert_steps + streamed_steps,
@@ -203,10 +228,10 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
             'synthesised_demos': len(synth.records), 'streamed_demos': len(round_.streamed),
             'demo_episodes': len(demos), 'correction_bags': len(correction_bags),
             'control_demos_root': str(out / 'control_demos'),
-            'streamed': round_.streamed,
+            'streamed': round_.streamed, **extras.get('data', {}),
         },
         'pi': {
-            'phones': plan.phones, 'episodes': len(round_.episodes),
+            'phones': plan.phones, **extras.get('pi', {}), 'episodes': len(round_.episodes),
             'corrections_saved': round_.saved_corrections,
             'corrections_unsaved': round_.unsaved_corrections,
             'expert_steps': round_.expert_steps, 'budget_reached': round_.budget_reached,
@@ -218,9 +243,12 @@ def run_demo(plan: DemoPlan, out: Path, env: Mapping[str, str] | None = None,
         'model_versions': round_.versions,
         'latency_ms': report.latency(round_.latencies_ms, bare_ms),
     }
-    plots.append(report.plot_latency(round_.latencies_ms, out / 'latency.png'))
-    plots.append(report.plot_scores(doc, out / 'scores.png'))
-    doc['plots'] = [str(p) for p in [trained.loss_plot, *plots]]
+    plots = [trained.loss_plot,
+             report.plot_losses(base_losses, {'instant_pi': pi_losses, 'demos': demos_losses,
+                                              'finetune_only': ft_losses}, out / 'losses.png'),
+             report.plot_latency(round_.latencies_ms, out / 'latency.png'),
+             report.plot_scores(doc, out / 'scores.png')]
+    doc['plots'] = [str(p) for p in plots]
     doc['timings_s'] = timer.all()
     write_atomic(out / 'report.json', json.dumps(doc, indent=1))
     return doc
