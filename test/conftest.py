@@ -119,13 +119,24 @@ def executor(ros_context: Context) -> Iterator[SingleThreadedExecutor]:
         ex.shutdown()
 
 
-@pytest.fixture
-def ros_env(domain_id: int) -> dict[str, str]:
-    """Environment for subprocesses that must join this test's DDS domain, on loopback."""
+def _loopback_env(domain_id: int) -> dict[str, str]:
     env = dict(os.environ)
     env['ROS_DOMAIN_ID'] = str(domain_id)
     env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     return env
+
+
+@pytest.fixture
+def ros_env(domain_id: int) -> dict[str, str]:
+    """Environment for subprocesses that must join this test's DDS domain, on loopback."""
+    return _loopback_env(domain_id)
+
+
+@pytest.fixture(scope='module')
+def ros_env_module() -> dict[str, str]:
+    """``ros_env`` for a whole module (one whole-system run serves every test of it), on a
+    domain of its own."""
+    return _loopback_env(draw_domain_id())
 
 
 def spin_until(

@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 
 import pytest
-from conftest import draw_domain_id
 
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.demo import DemoPlan
@@ -21,15 +20,6 @@ CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'dem
 
 
 pytestmark = pytest.mark.usefixtures('whole_system_alone')
-
-
-@pytest.fixture(scope='module')
-def ros_env_module() -> dict[str, str]:
-    """conftest's ros_env for the whole module (one demo run serves every test here)."""
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(draw_domain_id())
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    return env
 
 
 @pytest.fixture(scope='module')

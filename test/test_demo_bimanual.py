@@ -4,13 +4,11 @@ rigs (two phones each), rig takes on disk, the report checked against them."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
-from conftest import draw_domain_id
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader, EpisodeRecord
 from robopocket_ros.demo.bimanual_phases import evaluate_rig_checkpoint
@@ -27,13 +25,11 @@ pytestmark = pytest.mark.usefixtures('whole_system_alone')
 
 
 @pytest.fixture(scope='module')
-def quick_run(tmp_path_factory: pytest.TempPathFactory
+def quick_run(tmp_path_factory: pytest.TempPathFactory, ros_env_module: dict[str, str]
               ) -> tuple[Path, dict[str, object], dict[str, object]]:
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(draw_domain_id())
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     out = tmp_path_factory.mktemp('demo_bimanual') / 'out'
-    proc = subprocess.run([*CLI, '--quick', '--no-progress', '--out', str(out)], env=env,
+    proc = subprocess.run([*CLI, '--quick', '--no-progress', '--out', str(out)],
+                          env=ros_env_module,
                           capture_output=True, text=True, timeout=540)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-6000:]

@@ -4,7 +4,6 @@ resumed; a changed plan refused; the bootstrap; the image arm's in-process units
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -13,7 +12,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-from conftest import draw_domain_id
 
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.demo.phases import evaluate_checkpoint
@@ -35,14 +33,6 @@ SERIAL = ('base', 'instant_pi', 'offline_corrections')
 
 
 pytestmark = pytest.mark.usefixtures('whole_system_alone')
-
-
-@pytest.fixture(scope='module')
-def ros_env_module() -> dict[str, str]:
-    env = dict(os.environ)
-    env['ROS_DOMAIN_ID'] = str(draw_domain_id())
-    env['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    return env
 
 
 def _study(out: Path, env: dict[str, str], *extra: str) -> subprocess.CompletedProcess[str]:
