@@ -14,6 +14,7 @@ from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
 
 from robopocket_ros.errors import RobopocketError
+from robopocket_ros.json_text import parse_object
 
 PhoneAction = Literal['start', 'stop', 'discard']
 """What a phone asks for in a protocol v1 ``episode`` message."""
@@ -107,12 +108,7 @@ class EpisodeEvent:
     @classmethod
     def from_json(cls, text: str) -> EpisodeEvent:
         """Parse and check an event; raises EventError with the offending field."""
-        try:
-            raw = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise EventError(f'episode event is not JSON: {exc}') from exc
-        if not isinstance(raw, dict):
-            raise EventError('episode event must be a JSON object')
+        raw = parse_object(text, 'episode event', EventError)
         known = {f.name for f in fields(cls)}
         data: dict[str, Any] = {k: v for k, v in raw.items() if k in known}
         for key in ('action', 'episode', 'device', 'stamp_ns'):

@@ -10,6 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.geometry import GeometryError, check_matrix
+from robopocket_ros.json_text import parse_object
 from robopocket_ros.wire.errors import WireError
 
 
@@ -117,12 +118,7 @@ class ForesightMeta:
 
         The ``frame_seq`` that metadata recorded before the keyed pairing carried is ignored.
         """
-        try:
-            obj = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise WireError(f'foresight meta is not JSON: {exc}') from exc
-        if not isinstance(obj, dict):
-            raise WireError(f'foresight meta must be a JSON object, got {type(obj).__name__}')
+        obj = parse_object(text, 'foresight meta', WireError)
         obj.pop('frame_seq', None)
         try:
             meta = cls(**obj)

@@ -11,6 +11,7 @@ import json
 from dataclasses import asdict, dataclass
 
 from robopocket_ros.events import ARMS, Arm
+from robopocket_ros.json_text import parse_object
 from robopocket_ros.wire.errors import WireError
 
 
@@ -36,12 +37,7 @@ class SessionMeta:
     def from_json(cls, text: str) -> SessionMeta:
         """Parse and check it (unknown keys are ignored); raises WireError naming the
         offending field."""
-        try:
-            raw = json.loads(text)
-        except json.JSONDecodeError as exc:
-            raise WireError(f'session meta is not JSON: {exc}') from exc
-        if not isinstance(raw, dict):
-            raise WireError('session meta must be a JSON object')
+        raw = parse_object(text, 'session meta', WireError)
         for key in ('device', 'rig', 'user'):
             if not isinstance(raw.get(key, ''), str):
                 raise WireError(f'session meta {key} must be a string, got {raw[key]!r}')
