@@ -511,3 +511,29 @@ def test_a_rig_take_missing_frames_of_one_arm_is_saved_incomplete_naming_it(
     assert saved.record.meta.reason == (f'3 of the 4 frames the bridge published for {LEFT} '
                                         'were recorded')
     assert saved.record.meta.devices == (LEFT, RIGHT)
+
+
+def test_a_frame_published_after_the_stop_but_handed_over_before_it_is_not_one_of_the_take(
+        tmp_path: Path) -> None:
+    """The writer hears each device's topics on their own subscriptions and queues: the
+    right arm's frame published just after the left phone's stop can reach the recorder
+    first. It is recorded, but the take holds exactly the frames the bridge counted."""
+    root = DataRoot(tmp_path / 'data')
+    root.acquire()
+    try:
+        rec = Recorder(root, grace_ns=10 * MS)
+        for msg in (*_frame(LEFT, 0, T0 - 5 * MS), *_frame(RIGHT, 0, T0 - 5 * MS)):
+            rec.message(msg, 0)                      # both arms streaming before the start
+        rec.event(*_event(LEFT, 'start', T0), 0)
+        for i in range(1, 4):
+            for device in (LEFT, RIGHT):
+                for msg in _frame(device, i, T0 + i * MS):
+                    rec.message(msg, 0)
+        for msg in (*_frame(RIGHT, 4, T0 + 11 * MS), *_frame(LEFT, 4, T0 + 11 * MS)):
+            rec.message(msg, 0)                      # after the stop, handed over first
+        rec.event(*_event(LEFT, 'stop', T0 + 10 * MS, frames=3, partner_frames=3), 0)
+        out = rec.poll(30 * MS)
+    finally:
+        root.release()
+    (saved,) = [o for o in out if isinstance(o, Saved)]
+    assert (saved.record.meta.status, saved.record.meta.reason) == ('complete', '')

@@ -34,7 +34,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
-from collections import Counter, deque
+from collections import defaultdict, deque
 from collections.abc import Collection, Iterable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any
@@ -128,8 +128,16 @@ class _Recording:
     stop_pub: int = 0
     deadline_ns: int = 0
     dropped: int = 0
-    frames: Counter[str] = field(default_factory=Counter)   # tcp_pose written, per device
+    frame_pubs: defaultdict[str, list[int]] = field(
+        default_factory=lambda: defaultdict(list))          # tcp_pose written: publish times
     ended: bool = False
+
+    def frames(self, device: str) -> int:
+        """The device's frames recorded that the bridge published before the stop (one
+        published just after it may be handed over first, from another topic or device:
+        it is recorded, but it is not one of the take's)."""
+        pubs = self.frame_pubs[device]
+        return len(pubs) if self.stop is None else sum(t <= self.stop_pub for t in pubs)
 
 
 @dataclass(frozen=True)
@@ -475,7 +483,7 @@ class Recorder:
             LOG.error('%s: writing episode %s failed: %s', msg.device, rec.start.episode, exc)
             return self._finish(rec, f'writing failed: {exc}')
         if msg.name == TCP_POSE:
-            rec.frames[msg.device] += 1
+            rec.frame_pubs[msg.device].append(msg.pub_ns)
         return []
 
     def _end(self, rec: _Recording) -> None:
@@ -503,11 +511,12 @@ class Recorder:
         assert rec.writer is not None
         if len(rec.meta.devices) == 1:
             count = sent.get(rec.start.device)
-            if count is None or rec.writer.frames == count:
+            if count is None or rec.frames(rec.start.device) == count:
                 return ''
-            return f'{rec.writer.frames} of the {count} frames the bridge published were recorded'
-        short = [f'{rec.frames[device]} of the {count} frames the bridge published for '
-                 f'{device}' for device, count in sent.items() if rec.frames[device] != count]
+            return (f'{rec.frames(rec.start.device)} of the {count} frames the bridge published '
+                    'were recorded')
+        short = [f'{rec.frames(device)} of the {count} frames the bridge published for '
+                 f'{device}' for device, count in sent.items() if rec.frames(device) != count]
         return ' and '.join(short) + ' were recorded' if short else ''
 
     def _finish(self, rec: _Recording, reason: str = '') -> list[Outcome]:
