@@ -73,6 +73,7 @@ from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import recorded_verdicts
 
 DEV = 'pocket_left'
+T0 = 1_765_000_000_000_000_000
 FRAMES = 15
 ROBOT_BASE_ARKIT: Pose7 = (0.2, -0.1, -0.6, 0.0, 0.38268343, 0.0, 0.92387953)
 TCP = topics.device_topic(DEV, topics.TCP_POSE)
@@ -537,21 +538,75 @@ def test_the_recorder_writes_the_description_at_each_start_and_again_when_it_cha
 
 @pytest.mark.parametrize('frame_id', ['', 'w', 'wor', 'world', 'abcdefgh'])
 @pytest.mark.parametrize('child', ['a', 'pocket_left/tcp', 'x' * 9])
+@pytest.mark.parametrize('parent', [None, 'pocket_right/world', 'abc'])
 def test_the_tcp_tf_assembled_from_pose_bytes_is_the_type_stores_serialisation(
-        frame_id: str, child: str) -> None:
+        frame_id: str, child: str, parent: str | None) -> None:
     # rclpy's bytes (Fast DDS may leave slack at the end) of a pose with every frame_id
-    # length modulo 8: the assembled TFMessage decodes to the pose and is byte for byte what
-    # rosbags' serialiser makes of it
+    # length modulo 8: the assembled TFMessage decodes to the pose (under the header's frame
+    # or the parent given) and is byte for byte what rosbags' serialiser makes of it
     pose = pose_at(0.31, -0.2, 0.45, yaw=0.7)
     data = serialize_message(pose_stamped_to_msg(pose, 1_765_000_000_123_456_789, frame_id))
-    fast = pose_tf_bytes(data, child)
+    fast = pose_tf_bytes(data, child, parent)
     assert fast is not None
     decoded = deserialize(fast, 'tf2_msgs/msg/TFMessage')
     assert bytes(TYPESTORE.serialize_cdr(decoded, 'tf2_msgs/msg/TFMessage')) == fast
     [transform] = decoded.transforms
     pose_msg = deserialize(data, 'geometry_msgs/msg/PoseStamped')
-    assert (transform.header, transform.child_frame_id) == (pose_msg.header, child)
+    assert transform.header.stamp == pose_msg.header.stamp
+    assert (transform.header.frame_id, transform.child_frame_id) == (
+        pose_msg.header.frame_id if parent is None else parent, child)
     t, r = transform.transform.translation, transform.transform.rotation
     p, q = pose_msg.pose.position, pose_msg.pose.orientation
     assert (t.x, t.y, t.z, r.x, r.y, r.z, r.w) == (p.x, p.y, p.z, q.x, q.y, q.z, q.w)
     assert pose_tf_bytes(b'\x00\x00' + bytes(data)[2:], child) is None  # big endian: decoded
+
+
+def test_a_rig_bag_hangs_the_right_arm_under_its_own_world_joined_by_the_alignment(
+        tmp_path: Path) -> None:
+    """Two AR worlds in one tree: the right arm's tcp and robot base under
+    ``<right>/world``, which ``/tf_static`` joins to ``world`` (the left arm's): identity
+    until the rig's alignment is recorded, then the alignment, as the reader applies it."""
+    left, right, rig = 'pocket_left', 'pocket_right', 'bench'
+    aligned = matrix_from_pose7([0.4, -0.2, 0.05, 0.0, 0.0, 0.38268343, 0.92387953])
+    root = DataRoot(tmp_path / 'data')
+    root.acquire()
+    try:
+        writer = root.begin(make_meta('rig', device=left, devices=(left, right), rig=rig,
+                                      arm='left', start_ns=T0))
+        for device in (left, right):
+            writer.write(*robot_base_message(device, matrix_from_pose7(
+                [0.5, 0, 0, 0, 0, 0, 1]), T0))
+        for i in range(3):
+            for device in (left, right):
+                for msg in frame_messages(device, T0 + (i + 1) * 33_000_000,
+                                          pose_at(0.1 * i), 0.01):
+                    writer.write(*msg)
+        alignment = pose_to_transform_msg(pose_stamped_to_msg(aligned, T0 + 100_000_000,
+                                                              f'{left}/world'), f'{right}/world')
+        writer.write(topics.rig_topic(rig, topics.RIG_RIGHT_IN_LEFT),
+                     'geometry_msgs/msg/TransformStamped', serialize_message(alignment),
+                     T0 + 100_000_000)
+        record = writer.finish('complete', T0 + 200_000_000)
+    finally:
+        root.release()
+    decoded = _decoded(record.path / f'{record.path.name}.mcap')
+    parents = {t.child_frame_id: t.header.frame_id for _, m in decoded[topics.TF]
+               for t in m.transforms}
+    assert parents == {f'{left}/tcp': 'world', f'{right}/tcp': f'{right}/world'}
+    statics = [{t.child_frame_id: t for t in m.transforms} for _, m in decoded[topics.TF_STATIC]]
+    assert statics[0][f'{right}/world'].header.frame_id == 'world'
+    np.testing.assert_allclose(_matrix(statics[0][f'{right}/world'].transform), np.eye(4))
+    assert statics[-1][f'{right}/robot_base'].header.frame_id == f'{right}/world'
+    assert statics[-1][f'{left}/robot_base'].header.frame_id == 'world'
+    joined = statics[-1][f'{right}/world']
+    assert joined.header.frame_id == 'world' and _stamp(joined.header) == T0 + 100_000_000
+    np.testing.assert_allclose(_matrix(joined.transform), aligned, atol=1e-12)
+
+
+def test_a_single_phone_bag_keeps_every_pose_under_world() -> None:
+    tf = EpisodeTf([DEV], rig='bench')             # a rig name, but one device: no rig take
+    topic, msgtype, data, _ = robot_base_message(DEV, np.eye(4), 10)
+    derived = tf.derive(topic, msgtype, data)
+    assert derived is not None
+    [transform] = deserialize(derived.data, 'tf2_msgs/msg/TFMessage').transforms
+    assert transform.header.frame_id == 'world'

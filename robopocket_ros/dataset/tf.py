@@ -18,6 +18,11 @@ the rosbags type store, so any MCAP reader decodes them with the embedded defini
   joint names it does not have, no link TF is derived (a JointState naming unknown joints
   is skipped, with one warning per device and episode).
 
+A rig take (two devices, ``(left, right)``) hangs the right arm under its own AR world:
+its ``tcp`` and ``robot_base`` are children of ``<right>/world``, and ``/tf_static`` holds
+``world → <right>/world``: the identity (the arms share one world) until the take records
+the rig's ``/rig/<rig>/right_world_in_left``, then that transform, updated at each new one.
+
 Derived messages are not counted in ``EpisodeMeta.message_count``; crash recovery drops
 them from a salvaged bag and derives them again from what it rewrites.
 """
@@ -26,7 +31,7 @@ from __future__ import annotations
 
 import logging
 import struct
-from collections.abc import Collection
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -47,11 +52,15 @@ from robopocket_ros.kinematics.links import LinkPair, RobotLinks
 from robopocket_ros.wire.topics import (
     CAMERA_EXTRINSIC,
     JOINT_STATES,
+    RIG_RIGHT_IN_LEFT,
     ROBOT_BASE,
     ROBOT_DESCRIPTION,
     TCP_POSE,
     TF,
     TF_STATIC,
+    WORLD_FRAME,
+    device_world_frame,
+    rig_topic,
     robot_base_frame,
     robot_link_frame,
     split_device_topic,
@@ -100,10 +109,12 @@ def _align(offset: int, size: int) -> int:
     return (offset + size - 1) // size * size
 
 
-def pose_tf_bytes(pose_cdr: bytes | memoryview, child: str) -> bytes | None:
-    """The CDR of a TFMessage holding ``header.frame_id → child`` for the pose of a
-    little-endian PoseStamped's CDR, assembled from its bytes (the writer's hot path: one
-    per recorded frame); None for bytes it does not take, which the caller decodes."""
+def pose_tf_bytes(pose_cdr: bytes | memoryview, child: str, parent: str | None = None
+                  ) -> bytes | None:
+    """The CDR of a TFMessage holding ``parent → child`` (``parent`` None: the header's
+    ``frame_id``) for the pose of a little-endian PoseStamped's CDR, assembled from its
+    bytes (the writer's hot path: one per recorded frame); None for bytes it does not take,
+    which the caller decodes."""
     raw = bytes(pose_cdr)
     if raw[:2] not in _LITTLE_ENDIAN or len(raw) < 16:
         return None
@@ -112,19 +123,26 @@ def pose_tf_bytes(pose_cdr: bytes | memoryview, child: str) -> bytes | None:
     if length < 1 or len(raw) < values + 56:
         return None
     name = child.encode() + b'\0'
-    head = _U32.pack(1) + raw[4:16 + length]     # one transform; stamp and frame_id
+    if parent is None:
+        head = _U32.pack(1) + raw[4:16 + length]     # one transform; stamp and frame_id
+    else:
+        frame = parent.encode() + b'\0'
+        head = _U32.pack(1) + raw[4:12] + _U32.pack(len(frame)) + frame
     child_at = _align(len(head), 4)
     body = head.ljust(child_at, b'\0') + _U32.pack(len(name)) + name
     return b'\x00\x01\x00\x00' + body.ljust(_align(len(body), 8), b'\0') + \
         raw[values:values + 56]
 
 
-def _pose_transform(pose: Any, child: str) -> Any:
-    """The TransformStamped ``header.frame_id → child`` of a PoseStamped, values as they are."""
+def _pose_transform(pose: Any, child: str, parent: str | None = None) -> Any:
+    """The TransformStamped ``parent → child`` (None: ``header.frame_id``) of a PoseStamped,
+    values as they are."""
     p = pose.pose.position
     translation = _TYPES['geometry_msgs/msg/Vector3'](x=p.x, y=p.y, z=p.z)
+    header = pose.header if parent is None else _TYPES['std_msgs/msg/Header'](
+        stamp=pose.header.stamp, frame_id=parent)
     return _TYPES[TRANSFORM_STAMPED](
-        header=pose.header, child_frame_id=child,
+        header=header, child_frame_id=child,
         transform=_TYPES['geometry_msgs/msg/Transform'](translation=translation,
                                                          rotation=pose.pose.orientation))
 
@@ -152,11 +170,21 @@ _IDENTITY7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 
 
 class EpisodeTf:
-    """Derives the TF messages of one episode's devices from the messages recorded."""
+    """Derives the TF messages of one episode's devices from the messages recorded
+    (``devices`` ``(left, right)`` and ``rig``: a rig take's)."""
 
-    def __init__(self, devices: Collection[str]) -> None:
+    def __init__(self, devices: Sequence[str], rig: str = '') -> None:
         self._devices = frozenset(devices)
         self._static: dict[str, Any] = {}     # child frame → transform, every device
+        self._parents: dict[str, str] = {}    # device → its tcp's and robot base's parent
+        self._alignment = ''
+        if rig and len(devices) == 2:
+            right = devices[1]
+            self._parents[right] = device_world_frame(right)
+            self._alignment = rig_topic(rig, RIG_RIGHT_IN_LEFT)
+            self._static[device_world_frame(right)] = _transforms(
+                _STAMP_ZERO, [(WORLD_FRAME, device_world_frame(right))],
+                np.array([_IDENTITY7]))[0]
         self._urdf: str | None = None
         self._links: RobotLinks | None = None
         self._moving: dict[str, list[tuple[str, str]]] = {}   # device → moving frame pairs
@@ -167,24 +195,36 @@ class EpisodeTf:
         bytes that are not the message they claim to be."""
         if topic == ROBOT_DESCRIPTION and msgtype == STRING:
             return self._describe(str(deserialize(data, msgtype).data))
+        if topic == self._alignment and msgtype == TRANSFORM_STAMPED:
+            value = deserialize(data, msgtype)       # <left>/world → <right>/world
+            transform = _TYPES[TRANSFORM_STAMPED](
+                header=_TYPES['std_msgs/msg/Header'](stamp=value.header.stamp,
+                                                     frame_id=WORLD_FRAME),
+                child_frame_id=value.child_frame_id, transform=value.transform)
+            return self._add_static(transform)
         split = split_device_topic(topic)
         if split is None or split[0] not in self._devices:
             return None
         device, name = split
+        parent = self._parents.get(device)
         if name == TCP_POSE and msgtype == POSE_STAMPED:
-            fast = pose_tf_bytes(data, tcp_frame(device))
+            fast = pose_tf_bytes(data, tcp_frame(device), parent)
             if fast is not None:
                 return TfMessage(TF, fast, TF_QOS)
             pose = deserialize(data, msgtype)
-            return TfMessage(TF, _tf_bytes([_pose_transform(pose, tcp_frame(device))]), TF_QOS)
+            return TfMessage(TF, _tf_bytes([_pose_transform(pose, tcp_frame(device), parent)]),
+                             TF_QOS)
         if name == JOINT_STATES and msgtype == JOINT_STATE:
             return self._links_tf(device, deserialize(data, msgtype))
         if name == ROBOT_BASE and msgtype == POSE_STAMPED:
-            transform = _pose_transform(deserialize(data, msgtype), robot_base_frame(device))
-        elif name == CAMERA_EXTRINSIC and msgtype == TRANSFORM_STAMPED:
-            transform = deserialize(data, msgtype)
-        else:
-            return None
+            return self._add_static(_pose_transform(deserialize(data, msgtype),
+                                                    robot_base_frame(device), parent))
+        if name == CAMERA_EXTRINSIC and msgtype == TRANSFORM_STAMPED:
+            return self._add_static(deserialize(data, msgtype))
+        return None
+
+    def _add_static(self, transform: Any) -> TfMessage | None:
+        """``/tf_static`` with ``transform`` in it, None if it holds that already."""
         if self._static.get(transform.child_frame_id) == transform:
             return None
         self._static[transform.child_frame_id] = transform

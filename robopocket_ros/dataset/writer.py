@@ -79,7 +79,7 @@ class EpisodeWriter:
         self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
         self._writer.open()
         self._connections: dict[str, Connection] = {}
-        self._tf = EpisodeTf(meta.devices)
+        self._tf = EpisodeTf(meta.devices, meta.rig)
         self._frame_topics = {device_topic(d, TCP_POSE) for d in meta.devices}
         self._validity_topics = {device_topic(d, VALIDITY) for d in meta.devices}
         self._track_topics = self._frame_topics | self._validity_topics | {
