@@ -63,7 +63,7 @@ from robopocket_ros.sim import (
     Renderer,
     SimConfig,
     SimError,
-    sim_extras,
+    SimSensors,
 )
 from robopocket_ros.wire.topics import GRIPPER_JOINT
 
@@ -95,7 +95,8 @@ class SimRobotConfig:
     results_path: str = setting('', 'write the scores here (JSON) after the last episode')
     publish_images: bool = setting(True, 'render and publish the wrist camera')
     extras: list[str] = setting([SIM_STATE_EXTRA], 'SIMULATION ONLY extras streams published '
-                                'each step on <extras_prefix><name>: sim_state, perceived_state')
+                                'each step on <extras_prefix><name>: sim_state, perceived_state, '
+                                'object_map')
     jpeg_quality: int = setting(85, 'JPEG quality of the camera images', range=(1, 100))
     hold_enable: bool = setting(False, 'act as the operator holding the enable: publish '
                                 'true on topics.enable while episodes run')
@@ -154,6 +155,7 @@ class SimRobotNode(Node):
             self.create_subscription(DiagnosticArray, cfg.runner_diagnostics,
                                      self._on_runner, EVENTS)
         self.arm.reset(cfg.first_seed, self._sim_ns)
+        self.sensors = SimSensors(cfg.extras, cfg.first_seed)
         if self.lockstep:
             self.create_timer(0.002, self._lockstep_tick, clock=self._steady)
         else:
@@ -246,6 +248,7 @@ class SimRobotNode(Node):
             self._sim_ns = max(self._sim_ns, self.arm.arm.end_ns, self.arm.gripper.end_ns)
         seed = self.config.first_seed + len(self.scores)
         self.arm.reset(seed, self._now_ns())
+        self.sensors = SimSensors(self.config.extras, seed)
 
     def results(self) -> dict[str, Any]:
         """The scores so far (what ``results_path`` receives)."""
@@ -261,8 +264,7 @@ class SimRobotNode(Node):
         if self.renderer is not None:
             jpeg = encode_jpeg(self.renderer.render(scene), self.config.jpeg_quality)
             self.image_pub.publish(compressed_to_msg(jpeg, stamp, CAMERA_FRAME))
-        seed = -1 if self.arm.seed is None else self.arm.seed  # reset in __init__
-        for name, values in sim_extras(scene, self.config.extras, seed).items():
+        for name, values in self.sensors.read(scene, stamp / 1e9).items():
             self.extras_pubs[name].publish(extras_to_msg(values, stamp, name))
         if self.gripper_pub is None:
             names = [*self.arm.model.joint_names, GRIPPER_JOINT]

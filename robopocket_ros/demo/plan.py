@@ -20,6 +20,9 @@ from robopocket_ros.errors import RobopocketError
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.policy import PolicyConfig
 from robopocket_ros.sim import (
+    OBJECT_MAP_DIM,
+    OBJECT_MAP_EXTRA,
+    OBJECT_MAP_SPEC,
     PERCEIVED_STATE_DIM,
     PERCEIVED_STATE_EXTRA,
     PERCEIVED_STATE_SPEC,
@@ -30,7 +33,7 @@ from robopocket_ros.sim import (
 from robopocket_ros.training import TrainConfig
 from robopocket_ros.training.online import OnlineConfig
 
-ObsKind = Literal['state', 'sim_state', 'perceived_state', 'image']
+ObsKind = Literal['state', 'sim_state', 'perceived_state', 'object_map', 'image']
 """The policy inputs; ``state`` is an alias of ``sim_state``."""
 OBS_KINDS: tuple[ObsKind, ...] = get_args(ObsKind)
 EVAL_SEED = 1_000_000
@@ -133,16 +136,21 @@ class DemoPlan:
         """What the policy observes."""
         if self.obs == 'perceived_state':
             return PERCEIVED_STATE_SPEC
+        if self.obs == 'object_map':
+            return OBJECT_MAP_SPEC
         return IMAGE_SPEC if self.obs == 'image' else SIM_STATE_SPEC
 
     def sim_extras(self) -> tuple[str, ...]:
         """The simulated extras streams the demos and phones record: the policy's one
         (``sim_state`` for an image policy, as before; it does not observe it)."""
-        return (PERCEIVED_STATE_EXTRA,) if self.obs == 'perceived_state' else (SIM_STATE_EXTRA,)
+        if self.obs in ('perceived_state', 'object_map'):
+            return (self.obs,)
+        return (SIM_STATE_EXTRA,)
 
     def policy_config(self) -> PolicyConfig:
         """The prototype's policy: small U-Net, clean-sample prediction."""
-        dims = {SIM_STATE_EXTRA: SIM_STATE_DIM, PERCEIVED_STATE_EXTRA: PERCEIVED_STATE_DIM}
+        dims = {SIM_STATE_EXTRA: SIM_STATE_DIM, PERCEIVED_STATE_EXTRA: PERCEIVED_STATE_DIM,
+                OBJECT_MAP_EXTRA: OBJECT_MAP_DIM}
         spec = self.spec()
         return PolicyConfig(observation=spec, extras_dims={e: dims[e] for e in spec.extras},
                             down_dims=(32, 64, 128), prediction_type='sample')

@@ -18,11 +18,13 @@ from robopocket_ros.sim.executor import (
     SIM_EXTRAS,
     EvalResult,
     PredictFn,
+    SimSensors,
     check_actions,
     evaluate,
     observe,
     sim_extras,
     sim_frame,
+    spec_sensors,
 )
 from robopocket_ros.sim.expert import (
     PRED_HORIZON,
@@ -47,6 +49,13 @@ from robopocket_ros.sim.intervention import (
     InterventionRule,
     PlanComparison,
     compare_plans,
+)
+from robopocket_ros.sim.object_map import (
+    OBJECT_MAP_DIM,
+    OBJECT_MAP_EXTRA,
+    OBJECT_MAP_LABELS,
+    OBJECT_MAP_SPEC,
+    ObjectMap,
 )
 from robopocket_ros.sim.perceived import (
     DEFAULT_DETECTOR,
@@ -94,6 +103,10 @@ __all__ = [
     'GRIP_THRESHOLD',
     'MAX_POINTS',
     'MAX_STEPS',
+    'OBJECT_MAP_DIM',
+    'OBJECT_MAP_EXTRA',
+    'OBJECT_MAP_LABELS',
+    'OBJECT_MAP_SPEC',
     'PERCEIVED_STATE_DIM',
     'PERCEIVED_STATE_EXTRA',
     'PERCEIVED_STATE_LABELS',
@@ -119,6 +132,7 @@ __all__ = [
     'InterventionOperator',
     'InterventionRule',
     'Layout',
+    'ObjectMap',
     'PlanComparison',
     'PredictFn',
     'Renderer',
@@ -126,6 +140,7 @@ __all__ = [
     'Segment',
     'SimConfig',
     'SimError',
+    'SimSensors',
     'SimStateView',
     'TaskGeometry',
     'World',
@@ -149,5 +164,6 @@ __all__ = [
     'score_points',
     'sim_extras',
     'sim_frame',
+    'spec_sensors',
     'top_down_pose',
 ]

@@ -25,6 +25,7 @@ from robopocket_ros.sim.executor import (
     PredictFn,
     check_actions,
     observe,
+    spec_sensors,
 )
 from robopocket_ros.sim.expert import ExpertConfig, plan
 from robopocket_ros.sim.intervention import (
@@ -46,6 +47,9 @@ class Segment:
     seed: int
     kind: Literal['demo', 'correction']
     states: tuple[SceneState, ...]
+    context: tuple[SceneState, ...] = ()
+    """The episode's states before the segment: what a phone streaming the whole episode
+    had seen when the take began (its ``object_map`` memory is rebuilt from them)."""
 
     @property
     def steps(self) -> int:
@@ -113,6 +117,8 @@ def collect_corrections(predict: PredictFn, spec: ObservationSpec, seeds: Sequen
         renderer = Renderer(geometry=cfg.geometry)
     reference = cfg.robot_base_pose()
     worlds = [World.from_seed(int(s), cfg) for s in seeds]
+    sensors = [spec_sensors(spec, int(s)) for s in seeds]
+    histories: list[list[SceneState]] = [[w.state] for w in worlds]
     operators = [InterventionOperator(r) for _ in worlds]
     open_segments: dict[int, list[SceneState]] = {}
     segments: list[Segment] = []
@@ -120,14 +126,21 @@ def collect_corrections(predict: PredictFn, spec: ObservationSpec, seeds: Sequen
     def close(i: int) -> None:
         states = open_segments.pop(i, None)
         if states is not None and len(states) > 1:
+            before = histories[i][:len(histories[i]) - len(states)]
             segments.append(Segment(seed=int(seeds[i]), kind='correction',
-                                    states=tuple(states)))
+                                    states=tuple(states), context=tuple(before)))
+
+    def step(i: int, pose: FloatArray, width: float) -> SceneState:
+        state = worlds[i].step(pose, width)
+        sensors[i].note(state)
+        histories[i].append(state)
+        return state
 
     running = list(range(len(worlds)))
     queries = 0
     while running:
-        observations = [observe(worlds[i].state, spec, reference, renderer, int(seeds[i]))
-                        for i in running]
+        observations = [observe(worlds[i].state, spec, reference, renderer,
+                                sensors=sensors[i]) for i in running]
         plans = _plans(predict(observations), len(running), exec_horizon, sampled)
         queries += 1
         for j, i in enumerate(running):
@@ -146,13 +159,12 @@ def collect_corrections(predict: PredictFn, spec: ObservationSpec, seeds: Sequen
                 if world.state.solved or world.state.step >= max_steps:
                     break
                 if operator.correcting:
-                    open_segments[i].append(world.step(expert_poses[k],
-                                                       float(expert_widths[k])))
+                    open_segments[i].append(step(i, expert_poses[k], float(expert_widths[k])))
                     if operator.on_expert_step() is Decision.HAND_BACK:
                         close(i)
                         break
                 else:
-                    world.step(policy_poses[k], float(policy_widths[k]))
+                    step(i, policy_poses[k], float(policy_widths[k]))
         still = []
         for i in running:
             if worlds[i].state.solved or worlds[i].state.step >= max_steps:

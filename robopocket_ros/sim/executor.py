@@ -26,6 +26,7 @@ from robopocket_ros.observation import (
     encode_jpeg,
 )
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA, encode_sim_state
+from robopocket_ros.sim.object_map import OBJECT_MAP_EXTRA, ObjectMap
 from robopocket_ros.sim.perceived import DEFAULT_DETECTOR, PERCEIVED_STATE_EXTRA, Detector
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
@@ -37,45 +38,86 @@ PredictFn = Callable[[list[Observation]], npt.ArrayLike]
 EXEC_HORIZON = 8
 MAX_STEPS = 400
 """Control steps per evaluation episode (40 s; the expert needs about 120)."""
-SIM_EXTRAS: tuple[str, ...] = (SIM_STATE_EXTRA, PERCEIVED_STATE_EXTRA)
-"""The extras streams the simulator can produce (both SIMULATION ONLY)."""
+SIM_EXTRAS: tuple[str, ...] = (SIM_STATE_EXTRA, PERCEIVED_STATE_EXTRA, OBJECT_MAP_EXTRA)
+"""The extras streams the simulator can produce (all SIMULATION ONLY; only ``sim_state``
+is privileged)."""
+
+
+class SimSensors:
+    """The simulated extras ``names`` of one episode of layout ``seed``, read frame by frame
+    in order: the seed keys the detector's noise, and ``object_map`` remembers what the
+    detector reported in the episode's earlier frames (one instance per episode)."""
+
+    def __init__(self, names: Iterable[str], seed: int = -1,
+                 detector: Detector = DEFAULT_DETECTOR) -> None:
+        self.names = tuple(names)
+        unknown = [n for n in self.names if n not in SIM_EXTRAS]
+        if unknown:
+            raise SimError(f'the simulator has no extras stream {unknown[0]!r}; it provides '
+                           f'{list(SIM_EXTRAS)}')
+        self.seed = seed
+        self.detector = detector
+        self.object_map = ObjectMap()
+
+    def note(self, scene: SceneState, stamp_s: float | None = None) -> None:
+        """A frame the policy is not asked about (between two queries): only the memory
+        takes it in."""
+        if OBJECT_MAP_EXTRA in self.names:
+            self.read(scene, stamp_s)
+
+    def read(self, scene: SceneState, stamp_s: float | None = None
+             ) -> dict[str, npt.NDArray[np.float32]]:
+        """The extras of the frame of ``scene`` at ``stamp_s`` in the episode (default: its
+        control step's time)."""
+        out: dict[str, npt.NDArray[np.float32]] = {}
+        detection = np.zeros(0, np.float32)
+        if PERCEIVED_STATE_EXTRA in self.names or OBJECT_MAP_EXTRA in self.names:
+            detection = self.detector.encode(scene, self.seed)
+        for name in self.names:
+            if name == SIM_STATE_EXTRA:
+                out[name] = encode_sim_state(scene)
+            elif name == PERCEIVED_STATE_EXTRA:
+                out[name] = detection
+            else:
+                out[name] = self.object_map.update(
+                    detection, scene.tcp, scene.step * CONTROL_DT if stamp_s is None else stamp_s)
+        return out
 
 
 def sim_extras(scene: SceneState, names: Iterable[str], seed: int = -1,
                detector: Detector = DEFAULT_DETECTOR) -> dict[str, npt.NDArray[np.float32]]:
-    """The simulated extras ``names`` of ``scene`` in the episode of layout ``seed`` (the
-    seed keys the ``perceived_state`` noise); raises SimError for a name not in
-    :data:`SIM_EXTRAS`."""
-    out: dict[str, npt.NDArray[np.float32]] = {}
-    for name in names:
-        if name == SIM_STATE_EXTRA:
-            out[name] = encode_sim_state(scene)
-        elif name == PERCEIVED_STATE_EXTRA:
-            out[name] = detector.encode(scene, seed)
-        else:
-            raise SimError(f'the simulator has no extras stream {name!r}; it provides '
-                           f'{list(SIM_EXTRAS)}')
-    return out
+    """The simulated extras ``names`` of the single frame ``scene`` (``object_map`` then
+    knows this frame only; an episode reads a :class:`SimSensors`); raises SimError for a
+    name not in :data:`SIM_EXTRAS`."""
+    return SimSensors(names, seed, detector).read(scene)
 
 
 def sim_frame(scene: SceneState, renderer: Renderer | None = None, seq: int = -1,
               jpeg_quality: int = 85, *, extras: Iterable[str] = (SIM_STATE_EXTRA,),
-              seed: int = -1) -> TimedFrame:
+              seed: int = -1, sensors: SimSensors | None = None) -> TimedFrame:
     """The frame a simulated phone sends for ``scene`` in the episode of layout ``seed``
-    (image only with a renderer; the extras named, see :func:`sim_extras`)."""
+    (image only with a renderer; the extras named, see :func:`sim_extras`, or those of the
+    episode's ``sensors``)."""
     jpeg = None if renderer is None else encode_jpeg(renderer.render(scene), jpeg_quality)
+    values = (sensors or SimSensors(extras, seed)).read(scene)
     return TimedFrame(stamp_ns=round(scene.step * CONTROL_DT * 1e9), tcp_pose=scene.tcp,
-                      gripper_width=scene.width, jpeg=jpeg,
-                      extras=sim_extras(scene, extras, seed), seq=seq)
+                      gripper_width=scene.width, jpeg=jpeg, extras=values, seq=seq)
+
+
+def spec_sensors(spec: ObservationSpec, seed: int = -1) -> SimSensors:
+    """The sensors of one episode for a policy of ``spec``: the simulated extras it names
+    (an extra the simulator lacks then fails in ``build_observation``)."""
+    return SimSensors([name for name in spec.extras if name in SIM_EXTRAS], seed)
 
 
 def observe(scene: SceneState, spec: ObservationSpec, reference: npt.NDArray[np.float64],
-            renderer: Renderer | None = None, seed: int = -1) -> Observation:
+            renderer: Renderer | None = None, seed: int = -1,
+            sensors: SimSensors | None = None) -> Observation:
     """The policy observation of ``scene`` in the episode of layout ``seed`` (rendered only
-    if the spec takes an image; only the simulated extras the spec names are computed, so
-    an extra the simulator lacks fails in ``build_observation``)."""
+    if the spec takes an image); ``sensors`` (:func:`spec_sensors`) carry the episode's
+    memory from frame to frame, without them this frame is the episode's only one."""
     frame = sim_frame(scene, renderer if spec.image_size is not None else None,
-                      extras=[name for name in spec.extras if name in SIM_EXTRAS], seed=seed)
+                      sensors=sensors or spec_sensors(spec, seed))
     return build_observation(spec, frame, reference)
 
 
@@ -142,11 +184,12 @@ def evaluate(predict: PredictFn, spec: ObservationSpec, seeds: Sequence[int],
         renderer = Renderer(geometry=cfg.geometry)
     reference = cfg.robot_base_pose()
     worlds = [World.from_seed(int(s), cfg) for s in seeds]
+    sensors = [spec_sensors(spec, int(s)) for s in seeds]
     running = list(range(len(worlds)))
     queries = 0
     while running:
-        observations = [observe(worlds[i].state, spec, reference, renderer, int(seeds[i]))
-                        for i in running]
+        observations = [observe(worlds[i].state, spec, reference, renderer,
+                                sensors=sensors[i]) for i in running]
         actions = check_actions(predict(observations), len(running), exec_horizon)
         queries += 1
         for j, i in enumerate(running):
@@ -159,7 +202,7 @@ def evaluate(predict: PredictFn, spec: ObservationSpec, seeds: Sequence[int],
             for pose, width in zip(poses, widths, strict=True):
                 if world.state.solved or world.state.step >= max_steps:
                     break
-                world.step(pose, float(width))
+                sensors[i].note(world.step(pose, float(width)))
         running = [i for i in running
                    if not worlds[i].state.solved and worlds[i].state.step < max_steps]
     scores = tuple(score_episode(w.record, w.state) for w in worlds)

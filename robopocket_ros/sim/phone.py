@@ -39,7 +39,7 @@ from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import EpisodeAck, Foresight, Pose7, Welcome
 from robopocket_ros.sim.bimanual_scoring import BimanualScore
-from robopocket_ros.sim.executor import MAX_STEPS, SIM_EXTRAS, sim_extras
+from robopocket_ros.sim.executor import MAX_STEPS, SIM_EXTRAS, SimSensors
 from robopocket_ros.sim.expert import ExpertConfig, plan
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA
 from robopocket_ros.sim.intervention import (
@@ -175,6 +175,7 @@ class SimPhone:
                                   _pose7(self.mount.tcp_in_arkit_camera()), rig=config.rig,
                                   arm=config.arm, user=config.user)
         self.world = World.from_seed(0, config.sim)
+        self.sensors = SimSensors(config.extras, 0, self.detector)
         self._frames: OrderedDict[int, tuple[int, SceneState]] = OrderedDict()
         self._acks: dict[tuple[str, str], EpisodeAck] = {}
         self._ack_event = asyncio.Event()
@@ -251,8 +252,8 @@ class SimPhone:
         frame = await self.client.send_frame(
             _pose7(self.mount.arkit_camera_pose(scene.tcp)), gripper_width=scene.width,
             image=image, features=400,
-            extras={name: values.tolist() for name, values in sim_extras(
-                scene, self.config.extras, self.world.layout.seed, self.detector).items()})
+            extras={name: values.tolist() for name, values in self.sensors.read(
+                scene, self._frame_count / self.config.fps).items()})
         self._frames[frame.seq] = (frame.stamp_ns, scene)
         while len(self._frames) > FRAME_LOG:
             self._frames.popitem(last=False)
@@ -301,6 +302,7 @@ class SimPhone:
 
     def _reset(self, seed: int) -> None:
         self.world = World.from_seed(seed, self.config.sim)
+        self.sensors = SimSensors(self.config.extras, seed, self.detector)
 
     async def record_demo(self, seed: int, kind: EpisodeKind = 'demo') -> DemoResult:
         """The expert solves the layout of ``seed`` (for at most ``max_steps``) inside an

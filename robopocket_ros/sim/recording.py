@@ -22,7 +22,7 @@ from robopocket_ros.dataset.cdr import TYPESTORE
 from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.sim.corrections import Segment
-from robopocket_ros.sim.executor import sim_frame
+from robopocket_ros.sim.executor import SimSensors, sim_frame
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.world import CONTROL_DT
@@ -111,8 +111,12 @@ def segment_messages(segment: Segment, device: str, start_ns: int,
                      renderer: Renderer | None = None,
                      extras: Sequence[str] = (SIM_STATE_EXTRA,)) -> Iterator[Message]:
     """The messages the bridge would publish for ``segment``: one frame per control step,
-    with the simulated ``extras`` streams (``executor.sim_extras``) of its layout seed."""
-    frames = (sim_frame(scene, renderer, seq=k, extras=extras, seed=segment.seed)
+    with the simulated ``extras`` streams (``executor.SimSensors``) of its layout seed, their
+    memory warmed on the segment's ``context``."""
+    sensors = SimSensors(extras, segment.seed)
+    for scene in segment.context:
+        sensors.note(scene)
+    frames = (sim_frame(scene, renderer, seq=k, sensors=sensors)
               for k, scene in enumerate(segment.states))
     return frame_messages(frames, device, start_ns, robot_base)
 

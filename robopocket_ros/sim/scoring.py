@@ -47,12 +47,14 @@ def score_points(partial: Sequence[int], sorted_order: Sequence[int]) -> int:
 
 @dataclass(frozen=True)
 class EpisodeScore:
-    """Points (0..9), per-block points before the order rule, and the sorting order."""
+    """Points (0..9), per-block points before the order rule, the sorting order and the
+    box each block ended in (-1: none)."""
 
     points: int
     block_points: tuple[int, ...]
     sorted_order: tuple[int, ...]
     steps: int
+    final_box: tuple[int, ...] = ()
 
     @property
     def normalized(self) -> float:
@@ -74,4 +76,41 @@ def score_episode(record: EpisodeRecord, final: SceneState) -> EpisodeScore:
     order = sorted(done, key=lambda i: record.placed_step[i])
     block_points = tuple(3 if i in done else partial[i] for i in range(N_BLOCKS))
     return EpisodeScore(points=score_points(partial, order), block_points=block_points,
-                        sorted_order=tuple(order), steps=final.step)
+                        sorted_order=tuple(order), steps=final.step,
+                        final_box=tuple(int(b) for b in final.in_box))
+
+
+STAGES = ('not_reached', 'not_grasped', 'not_placed', 'wrong_box', 'out_of_order', 'sorted')
+"""Where each block's episode ended, in task order (see :func:`block_stages`)."""
+
+
+def block_stages(score: EpisodeScore) -> list[str]:
+    """Each block's furthest stage: ``not_reached`` (0 points: never approached),
+    ``not_grasped`` (approached, never grasped), ``not_placed`` (grasped, ended outside
+    every box), ``wrong_box`` (grasped, ended in another block's box), ``out_of_order``
+    (in its own box, but scored 0 by the order rule), ``sorted`` (its 3 points)."""
+    kept = longest_in_order(score.sorted_order)
+    stages = []
+    for block, points in enumerate(score.block_points):
+        if points == 3:
+            stages.append('sorted' if block in kept else 'out_of_order')
+        elif points == 2:
+            box = score.final_box[block] if score.final_box else -1
+            stages.append('wrong_box' if box >= 0 else 'not_placed')
+        else:
+            stages.append(STAGES[points])
+    return stages
+
+
+def longest_in_order(order: Sequence[int]) -> set[int]:
+    """The blocks of one longest increasing subsequence of ``order`` (those that keep
+    their points under the order rule)."""
+    chains: list[list[int]] = [[]]
+    for value in order:
+        longest: list[int] = []
+        for chain in chains:
+            if (not chain or chain[-1] < value) and len(chain) > len(longest):
+                longest = chain
+        chains.append([*longest, value])
+    lengths = [len(chain) for chain in chains]
+    return set(chains[lengths.index(max(lengths))])

@@ -24,6 +24,7 @@ from robopocket_ros.policy.config import PolicyConfig
 from robopocket_ros.policy.model import DiffusionModel
 from robopocket_ros.policy.normalizer import Normalizer
 from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
+from robopocket_ros.training.validation import HeldOut, validation_loss
 
 LOG = logging.getLogger(__name__)
 
@@ -38,6 +39,10 @@ class TrainResult:
     final_loss: float
     version: str
     interrupted: bool = False
+    validation: tuple[tuple[int, float], ...] = ()
+    """(step, held-out validation loss) of every validation."""
+    converged: bool = False
+    """Stopped before ``steps`` because the validation loss stopped falling."""
 
 
 def load_config(path: str | Path | None) -> tuple[PolicyConfig, TrainConfig]:
@@ -68,8 +73,10 @@ def loss_plot_path(checkpoint: Path) -> Path:
     return checkpoint.with_name(checkpoint.stem + '.loss.png')
 
 
-def plot_losses(losses: list[float], path: Path, title: str = 'training loss') -> Path:
-    """Write the loss curve (raw and moving average, log scale) as a PNG."""
+def plot_losses(losses: list[float], path: Path, title: str = 'training loss',
+                validation: Sequence[tuple[int, float]] = ()) -> Path:
+    """Write the loss curve (raw and moving average, log scale) and the held-out
+    validation loss, if any, as a PNG."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -82,6 +89,9 @@ def plot_losses(losses: list[float], path: Path, title: str = 'training loss') -
         window = max(1, min(200, len(losses) // 20))
         smooth = np.convolve(losses, np.ones(window) / window, mode='valid')
         ax.plot(steps[window - 1:], smooth, lw=1.5, label=f'mean of {window}')
+        if validation:
+            ax.plot([s for s, _ in validation], [v for _, v in validation], 'o-', lw=1.5,
+                    ms=3, label='held-out validation')
         if min(losses) > 0:
             ax.set_yscale('log')
         ax.legend()
@@ -92,6 +102,17 @@ def plot_losses(losses: list[float], path: Path, title: str = 'training loss') -
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(str(path))
     return path
+
+
+def stalled(curve: Sequence[tuple[int, float]], patience: int, min_improvement: float
+            ) -> bool:
+    """Whether the last ``patience`` validations all failed to lower the best loss before
+    them by ``min_improvement`` (relative)."""
+    best, best_at = math.inf, -1
+    for i, (_, loss) in enumerate(curve):
+        if loss < best * (1.0 - min_improvement):
+            best, best_at = loss, i
+    return patience > 0 and len(curve) - 1 - best_at >= patience
 
 
 def _batches(dataset: Dataset[Any], batch_size: int, seed: int, num_workers: int
@@ -116,8 +137,12 @@ def train(
     progress: bool = True,
     version_prefix: str = 'offline',
     on_checkpoint: Callable[[Checkpoint], None] | None = None,
+    held_out: HeldOut | None = None,
 ) -> TrainResult:
     """Train to ``train_config.steps`` (or its epochs) and write the checkpoint ``out``.
+
+    With ``held_out`` and ``train_config.validate_every``, the validation loss is scored
+    that often; with ``patience`` training stops once it has stopped falling.
 
     With ``resume`` and an existing ``out``, training continues from the step, weights, EMA
     and optimizer state saved there (the policy config comes from that file). Ctrl-C saves
@@ -148,7 +173,8 @@ def train(
     def save() -> Checkpoint:
         ckpt = trainer.checkpoint(version_name(version_prefix, trainer.step_count))
         ckpt.save(out_path)
-        plot_losses(trainer.losses, plot, f'{out_path.name}: {trainer.step_count} steps')
+        plot_losses(trainer.losses, plot, f'{out_path.name}: {trainer.step_count} steps',
+                    trainer.validation)
         if on_checkpoint is not None:
             on_checkpoint(ckpt)
         return ckpt
@@ -158,14 +184,22 @@ def train(
         from tqdm import tqdm
 
         bar = tqdm(total=total, initial=trainer.step_count, unit='step', dynamic_ncols=True)
-    interrupted = False
+    interrupted = converged = False
     last: Checkpoint | None = None
+    every = train_config.validate_every if held_out is not None else 0
     try:
-        while trainer.step_count < total:
+        while trainer.step_count < total and not converged:
             loss = trainer.step(next(batches))
+            if held_out is not None and every and trainer.step_count % every == 0:
+                trainer.validation.append(
+                    (trainer.step_count, validation_loss(trainer, held_out)))
+                converged = stalled(trainer.validation, train_config.patience,
+                                    train_config.min_improvement)
             if bar is not None:
                 bar.update(1)
-                bar.set_postfix(loss=f'{loss:.4f}', lr=f"{trainer.current_lrs()['unet']:.1e}")
+                bar.set_postfix(loss=f'{loss:.4f}', lr=f"{trainer.current_lrs()['unet']:.1e}",
+                                val=f'{trainer.validation[-1][1]:.4f}' if trainer.validation
+                                else '-')
             if train_config.checkpoint_every and (
                     trainer.step_count % train_config.checkpoint_every == 0):
                 last = save()
@@ -178,7 +212,11 @@ def train(
     if last is None or last.training is None or last.training['step'] != trainer.step_count:
         last = save()
     final = float(np.mean(trainer.losses[-50:])) if trainer.losses else float('nan')
-    return TrainResult(out_path, plot, trainer.step_count, final, last.version, interrupted)
+    if converged:
+        LOG.info('validation loss stopped falling: stopped at step %d of %d',
+                 trainer.step_count, total)
+    return TrainResult(out_path, plot, trainer.step_count, final, last.version, interrupted,
+                       tuple(trainer.validation), converged)
 
 
 def train_data_root(

@@ -55,8 +55,18 @@ class TrainConfig:
     checkpoint_every: int = 1000
     seed: int = 0
     num_workers: int = 0
+    validate_every: int = 0
+    """Score the held-out validation loss every this many steps (0: never)."""
+    patience: int = 0
+    """Stop once this many validations in a row failed to lower the best validation loss
+    by ``min_improvement`` (relative); 0: train all ``steps``."""
+    min_improvement: float = 0.01
 
     def __post_init__(self) -> None:
+        if self.validate_every < 0 or self.patience < 0 or self.min_improvement < 0:
+            raise TrainingError('validate_every, patience and min_improvement must be ≥ 0')
+        if self.patience and not self.validate_every:
+            raise TrainingError('patience needs validate_every > 0')
         if self.schedule not in ('cosine', 'constant'):
             raise TrainingError(f"schedule {self.schedule!r} is not 'cosine' or 'constant'")
         if self.batch_size < 1 or self.steps < 0 or self.epochs < 1:
@@ -141,6 +151,8 @@ class Trainer:
         self.ema = EMA(model, config.ema_power, config.ema_max_decay) if config.ema else None
         self.step_count = 0
         self.losses: list[float] = []
+        self.validation: list[tuple[int, float]] = []
+        """(step, held-out validation loss) pairs, in step order."""
         self._generator = torch.Generator(device=self.device).manual_seed(config.seed)
 
     # -- learning rate -----------------------------------------------------------------------
@@ -226,6 +238,7 @@ class Trainer:
                 'optimizer': self.optimizer.state_dict(),
                 'ema_updates': self.ema.updates if self.ema is not None else 0,
                 'losses': list(self.losses),
+                'validation': [list(point) for point in self.validation],
                 'rng': self._generator.get_state(),
                 'train_config': self.config.to_dict(),
             }
@@ -259,6 +272,7 @@ class Trainer:
                 raise TrainingError(f'cannot resume the optimizer: {exc}') from exc
             trainer.step_count = int(state['step'])
             trainer.losses = [float(v) for v in state.get('losses', [])]
+            trainer.validation = [(int(s), float(v)) for s, v in state.get('validation', [])]
             if isinstance(state.get('rng'), torch.Tensor):
                 trainer._generator.set_state(state['rng'])
             if trainer.ema is not None:

@@ -1,0 +1,234 @@
+"""Learning curves of the offline base policy: what limits it (docs/learning.md).
+
+For every observation kind (``--obs``) and demo count (``--demos``), one cell: offline IL
+with the demo's recipe (``DemoPlan.policy_config`` / ``train_config``: U-Net 32/64/128,
+clean-sample prediction, LR 1e-3 cosine over ``--max-steps``, EMA, batch 64) on the first
+N of the training demos, the held-out validation loss every ``--validate-every`` steps
+and a stop once it has stopped falling (``--patience`` validations without a 1 % gain),
+then:
+
+- the score on ``--layouts`` held-out evaluation layouts (the study's ``EVAL_SEED`` range,
+  used for nothing but this score), its point histogram and where each block ended
+  (``sim.scoring.block_stages``: not reached, not grasped, not placed, wrong box, out of
+  order, sorted);
+- the action error of sampled chunks on the held-out validation demos (TCP position,
+  gripper width, open/closed agreement).
+
+Layouts: training demos ``TRAIN_SEED + i``, validation demos ``VALIDATION_SEED + i``,
+evaluation ``EVAL_SEED + i``: three disjoint ranges. The expert's own score on the same
+evaluation layouts is the limit every cell is compared with.
+
+    .venv/bin/python bench/learning_curve.py --out DIR [--obs perceived_state sim_state]
+        [--demos 150 300 600 1200] [--worker 0/2]
+
+``--worker k/n`` runs every n-th cell from the k-th (run n processes for n cores; they
+share DIR: the demos are synthesised once, under a lock). A finished cell is
+``DIR/<obs>-<N>.json`` and is skipped on a rerun, so an interrupted run resumes. Once every
+cell is there, ``DIR/report.json``, ``DIR/curves.png`` (validation curves) and
+``DIR/scores.png`` (score against demos) are written and the table printed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fcntl
+import json
+import logging
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from robopocket_ros.dataset import DataRoot
+from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.demo.phases import synthesise_demos
+from robopocket_ros.demo.plan import EVAL_SEED, DemoPlan
+from robopocket_ros.policy import Checkpoint, DiffusionPolicy
+from robopocket_ros.policy.normalizer import Normalizer
+from robopocket_ros.sim import GRIP_THRESHOLD, ExpertPolicy, SimConfig, evaluate
+from robopocket_ros.sim.scoring import STAGES, block_stages
+from robopocket_ros.training import train
+from robopocket_ros.training.trainer import Trainer
+from robopocket_ros.training.validation import HeldOut, action_error, flattened_at
+
+TRAIN_SEED = 2_000_000
+VALIDATION_SEED = 3_000_000
+VALIDATION_DEMOS = 100
+LOG = logging.getLogger('learning_curve')
+
+
+def _plan(obs: str) -> DemoPlan:
+    return DemoPlan.default(obs=obs)  # type: ignore[arg-type]
+
+
+def demo_records(out: Path, obs: str, name: str, first_seed: int, count: int) -> list[Any]:
+    """The ``count`` expert demos of ``obs`` from layout ``first_seed`` on, synthesised
+    once into ``out/data-<obs>-<name>`` (under a lock shared by the workers)."""
+    root = out / f'data-{obs}-{name}'
+    with (out / '.synth.lock').open('w') as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        done = root / '.done'
+        if not done.exists():
+            if root.exists():
+                import shutil
+                shutil.rmtree(root)
+            started = time.monotonic()
+            synthesise_demos(root, range(first_seed, first_seed + count), _plan(obs), name)
+            done.write_text(f'{time.monotonic() - started:.1f}\n')
+            LOG.info('synthesised %d %s demos of %s in %.0f s', count, name, obs,
+                     time.monotonic() - started)
+    records = DataRoot(root).episodes(kind='demo')
+    return sorted(records, key=lambda r: r.meta.episode_id)[:count]
+
+
+def run_cell(out: Path, obs: str, demos: int, max_demos: int, args: argparse.Namespace
+             ) -> dict[str, Any]:
+    plan = _plan(obs)
+    policy_config = plan.policy_config()
+    spec = policy_config.observation
+    train_records = demo_records(out, obs, 'train', TRAIN_SEED, max_demos)[:demos]
+    val_records = demo_records(out, obs, 'validation', VALIDATION_SEED, VALIDATION_DEMOS)
+    data = SampleDataset(train_records, spec, policy_config.pred_horizon,
+                         policy_config.action_dt)
+    held = HeldOut.of(SampleDataset(val_records, spec, policy_config.pred_horizon,
+                                    policy_config.action_dt))
+    config = plan.train_config().with_(steps=args.max_steps, validate_every=args.validate_every,
+                                       patience=args.patience, seed=0)
+    torch.manual_seed(0)
+    started = time.monotonic()
+    ckpt_path = out / f'{obs}-{demos}.ckpt'
+    result = train(data, Normalizer.from_stats(data.stats()), policy_config, config,
+                   ckpt_path, progress=False, version_prefix=f'curve-{obs}-{demos}',
+                   held_out=held)
+    train_s = time.monotonic() - started
+    checkpoint = Checkpoint.load(ckpt_path)
+    trainer = Trainer.resume(checkpoint, config, config.steps, 'cpu')
+    error = action_error(trainer, held, GRIP_THRESHOLD)
+    policy = DiffusionPolicy.from_checkpoint(checkpoint, 'cpu')
+    queries = 0
+
+    def predict(observations: list[Any]) -> Any:
+        nonlocal queries
+        queries += 1
+        return policy.predict(observations, seed=queries)
+
+    started = time.monotonic()
+    layouts = list(range(EVAL_SEED, EVAL_SEED + args.layouts))
+    scored = evaluate(predict, spec, layouts, SimConfig(),
+                      exec_horizon=policy_config.exec_horizon)
+    eval_s = time.monotonic() - started
+    stages = Counter(stage for s in scored.scores for stage in block_stages(s))
+    return {
+        'obs': obs, 'demos': demos, 'samples': len(data), 'held_out_samples': held.samples,
+        'steps': result.steps, 'converged': result.converged,
+        'flattened_at': flattened_at(result.validation) if result.validation else None,
+        'best_validation': min((v for _, v in result.validation), default=None),
+        'validation': [list(p) for p in result.validation],
+        'final_train_loss': result.final_loss,
+        'score': scored.mean_score, 'success_rate': scored.success_rate,
+        'scores': [s.normalized for s in scored.scores],
+        'points_histogram': [sum(1 for s in scored.scores if s.points == p) for p in range(10)],
+        'block_stages': {stage: stages.get(stage, 0) for stage in STAGES},
+        'action_error': {'position_m': error.position_m, 'width_m': error.width_m,
+                         'grip_agreement': error.grip_agreement},
+        'train_s': round(train_s, 1), 'eval_s': round(eval_s, 1),
+        'steps_per_s': round(result.steps / train_s, 2),
+    }
+
+
+def expert_limit(out: Path, layouts: int) -> float:
+    path = out / 'expert.json'
+    if not path.exists():
+        spec = _plan('sim_state').spec()
+        score = evaluate(ExpertPolicy(spec), spec, range(EVAL_SEED, EVAL_SEED + layouts),
+                         SimConfig()).mean_score
+        path.write_text(json.dumps({'score': score}))
+    return float(json.loads(path.read_text())['score'])
+
+
+def summarise(out: Path, cells: list[dict[str, Any]], expert: float) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    kinds = sorted({c['obs'] for c in cells})
+    fig = Figure(figsize=(6 * len(kinds), 4), dpi=100)
+    FigureCanvasAgg(fig)
+    for k, obs in enumerate(kinds):
+        ax = fig.add_subplot(1, len(kinds), k + 1)
+        for c in sorted((c for c in cells if c['obs'] == obs), key=lambda c: c['demos']):
+            ax.plot([p[0] for p in c['validation']], [p[1] for p in c['validation']],
+                    'o-', ms=2, label=f"{c['demos']} demos (flat at {c['flattened_at']})")
+        ax.set_yscale('log')
+        ax.set_xlabel('training step')
+        ax.set_ylabel('held-out validation loss')
+        ax.set_title(obs)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(str(out / 'curves.png'))
+    fig = Figure(figsize=(6, 4), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for obs in kinds:
+        row = sorted((c for c in cells if c['obs'] == obs), key=lambda c: c['demos'])
+        ax.plot([c['demos'] for c in row], [c['score'] for c in row], 'o-', label=obs)
+    ax.axhline(expert, ls='--', color='grey', label=f'scripted expert {expert:.2f}')
+    ax.set_xscale('log')
+    ax.set_xlabel('expert demos')
+    ax.set_ylabel('score (points / 9), held-out layouts')
+    ax.set_ylim(0, 1.05)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(str(out / 'scores.png'))
+    (out / 'report.json').write_text(json.dumps({'expert': expert, 'cells': cells}, indent=1))
+    print(f"{'obs':16} {'demos':>5} {'steps':>6} {'flat@':>6} {'val':>7} {'score':>6} "
+          f"{'pos err':>8} {'grip ok':>7}  stages ({', '.join(STAGES)})")
+    for c in sorted(cells, key=lambda c: (c['obs'], c['demos'])):
+        stages = ' '.join(str(c['block_stages'][s]) for s in STAGES)
+        print(f"{c['obs']:16} {c['demos']:5d} {c['steps']:6d} {c['flattened_at']!s:>6} "
+              f"{c['best_validation']:7.4f} {c['score']:6.3f} "
+              f"{c['action_error']['position_m'] * 100:6.2f}cm "
+              f"{c['action_error']['grip_agreement']:7.3f}  {stages}")
+    print(f'scripted expert on the same layouts: {expert:.3f}')
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n')[0])
+    parser.add_argument('--out', type=Path, required=True)
+    parser.add_argument('--obs', nargs='+', default=['perceived_state', 'sim_state'])
+    parser.add_argument('--demos', nargs='+', type=int, default=[150, 300, 600, 1200])
+    parser.add_argument('--max-steps', type=int, default=16000)
+    parser.add_argument('--validate-every', type=int, default=500)
+    parser.add_argument('--patience', type=int, default=4)
+    parser.add_argument('--layouts', type=int, default=200)
+    parser.add_argument('--threads', type=int, default=1)
+    parser.add_argument('--worker', default='0/1', help='k/n: run every n-th cell from k')
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s: %(message)s')
+    torch.set_num_threads(args.threads)
+    k, n = (int(v) for v in args.worker.split('/'))
+    args.out.mkdir(parents=True, exist_ok=True)
+    cells = [(obs, d) for d in sorted(args.demos) for obs in args.obs]
+    for i, (obs, demos) in enumerate(cells):
+        path = args.out / f'{obs}-{demos}.json'
+        if i % n != k or path.exists():
+            continue
+        LOG.info('cell %s, %d demos: training', obs, demos)
+        cell = run_cell(args.out, obs, demos, max(args.demos), args)
+        path.write_text(json.dumps(cell))
+        LOG.info('cell %s, %d demos: %d steps (flat at %s), score %.3f, %.0f s',
+                 obs, demos, cell['steps'], cell['flattened_at'], cell['score'],
+                 cell['train_s'] + cell['eval_s'])
+    done = [json.loads((args.out / f'{o}-{d}.json').read_text()) for o, d in cells
+            if (args.out / f'{o}-{d}.json').exists()]
+    if len(done) == len(cells):
+        summarise(args.out, done, expert_limit(args.out, args.layouts))
+    else:
+        print(f'{len(done)} of {len(cells)} cells finished; rerun to resume')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
