@@ -22,13 +22,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--out', default='robopocket_demo',
                         help='output directory (must not hold an earlier run\'s data)')
     parser.add_argument('--seed', type=int, default=0,
-                        help='0..9: changes the demo and PI layouts and the torch seeds')
+                        help='0..999: changes the demo and PI layouts and the torch seeds')
+    parser.add_argument('--eval-seed', type=int, default=None,
+                        help='first held-out evaluation layout (default 1000000); every '
+                             'evaluation layout stays below the training ones (2000000)')
     parser.add_argument('--obs', default='state', metavar='OBS',
                         choices=LiteralChoices('robopocket_ros.demo.plan', 'ObsKind'),
                         help="policy input, each with TCP pose + gripper: 'sim_state' "
                              "(alias 'state', the privileged sim extra; CPU minutes), "
-                             "'perceived_state' (a simulated wrist-camera detector; CPU "
-                             "minutes) or 'image' (camera; needs a GPU)")
+                             "'perceived_state' (a simulated wrist-camera detector), "
+                             "'object_map' (the detector's outputs remembered in the "
+                             "phone's SLAM world; CPU minutes) or 'image' (camera; needs a "
+                             "GPU)")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -56,7 +61,9 @@ def run(args: argparse.Namespace) -> int:
     log = logging.getLogger('robopocket.demo')
     kind = BimanualDemoPlan if args.task == 'bimanual' else DemoPlan
     try:
-        plan = (kind.quick if args.quick else kind.default)(seed=args.seed, obs=args.obs)
+        extra = {} if args.eval_seed is None else {'eval_first': args.eval_seed}
+        plan = (kind.quick if args.quick else kind.default)(seed=args.seed, obs=args.obs,
+                                                            **extra)
     except DemoError as exc:
         raise UsageError(str(exc)) from exc
     out = Path(args.out).expanduser().resolve()

@@ -19,9 +19,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='a CI-sized smoke run (one seed, state, tiny sizes, scores ≈ 0)')
     parser.add_argument('--seeds', type=int, default=None,
                         help='seeds 0..N-1 (default 5; --quick: 1)')
+    parser.add_argument('--seed-start', type=int, default=0,
+                        help='first seed: the study runs seeds S … S+N-1 (default 0)')
+    parser.add_argument('--eval-seed', type=int, default=None,
+                        help='the k-th seed is scored on layouts from E + k·10000 on '
+                             '(default 1000000: the layouts of the published table)')
     parser.add_argument('--obs', nargs='+', default=None, metavar='OBS',
-                        help='observation kinds (default: perceived_state state, of those '
-                             "the demo knows; --quick: state); 'image' needs a GPU")
+                        help='observation kinds (default: object_map perceived_state state, '
+                             "of those the demo knows; --quick: state); 'image' needs a GPU")
     parser.add_argument('--device', default='cpu', choices=('cpu', 'cuda'),
                         help='torch device of finetuning and of the inference and trainer '
                              'nodes (base training and evaluation use CUDA when present)')
@@ -54,6 +59,9 @@ def run(args: argparse.Namespace) -> int:
         changes['seeds'] = args.seeds
     if args.obs is not None:
         changes['obs'] = tuple(args.obs)
+    changes['seed_start'] = args.seed_start
+    if args.eval_seed is not None:
+        changes['eval_seed'] = args.eval_seed
     try:
         plan = (StudyPlan.quick if args.quick else StudyPlan.default)(**changes).with_device(
             args.device)

@@ -37,10 +37,13 @@ ObsKind = Literal['state', 'sim_state', 'perceived_state', 'object_map', 'image'
 """The policy inputs; ``state`` is an alias of ``sim_state``."""
 OBS_KINDS: tuple[ObsKind, ...] = get_args(ObsKind)
 EVAL_SEED = 1_000_000
-"""First held-out evaluation layout (``robopocket eval``'s default range); the same for
-every arm and every ``--seed``."""
+"""First held-out evaluation layout by default (``robopocket eval``'s default range, the
+demo's ``--eval-seed``); the same for every arm and every ``--seed``."""
+TRAIN_SEED = 2_000_000
+"""Training layouts start here; every evaluation layout lies below (and ≥ 0)."""
 SEED_BLOCK = 100_000
-"""Layout seeds of one ``--seed``: [2_000_000 + seed * SEED_BLOCK, ... + SEED_BLOCK)."""
+"""Layout seeds of one ``--seed``: [TRAIN_SEED + seed * SEED_BLOCK, ... + SEED_BLOCK)."""
+MAX_SEED = 999
 IMAGE_SPEC = ObservationSpec(image_size=96, tcp_pose=True, gripper=True, extras=())
 
 
@@ -54,6 +57,8 @@ class DemoPlan:
 
     seed: int = 0
     obs: ObsKind = 'state'
+    eval_first: int = EVAL_SEED
+    """First held-out evaluation layout (``--eval-seed``)."""
     base_demos: int = 150
     """Expert demos synthesised straight into the data root (images only for 'image')."""
     streamed_demos: int = 4
@@ -78,9 +83,12 @@ class DemoPlan:
     """How long to wait for the trainer to reach its last step after the PI round."""
 
     def __post_init__(self) -> None:
-        if not 0 <= self.seed < 10:
-            raise DemoError(f'--seed must be in 0..9 (layout seeds stay below the evaluation '
-                            f'range {EVAL_SEED}), got {self.seed}')
+        if not 0 <= self.seed <= MAX_SEED:
+            raise DemoError(f'--seed must be in 0..{MAX_SEED}, got {self.seed}')
+        if not 0 <= self.eval_first <= TRAIN_SEED - self.eval_episodes:
+            raise DemoError(f'--eval-seed must be in 0..{TRAIN_SEED - self.eval_episodes} '
+                            f'(evaluation layouts stay below the training layouts from '
+                            f'{TRAIN_SEED}), got {self.eval_first}')
         if self.obs not in OBS_KINDS:
             raise DemoError(f'--obs must be one of {", ".join(OBS_KINDS)}, got {self.obs!r}')
         for name in ('base_demos', 'base_steps', 'eval_episodes', 'budget', 'finetune_steps',
@@ -107,7 +115,7 @@ class DemoPlan:
     # -- seeds --------------------------------------------------------------------------------
 
     def _seeds(self, offset: int, count: int) -> list[int]:
-        start = 2_000_000 + self.seed * SEED_BLOCK + offset
+        start = TRAIN_SEED + self.seed * SEED_BLOCK + offset
         return list(range(start, start + count))
 
     def base_seeds(self) -> list[int]:
@@ -128,7 +136,7 @@ class DemoPlan:
 
     def eval_seeds(self) -> list[int]:
         """Held-out evaluation layouts (disjoint from every seed above)."""
-        return list(range(EVAL_SEED, EVAL_SEED + self.eval_episodes))
+        return list(range(self.eval_first, self.eval_first + self.eval_episodes))
 
     # -- recipes ------------------------------------------------------------------------------
 

@@ -13,13 +13,13 @@ import json
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any, cast, get_args
 
-from robopocket_ros.demo.plan import EVAL_SEED, DemoPlan, ObsKind
+from robopocket_ros.demo.plan import EVAL_SEED, MAX_SEED, TRAIN_SEED, DemoPlan, ObsKind
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.training.online import OnlineConfig
 
 EVAL_BLOCK = 10_000
-"""Evaluation layouts of seed s: [EVAL_SEED + s·EVAL_BLOCK, ... + layouts)."""
-PREFERRED_OBS = ('perceived_state', 'state')
+"""Evaluation layouts of the study's k-th seed: [eval_seed + k·EVAL_BLOCK, ... + layouts)."""
+PREFERRED_OBS = ('object_map', 'perceived_state', 'state')
 """The default observation kinds, in this order, of those DemoPlan knows."""
 DEVICES = ('cpu', 'cuda')
 
@@ -30,15 +30,11 @@ class StudyError(RobopocketError):
 
 @dataclass(frozen=True)
 class ArmPlan(DemoPlan):
-    """The demo's plan of one (obs, seed) of a study: its own evaluation layouts and the
-    torch device of finetuning (the nodes get it as a parameter too)."""
+    """The demo's plan of one (obs, seed) of a study (its own evaluation layouts from
+    ``eval_first``) and the torch device of finetuning (the nodes get it as a parameter
+    too)."""
 
-    eval_first: int = EVAL_SEED
     device: str = 'cpu'
-
-    def eval_seeds(self) -> list[int]:
-        """This seed's held-out layouts."""
-        return list(range(self.eval_first, self.eval_first + self.eval_episodes))
 
     def online_config(self) -> OnlineConfig:
         """The demo's finetuning recipe on ``device``."""
@@ -56,7 +52,7 @@ def known_obs() -> tuple[str, ...]:
 
 
 def default_obs() -> tuple[str, ...]:
-    """perceived_state and state (the kinds of those DemoPlan knows)."""
+    """object_map, perceived_state and state (the kinds of those DemoPlan knows)."""
     return tuple(o for o in PREFERRED_OBS if o in known_obs()) or ('state',)
 
 
@@ -67,6 +63,11 @@ class StudyPlan:
     arm: ArmPlan = field(default_factory=ArmPlan)
     """Sizes and recipes of every (obs, seed); its seed, obs and eval_first are set per unit."""
     seeds: int = 5
+    seed_start: int = 0
+    """The seeds are seed_start … seed_start + seeds − 1 (``--seed-start``)."""
+    eval_seed: int = EVAL_SEED
+    """Seed k-th of the study is scored on layouts from eval_seed + k · EVAL_BLOCK
+    (``--eval-seed``)."""
     obs: tuple[str, ...] = field(default_factory=default_obs)
     multipliers: tuple[int, ...] = (1, 2, 4)
     """Extra-demo arms at k·E expert steps, E = max(B, the PI arm's saved expert steps)."""
@@ -75,7 +76,16 @@ class StudyPlan:
 
     def __post_init__(self) -> None:
         if not 1 <= self.seeds <= 10:
-            raise StudyError(f'--seeds must be in 1..10 (DemoPlan seeds 0..9), got {self.seeds}')
+            raise StudyError(f'--seeds must be in 1..10, got {self.seeds}')
+        if not 0 <= self.seed_start <= MAX_SEED + 1 - self.seeds:
+            raise StudyError(f'--seed-start must be in 0..{MAX_SEED + 1 - self.seeds} for '
+                             f'{self.seeds} seeds, got {self.seed_start}')
+        last = self.eval_seed + (self.seeds - 1) * EVAL_BLOCK + self.arm.eval_episodes
+        if self.eval_seed < 0 or last > TRAIN_SEED:
+            raise StudyError(f'--eval-seed must be in 0..'
+                             f'{TRAIN_SEED - last + self.eval_seed} for {self.seeds} seeds '
+                             f'(evaluation layouts stay below the training layouts from '
+                             f'{TRAIN_SEED}), got {self.eval_seed}')
         if not self.obs or len(set(self.obs)) != len(self.obs):
             raise StudyError(f'--obs needs distinct observation kinds, got {list(self.obs)}')
         for obs in self.obs:
@@ -117,11 +127,15 @@ class StudyPlan:
     def arm_plan(self, obs: str, seed: int) -> ArmPlan:
         """The demo plan of one (obs, seed): its own layouts, its own evaluation block."""
         return replace(self.arm, obs=cast(ObsKind, obs), seed=seed,
-                       eval_first=EVAL_SEED + seed * EVAL_BLOCK)
+                       eval_first=self.eval_seed + (seed - self.seed_start) * EVAL_BLOCK)
+
+    def seed_list(self) -> list[int]:
+        """The study's seeds, in order."""
+        return list(range(self.seed_start, self.seed_start + self.seeds))
 
     def cells(self) -> list[tuple[str, int]]:
         """Every (obs, seed), in the order they run."""
-        return [(obs, seed) for obs in self.obs for seed in range(self.seeds)]
+        return [(obs, seed) for obs in self.obs for seed in self.seed_list()]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (``plan.json``, the report)."""

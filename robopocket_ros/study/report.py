@@ -44,9 +44,10 @@ def _record(store: StudyDir, obs: str, seed: int, unit: str) -> dict[str, Any]:
 
 def _obs_report(plan: StudyPlan, store: StudyDir, obs: str) -> dict[str, Any]:
     names = arm_names(plan.multipliers)
+    seeds = plan.seed_list()
     records = {seed: {a: _record(store, obs, seed, f'arm_{a}') for a in names}
-               for seed in range(plan.seeds)}
-    scores = {a: [[p / MAX_POINTS for p in records[s][a]['points']] for s in range(plan.seeds)]
+               for seed in seeds}
+    scores = {a: [[p / MAX_POINTS for p in records[s][a]['points']] for s in seeds]
               for a in names}
     intervals = bootstrap(scores, DIFFERENCES, reps=plan.bootstrap_reps,
                           seed=plan.bootstrap_seed)
@@ -54,7 +55,7 @@ def _obs_report(plan: StudyPlan, store: StudyDir, obs: str) -> dict[str, Any]:
     for a in names:
         per_seed = [{'seed': s, **{k: records[s][a][k] for k in (
             'score', 'expert_steps', 'operator_steps', 'episodes', 'finetune_steps',
-            'version', 'checkpoint')}} for s in range(plan.seeds)]
+            'version', 'checkpoint')}} for s in seeds]
         arms_doc[a] = {
             'score': intervals[a].to_dict(),
             'expert_steps': float(np.mean([r['expert_steps'] for r in per_seed])),
@@ -73,9 +74,9 @@ def _obs_report(plan: StudyPlan, store: StudyDir, obs: str) -> dict[str, Any]:
             'claim': 'the 95 % interval of PI@B − demos@B is above 0',
             'holds': one_b['low'] > 0, 'difference': one_b},
     }
-    first = plan.arm_plan(obs, 0).eval_seeds()[0]
-    return {'seeds': list(range(plan.seeds)), 'layouts_per_seed': plan.arm.eval_episodes,
-            'first_layout_of_seed_0': first, 'arms': arms_doc, 'differences': diffs,
+    first = plan.arm_plan(obs, seeds[0]).eval_seeds()[0]
+    return {'seeds': seeds, 'layouts_per_seed': plan.arm.eval_episodes,
+            'first_layout_of_first_seed': first, 'arms': arms_doc, 'differences': diffs,
             'claims': claims}
 
 
