@@ -14,6 +14,12 @@ then:
 - the action error of sampled chunks on the held-out validation demos (TCP position,
   gripper width, open/closed agreement).
 
+``sim_positions`` is a diagnostic, not a policy input a phone could give: ``sim_state`` with
+its task-state values (held, in own box, next block, gripper closed) zeroed in training and
+in evaluation, i.e. the exact positions of every object, always in view. Between it,
+``sim_state`` and the detector observations it separates what the task state adds from
+what noise, dropouts and the field of view take away.
+
 Layouts: training demos ``TRAIN_SEED + i``, validation demos ``VALIDATION_SEED + i``,
 evaluation ``EVAL_SEED + i``: three disjoint ranges. The expert's own score on the same
 evaluation layouts is the limit every cell is compared with.
@@ -21,9 +27,11 @@ evaluation layouts is the limit every cell is compared with.
     .venv/bin/python bench/learning_curve.py --out DIR [--obs perceived_state sim_state]
         [--demos 150 300 600 1200] [--worker 0/2]
 
-``--worker k/n`` runs every n-th cell from the k-th (run n processes for n cores; they
-share DIR: the demos are synthesised once, under a lock). A finished cell is
-``DIR/<obs>-<N>.json`` and is skipped on a rerun, so an interrupted run resumes. Once every
+Run it in as many processes as there are cores, each with the same arguments (or
+``--worker k/n``: every n-th cell from the k-th): they share DIR, each takes the next cell
+nobody has claimed (``DIR/<obs>-<N>.claim``), and the demos are synthesised once, under a
+lock. A finished cell is ``DIR/<obs>-<N>.json`` and is skipped on a rerun; a claim without
+its JSON after an interruption is cleared with ``--reclaim``. Once every
 cell is there, ``DIR/report.json``, ``DIR/curves.png`` (validation curves) and
 ``DIR/scores.png`` (score against demos) are written and the table printed.
 """
@@ -60,14 +68,27 @@ VALIDATION_DEMOS = 100
 LOG = logging.getLogger('learning_curve')
 
 
+SIM_STATE_FLAGS = [10 + i for i in (3, 4, 8, 9, 13, 14, 24, 25, 26, 27, 28)]
+"""Low-dim columns of SIM_STATE_SPEC (TCP pose 9, width 1, then sim_state) that hold task
+state: per block held and in-own-box, the next block one-hot, gripper closed."""
+MASKED = {'sim_positions': ('sim_state', SIM_STATE_FLAGS)}
+"""Diagnostic kinds: (the observation kind they train on, the low-dim columns zeroed)."""
+
+
 def _plan(obs: str) -> DemoPlan:
-    return DemoPlan.default(obs=obs)  # type: ignore[arg-type]
+    kind = MASKED[obs][0] if obs in MASKED else obs
+    return DemoPlan.default(obs=kind)  # type: ignore[arg-type]
+
+
+def _masked(obs: str) -> list[int]:
+    return MASKED[obs][1] if obs in MASKED else []
 
 
 def demo_records(out: Path, obs: str, name: str, first_seed: int, count: int) -> list[Any]:
     """The ``count`` expert demos of ``obs`` from layout ``first_seed`` on, synthesised
     once into ``out/data-<obs>-<name>`` (under a lock shared by the workers)."""
-    root = out / f'data-{obs}-{name}'
+    kind = MASKED[obs][0] if obs in MASKED else obs
+    root = out / f'data-{kind}-{name}'
     with (out / '.synth.lock').open('w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         done = root / '.done'
@@ -76,7 +97,7 @@ def demo_records(out: Path, obs: str, name: str, first_seed: int, count: int) ->
                 import shutil
                 shutil.rmtree(root)
             started = time.monotonic()
-            synthesise_demos(root, range(first_seed, first_seed + count), _plan(obs), name)
+            synthesise_demos(root, range(first_seed, first_seed + count), _plan(kind), name)
             done.write_text(f'{time.monotonic() - started:.1f}\n')
             LOG.info('synthesised %d %s demos of %s in %.0f s', count, name, obs,
                      time.monotonic() - started)
@@ -91,10 +112,13 @@ def run_cell(out: Path, obs: str, demos: int, max_demos: int, args: argparse.Nam
     spec = policy_config.observation
     train_records = demo_records(out, obs, 'train', TRAIN_SEED, max_demos)[:demos]
     val_records = demo_records(out, obs, 'validation', VALIDATION_SEED, VALIDATION_DEMOS)
+    masked = _masked(obs)
     data = SampleDataset(train_records, spec, policy_config.pred_horizon,
                          policy_config.action_dt)
-    held = HeldOut.of(SampleDataset(val_records, spec, policy_config.pred_horizon,
-                                    policy_config.action_dt))
+    val = SampleDataset(val_records, spec, policy_config.pred_horizon, policy_config.action_dt)
+    for dataset in (data, val):
+        dataset.low_dim[:, masked] = 0.0
+    held = HeldOut.of(val)
     config = plan.train_config().with_(steps=args.max_steps, validate_every=args.validate_every,
                                        patience=args.patience, seed=0)
     torch.manual_seed(0)
@@ -113,6 +137,8 @@ def run_cell(out: Path, obs: str, demos: int, max_demos: int, args: argparse.Nam
     def predict(observations: list[Any]) -> Any:
         nonlocal queries
         queries += 1
+        for o in observations:
+            o.low_dim[masked] = 0.0
         return policy.predict(observations, seed=queries)
 
     started = time.monotonic()
@@ -205,15 +231,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--layouts', type=int, default=200)
     parser.add_argument('--threads', type=int, default=1)
     parser.add_argument('--worker', default='0/1', help='k/n: run every n-th cell from k')
+    parser.add_argument('--summary', action='store_true',
+                        help='only write the report of the cells finished so far')
+    parser.add_argument('--reclaim', action='store_true',
+                        help='clear the claims of unfinished cells (after an interruption)')
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s: %(message)s')
     torch.set_num_threads(args.threads)
     k, n = (int(v) for v in args.worker.split('/'))
     args.out.mkdir(parents=True, exist_ok=True)
     cells = [(obs, d) for d in sorted(args.demos) for obs in args.obs]
+    if args.reclaim:
+        for obs, demos in cells:
+            if not (args.out / f'{obs}-{demos}.json').exists():
+                (args.out / f'{obs}-{demos}.claim').unlink(missing_ok=True)
     for i, (obs, demos) in enumerate(cells):
         path = args.out / f'{obs}-{demos}.json'
-        if i % n != k or path.exists():
+        if args.summary or i % n != k or path.exists():
+            continue
+        try:
+            (args.out / f'{obs}-{demos}.claim').open('x').close()
+        except FileExistsError:
             continue
         LOG.info('cell %s, %d demos: training', obs, demos)
         cell = run_cell(args.out, obs, demos, max(args.demos), args)
@@ -223,7 +261,7 @@ def main(argv: list[str] | None = None) -> int:
                  cell['train_s'] + cell['eval_s'])
     done = [json.loads((args.out / f'{o}-{d}.json').read_text()) for o, d in cells
             if (args.out / f'{o}-{d}.json').exists()]
-    if len(done) == len(cells):
+    if len(done) == len(cells) or (args.summary and done):
         summarise(args.out, done, expert_limit(args.out, args.layouts))
     else:
         print(f'{len(done)} of {len(cells)} cells finished; rerun to resume')

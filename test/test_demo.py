@@ -22,13 +22,21 @@ CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'dem
 pytestmark = pytest.mark.usefixtures('whole_system_alone')
 
 
+PACE_RATE = 10.0
+BUDGET = 800
+"""The quick run is paced (the quick study runs instant PI in real time), with a budget
+whose round outlasts the trainer's 100 finetuning steps at 10 steps per collected second:
+the pacing covers the trainer's whole run."""
+
+
 @pytest.fixture(scope='module')
 def quick_run(tmp_path_factory: pytest.TempPathFactory, ros_env_module: dict[str, str]
               ) -> tuple[Path, dict[str, object], dict[str, object], str]:
     out = tmp_path_factory.mktemp('demo') / 'out'
     proc = subprocess.run(
-        [*CLI, '--quick', '--no-progress', '--out', str(out)], env=ros_env_module,
-        capture_output=True, text=True, timeout=540)
+        [*CLI, '--quick', '--no-progress', '--out', str(out), '--pace-rate', str(PACE_RATE),
+         '--budget', str(BUDGET)],
+        env=ros_env_module, capture_output=True, text=True, timeout=540)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-6000:]
     report = json.loads((out / 'report.json').read_text(encoding='utf8'))
@@ -44,6 +52,17 @@ def test_quick_demo_reports_a_score_in_range_for_every_arm(quick_run: tuple) -> 
         assert len(report['arms'][arm]['points']) == DemoPlan.quick().eval_episodes
     assert summary['instant_pi_score'] == report['arms']['instant_pi']['score']
     assert summary['base_score'] == report['arms']['base']['score']
+
+
+@pytest.mark.timeout(600)
+def test_paced_quick_demo_holds_the_trainer_steps_per_collected_second(quick_run: tuple
+                                                                      ) -> None:
+    _, report, _, log = quick_run
+    paced = report['pi']['paced']
+    assert paced['rate'] == PACE_RATE and not paced['trainer_stalled']
+    assert paced['collected_s'] > 5 and paced['waited_steps'] > 0
+    assert abs(paced['achieved'] - PACE_RATE) <= 0.1 * PACE_RATE, paced
+    assert 'PACED' in log
 
 
 @pytest.mark.timeout(600)
@@ -105,8 +124,7 @@ def test_quick_demo_gives_the_demos_control_at_least_the_pi_expert_effort(
         quick_run: tuple) -> None:
     _, report, _, _ = quick_run
     arms = report['arms']
-    assert arms['demos']['expert_steps'] >= max(arms['instant_pi']['expert_steps'],
-                                                 DemoPlan.quick().budget)
+    assert arms['demos']['expert_steps'] >= max(arms['instant_pi']['expert_steps'], BUDGET)
     assert arms['finetune_only']['expert_steps'] == 0
 
 

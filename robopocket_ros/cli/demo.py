@@ -7,6 +7,27 @@ import logging
 
 from robopocket_ros.cli import LiteralChoices, UsageError
 
+
+def add_pacing(parser: argparse.ArgumentParser) -> None:
+    """``--paced`` and ``--pace-rate`` (the demo's and the study's)."""
+    parser.add_argument('--paced', action='store_true',
+                        help='paced mode: the simulated operators wait so that the trainer '
+                             'makes R steps per second of collection (the report labels it '
+                             'PACED); default: real time')
+    parser.add_argument('--pace-rate', type=float, default=None, metavar='R',
+                        help='R of paced mode (implies --paced; default 10)')
+
+
+def pace_rate(args: argparse.Namespace) -> float:
+    """The paced mode's rate the options ask for (0: real time)."""
+    if args.pace_rate is not None:
+        return float(args.pace_rate)
+    if not args.paced:
+        return 0.0
+    from robopocket_ros.demo.plan import PACE_RATE
+
+    return PACE_RATE
+
 TASKS = ('block_sorting', 'bimanual')
 HELP = ('the whole RoboPocket loop on this machine with simulated phones: base demos, base '
         'policy, instant PI through the real nodes, controls, report (docs/demo.md)')
@@ -26,6 +47,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--eval-seed', type=int, default=None,
                         help='first held-out evaluation layout (default 1000000); every '
                              'evaluation layout stays below the training ones (2000000)')
+    parser.add_argument('--budget', type=int, default=None, metavar='B',
+                        help='expert effort B of the PI round and of every control, in '
+                             'expert-controlled control steps (default 2200; --quick: 200)')
+    add_pacing(parser)
     parser.add_argument('--obs', default='state', metavar='OBS',
                         choices=LiteralChoices('robopocket_ros.demo.plan', 'ObsKind'),
                         help="policy input, each with TCP pose + gripper: 'sim_state' "
@@ -61,7 +86,12 @@ def run(args: argparse.Namespace) -> int:
     log = logging.getLogger('robopocket.demo')
     kind = BimanualDemoPlan if args.task == 'bimanual' else DemoPlan
     try:
-        extra = {} if args.eval_seed is None else {'eval_first': args.eval_seed}
+        extra: dict[str, float] = {} if args.eval_seed is None else {
+            'eval_first': args.eval_seed}
+        if pace_rate(args):
+            extra['pace_rate'] = pace_rate(args)
+        if args.budget is not None:
+            extra['budget'] = args.budget
         plan = (kind.quick if args.quick else kind.default)(seed=args.seed, obs=args.obs,
                                                             **extra)
     except DemoError as exc:

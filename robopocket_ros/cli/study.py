@@ -7,6 +7,7 @@ import argparse
 import logging
 
 from robopocket_ros.cli import UsageError
+from robopocket_ros.cli.demo import add_pacing, pace_rate
 
 HELP = ('the data-efficiency study: instant PI through the real nodes against extra demos '
         'at 1/2/4× the effort, finetune only and offline PI, over seeds with bootstrap '
@@ -30,6 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--device', default='cpu', choices=('cpu', 'cuda'),
                         help='torch device of finetuning and of the inference and trainer '
                              'nodes (base training and evaluation use CUDA when present)')
+    add_pacing(parser)
     parser.add_argument('--out', required=True,
                         help='study directory; rerun with the same options to resume')
     parser.add_argument('--no-progress', action='store_true', help='no progress bars')
@@ -64,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         changes['eval_seed'] = args.eval_seed
     try:
         plan = (StudyPlan.quick if args.quick else StudyPlan.default)(**changes).with_device(
-            args.device)
+            args.device).with_pace(pace_rate(args))
     except StudyError as exc:
         raise UsageError(str(exc)) from exc
     out = Path(args.out).expanduser().resolve()

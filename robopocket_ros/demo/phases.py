@@ -28,6 +28,7 @@ from robopocket_ros.sim import (
     evaluate,
     expert_demo,
 )
+from robopocket_ros.sim.pacing import TrainerPace
 from robopocket_ros.sim.recording import record_segments
 from robopocket_ros.training import TrainResult, train_data_root
 from robopocket_ros.training.online import finetune
@@ -158,6 +159,8 @@ class PhoneRound:
     pi_s: float = 0.0
     foresights: int = 0
     unmatched_foresights: int = 0
+    pace: dict[str, object] | None = None
+    """Paced mode: the rate asked for and what the trainer made per collected second."""
 
 
 async def _connect(phone: object, deadline: float, check: Callable[[], None]) -> None:
@@ -295,9 +298,47 @@ async def phone_round(settings: SystemSettings, plan: DemoPlan, check: Callable[
                                max_steps=plan.pi_max_steps)
         await _wait_for_model(phones, time.monotonic() + startup_timeout_s, check)
 
-        await pi_round(out, plan, [(p.config.device, p.run_pi_episode) for p in phones],
-                       check)
+        pace = TrainerPace(plan.pace_rate, len(phones)) if plan.pace_rate else None
+        watch = None if pace is None else asyncio.ensure_future(
+            watch_trainer(settings.dashboard_url, settings.token, pace))
+        for phone in phones:
+            phone.trainer_pace = pace
+        try:
+            await pi_round(out, plan, [(p.config.device, p.run_pi_episode) for p in phones],
+                           check)
+        finally:
+            if watch is not None:
+                watch.cancel()
+                await asyncio.gather(watch, return_exceptions=True)
+        if pace is not None:
+            out.pace = {'rate': pace.rate, 'trained_steps': pace.trained,
+                        'collected_s': round(pace.collected_s, 1), 'achieved': pace.achieved,
+                        'waited_steps': pace.waits, 'trainer_stalled': pace.stalled}
+            LOG.info('paced: the trainer made %d steps in %.1f s of collection (%.2f per s, '
+                     'asked %.2f); the phones held %d steps waiting', pace.trained,
+                     pace.collected_s, pace.achieved or 0.0, pace.rate, pace.waits)
     return out
+
+
+async def watch_trainer(url: str, token: str, pace: TrainerPace) -> None:
+    """Feed ``pace`` the trainer's step and state from the fleet dashboard's snapshots
+    (``/trainer/status`` as the bridge relays it), reconnecting until cancelled."""
+    import json
+
+    from websockets.asyncio.client import connect
+    from websockets.exceptions import WebSocketException
+
+    while True:
+        try:
+            async with connect(url) as ws:
+                await ws.send(json.dumps({'token': token}))
+                async for text in ws:
+                    trainer = (json.loads(text).get('models') or {}).get('trainer') or {}
+                    if isinstance(trainer.get('step'), int):
+                        pace.trainer(trainer['step'], str(trainer.get('state')))
+        except (OSError, WebSocketException, ValueError) as exc:
+            LOG.warning('paced mode: the dashboard connection broke (%s); reconnecting', exc)
+        await asyncio.sleep(1.0)
 
 
 async def stream_demos(recordings: Sequence[Awaitable[T]], idle: Sequence[Hold],
@@ -342,7 +383,7 @@ async def pi_round(out: PhoneRound, plan: DemoPlan,
     async def worker(name: str, run: Callable[[int], Awaitable[PIResult]]) -> None:
         nonlocal next_index, in_flight
         while out.expert_steps + expected_steps() < plan.budget:
-            if time.monotonic() - t2 > plan.pi_timeout_s:
+            if time.monotonic() - t2 > plan.round_timeout_s():
                 LOG.warning('%s: PI round timed out at %d of %d expert steps', name,
                             out.expert_steps, plan.budget)
                 return

@@ -44,6 +44,10 @@ TRAIN_SEED = 2_000_000
 SEED_BLOCK = 100_000
 """Layout seeds of one ``--seed``: [TRAIN_SEED + seed * SEED_BLOCK, ... + SEED_BLOCK)."""
 MAX_SEED = 999
+PACE_RATE = 10.0
+"""``--paced``'s default: training steps per second of collection (docs/demo.md)."""
+PACED_TIMEOUT_S = 3600.0
+"""The PI round's time limit in paced mode (the world waits for the trainer)."""
 IMAGE_SPEC = ObservationSpec(image_size=96, tcp_pose=True, gripper=True, extras=())
 
 
@@ -63,7 +67,9 @@ class DemoPlan:
     """Expert demos synthesised straight into the data root (images only for 'image')."""
     streamed_demos: int = 4
     """Expert demos recorded through the running system by simulated phones (with images)."""
-    base_steps: int = 3000
+    base_steps: int = 5000
+    """Offline IL steps of the base policy: where the held-out validation loss of 150 demos
+    flattens (docs/learning.md; it was 3000, still falling)."""
     eval_episodes: int = 50
     budget: int = 2200
     """Expert effort B every arm adds: expert-controlled control steps."""
@@ -81,6 +87,9 @@ class DemoPlan:
     """Give up collecting corrections after this long (the report says so)."""
     trainer_timeout_s: float = 600.0
     """How long to wait for the trainer to reach its last step after the PI round."""
+    pace_rate: float = 0.0
+    """Paced mode (``--paced``): the trainer's steps per second of collection the simulated
+    operators wait for (0: real time, the default; docs/demo.md, *Paced mode*)."""
 
     def __post_init__(self) -> None:
         if not 0 <= self.seed <= MAX_SEED:
@@ -95,6 +104,9 @@ class DemoPlan:
                      'sync_every', 'phones', 'pi_max_steps'):
             if getattr(self, name) < 1:
                 raise DemoError(f'{name} must be at least 1, got {getattr(self, name)}')
+        if not 0.0 <= self.pace_rate <= 1000.0:
+            raise DemoError(f'--paced must be in (0, 1000] training steps per second of '
+                            f'collection, got {self.pace_rate}')
         if self.streamed_demos < 0 or self.streamed_demos > self.phones:
             raise DemoError(f'streamed_demos must be in 0..phones ({self.phones}), got '
                             f'{self.streamed_demos}')
@@ -133,6 +145,10 @@ class DemoPlan:
     def control_seed(self, index: int) -> int:
         """Layout of the ``index``-th extra demo of the demos control."""
         return self._seeds(60_000 + index, 1)[0]
+
+    def round_timeout_s(self) -> float:
+        """How long the PI round may take: ``pi_timeout_s``, longer in paced mode."""
+        return max(self.pi_timeout_s, PACED_TIMEOUT_S) if self.pace_rate else self.pi_timeout_s
 
     def eval_seeds(self) -> list[int]:
         """Held-out evaluation layouts (disjoint from every seed above)."""

@@ -133,7 +133,10 @@ def table(report: Mapping[str, Any]) -> str:
         f"PI: {pi['episodes']} assisted episodes on {pi['phones']} phones, "
         f"{pi['expert_steps']} expert steps (budget {report['plan']['budget']}"
         f"{'' if pi['budget_reached'] else ', NOT reached'}), "
-        f"{pi['unmatched_foresights']} of {pi['foresights']} foresights unmatched",
+        f"{pi['unmatched_foresights']} of {pi['foresights']} foresights unmatched"
+        + (f"; PACED: the trainer made {pi['paced']['trained_steps']} steps in "
+           f"{pi['paced']['collected_s']} s of collection ({pi['paced']['achieved'] or 0:.2f} "
+           f"per s, asked {pi['paced']['rate']:g})" if pi.get('paced') else ''),
         f"trainer: finished at step {report['trainer']['step']}, trained on "
         f"{report['trainer']['corrections_trained']} of the saved corrections",
         f"model versions seen by the phones ({len(report['model_versions'])}): "

@@ -66,6 +66,11 @@ class SystemSettings:
         """The bridge's WebSocket address."""
         return f'ws://127.0.0.1:{self.port}/v1'
 
+    @property
+    def dashboard_url(self) -> str:
+        """The bridge's fleet-dashboard WebSocket."""
+        return f'ws://127.0.0.1:{self.port}/dashboard/v1'
+
     @classmethod
     def create(cls, data_root: Path, base_checkpoint: Path, log_dir: Path, *, max_steps: int,
                sync_every: int, batch_size: int, lr: float, encoder_lr: float,

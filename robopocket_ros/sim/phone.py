@@ -48,6 +48,7 @@ from robopocket_ros.sim.intervention import (
     InterventionRule,
     compare_plans,
 )
+from robopocket_ros.sim.pacing import TrainerPace
 from robopocket_ros.sim.perceived import Detector
 from robopocket_ros.sim.render import DEFAULT_CAMERA, CameraMount, Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
@@ -176,6 +177,9 @@ class SimPhone:
                                   arm=config.arm, user=config.user)
         self.world = World.from_seed(0, config.sim)
         self.sensors = SimSensors(config.extras, 0, self.detector)
+        self.trainer_pace: TrainerPace | None = None
+        """Paced mode (:mod:`~robopocket_ros.sim.pacing`): set, the operator waits for the
+        trainer before following the policy."""
         self._frames: OrderedDict[int, tuple[int, SceneState]] = OrderedDict()
         self._acks: dict[tuple[str, str], EpisodeAck] = {}
         self._ack_event = asyncio.Event()
@@ -355,11 +359,15 @@ class SimPhone:
         episode_steps = 0
         corrections: list[tuple[str, int]] = []
         foresights = unmatched = policy_steps = 0
+        pace = self.trainer_pace
+        paced_holds = 0
+        """Still steps waiting for the trainer: they do not count towards ``max_steps``."""
         latencies: list[float] = []
         versions: list[str] = []
         loop = asyncio.get_running_loop()
         waiting_since = loop.time()
-        while not self.world.state.solved and self.world.state.step < cfg.max_steps:
+        while (not self.world.state.solved
+               and self.world.state.step - paced_holds < cfg.max_steps):
             while not self.client.foresight.empty():
                 foresight = self.client.foresight.get_nowait()
                 foresights += 1
@@ -386,14 +394,22 @@ class SimPhone:
             if operator.correcting and episode is not None:
                 await self._expert_step()
                 episode_steps += 1
+                if pace is not None:
+                    pace.collected(CONTROL_DT)
                 if operator.on_expert_step() is Decision.HAND_BACK:
                     await self.client.stop_episode(episode, 'correction')
                     corrections.append((episode, episode_steps))
                     episode = None
+            elif following is not None and pace is not None and pace.behind():
+                pace.waited()
+                paced_holds += 1
+                await self.hold(1)
             elif following is not None:
                 pose, width = self._waypoint(*following)
                 await self._advance(pose, width)
                 policy_steps += 1
+                if pace is not None:
+                    pace.collected(CONTROL_DT)
             else:
                 if loop.time() - waiting_since > cfg.timeout_s:
                     raise SimError(f'{cfg.device}: no foresight within {cfg.timeout_s} s: is '

@@ -95,7 +95,7 @@ def instant_pi_unit(plan: ArmPlan, work: Path, base: Path, base_steps: int,
         'finetune_steps': int(pi.state['step']) - base_steps,
         'streamed_demos': len(round_.streamed), 'model_versions': round_.versions,
         'latency_ms': latency(round_.latencies_ms, []), 'exit_codes': pi.exit_codes,
-        'per_episode': round_.episodes, 'timings_s': timer.all(),
+        'per_episode': round_.episodes, 'timings_s': timer.all(), 'paced': round_.pace,
     }
 
 

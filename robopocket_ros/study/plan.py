@@ -124,6 +124,13 @@ class StudyPlan:
         """The same study on ``device``."""
         return replace(self, arm=replace(self.arm, device=device))
 
+    def with_pace(self, rate: float) -> StudyPlan:
+        """The same study with its instant-PI rounds paced at ``rate`` (0: real time)."""
+        try:
+            return replace(self, arm=replace(self.arm, pace_rate=rate))
+        except RobopocketError as exc:
+            raise StudyError(str(exc)) from exc
+
     def arm_plan(self, obs: str, seed: int) -> ArmPlan:
         """The demo plan of one (obs, seed): its own layouts, its own evaluation block."""
         return replace(self.arm, obs=cast(ObsKind, obs), seed=seed,
