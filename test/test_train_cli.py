@@ -93,3 +93,28 @@ def test_an_unknown_config_key_is_reported_with_the_known_ones(
     code = _train(str(data_root), '--out', str(tmp_path / 'x.ckpt'), '--config', str(bad))
     assert code == 2
     assert "unknown train config keys ['learning_rate']" in capsys.readouterr().err
+
+
+def test_train_with_held_out_episodes_scores_them_and_keeps_the_curve(
+        data_root: Path, config: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    held = DataRoot(tmp_path / 'held_out')
+    held.acquire()
+    try:
+        start = 2 * 10**18
+        write_episode(held, make_meta('val0', start_ns=start), line_episode('pocket_left',
+                                                                             start, 40))
+    finally:
+        held.release()
+    doc = yaml.safe_load(config.read_text())
+    doc['train'].update(validate_every=2, patience=0)
+    config.write_text(yaml.safe_dump(doc))
+    out = tmp_path / 'policy.ckpt'
+    assert _train(str(data_root), '--out', str(out), '--steps', '6', '--config', str(config),
+                  '--validation', str(held.root)) == 0
+    assert 'held-out validation loss' in capsys.readouterr().out
+    training = Checkpoint.load(out).training
+    assert training is not None
+    assert [step for step, _ in training['validation']] == [2, 4, 6]
+    assert _train(str(data_root), '--out', str(tmp_path / 'x.ckpt'), '--steps', '2',
+                  '--config', str(config), '--validation', str(tmp_path / 'nowhere')) == 2

@@ -34,6 +34,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='only episodes carrying this tag (repeatable: all of them)')
     parser.add_argument('--include-incomplete', action='store_true',
                         help='also train on episodes marked incomplete')
+    parser.add_argument('--validation', metavar='DATA_ROOT', default=None,
+                        help='held-out episodes (another data root, the same filters): their '
+                             'validation loss is scored every train.validate_every steps '
+                             '(default 500) and training stops once train.patience (default '
+                             '4) validations in a row did not lower it by 1 %%')
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
@@ -54,13 +59,21 @@ def run(args: argparse.Namespace) -> int:
         policy_config, train_config = load_config(args.config)
         if args.steps is not None:
             train_config = train_config.with_(steps=args.steps)
+        if args.validation is not None:
+            train_config = train_config.with_(
+                validate_every=train_config.validate_every or 500,
+                patience=train_config.patience or 4)
         result = train_data_root(
             args.data_root, args.out, policy_config, train_config, resume=args.resume,
             device=args.device, progress=not args.no_progress, task=args.task,
             kind=args.kind, include_incomplete=args.include_incomplete, outcome=args.outcome,
-            tags=args.tag)
+            tags=args.tag, validation_root=args.validation)
     except (TrainingError, PolicyError) as exc:
         raise UsageError(str(exc)) from exc
     print(f'checkpoint {result.checkpoint} (version {result.version}), {result.steps} steps, '
           f'loss {result.final_loss:.4f}; loss curve {result.loss_plot}')
+    if result.validation:
+        best_step, best = min(result.validation, key=lambda point: point[1])
+        print(f'held-out validation loss {best:.4f} at step {best_step}'
+              + ('; stopped: it stopped falling' if result.converged else ''))
     return 130 if result.interrupted else 0

@@ -233,34 +233,49 @@ def train_data_root(
     include_incomplete: bool = False,
     outcome: str | None = None,
     tags: Sequence[str] = (),
+    validation_root: str | Path | None = None,
 ) -> TrainResult:
     """Train on the finished episodes under ``data_root`` (optionally one task / kind /
     outcome, only those carrying every tag in ``tags``: the filters of DataRoot.episodes).
 
     Samples come from :class:`robopocket_ros.dataset.samples.SampleDataset` (10 Hz, masked
     windows); the normaliser is fitted on its statistics; extras lengths come from the data.
+    ``validation_root``: held-out episodes (the same filters) whose validation loss is
+    scored every ``train_config.validate_every`` steps (see :func:`train`).
     """
     from robopocket_ros.dataset import DataRoot, DatasetError
     from robopocket_ros.dataset.samples import SampleDataset
 
-    root = DataRoot(data_root)
-    if not root.root.is_dir():
-        raise TrainingError(f'data root {root.root} does not exist')
-    records = root.episodes(task=task, kind=kind, outcome=outcome, tags=tags,
-                            status=None if include_incomplete else 'complete')
-    if not records:
-        raise TrainingError(f'no finished episodes under {root.root}'
-                            + (f' for task {task!r}' if task else '')
-                            + (f' of kind {kind!r}' if kind else '')
-                            + (f' with outcome {outcome!r}' if outcome else '')
-                            + (f' tagged {", ".join(tags)}' if tags else ''))
+    def samples(path: str | Path) -> SampleDataset:
+        root = DataRoot(path)
+        if not root.root.is_dir():
+            raise TrainingError(f'data root {root.root} does not exist')
+        records = root.episodes(task=task, kind=kind, outcome=outcome, tags=tags,
+                                status=None if include_incomplete else 'complete')
+        if not records:
+            raise TrainingError(f'no finished episodes under {root.root}'
+                                + (f' for task {task!r}' if task else '')
+                                + (f' of kind {kind!r}' if kind else '')
+                                + (f' with outcome {outcome!r}' if outcome else '')
+                                + (f' tagged {", ".join(tags)}' if tags else ''))
+        try:
+            return SampleDataset(records, policy_config.observation,
+                                 policy_config.pred_horizon, policy_config.action_dt)
+        except DatasetError as exc:
+            raise TrainingError(f'cannot build training samples: {exc}') from exc
+
     spec = policy_config.observation
+    dataset = samples(data_root)
     try:
-        dataset = SampleDataset(records, spec, policy_config.pred_horizon,
-                                policy_config.action_dt)
         stats = dataset.stats()
     except DatasetError as exc:
         raise TrainingError(f'cannot build training samples: {exc}') from exc
+    held_out = None
+    if validation_root is not None:
+        try:
+            held_out = HeldOut.of(samples(validation_root))
+        except TrainingError as exc:
+            raise TrainingError(f'validation data: {exc}') from exc
     dims = {name: dataset.extras_dims[name] for name in spec.extras}
     config = policy_config.with_(extras_dims=dims)
     LOG.info('%d samples from %d episodes (%d windows dropped as invalid, %d unobservable; '
@@ -268,4 +283,4 @@ def train_data_root(
              len(dataset), len(dataset.episode_ids), dataset.dropped_invalid,
              dataset.dropped_unobservable, len(dataset.skipped))
     return train(dataset, Normalizer.from_stats(stats), config, train_config, out,
-                 resume=resume, device=device, progress=progress)
+                 resume=resume, device=device, progress=progress, held_out=held_out)
