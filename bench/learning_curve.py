@@ -14,6 +14,10 @@ then:
 - the action error of sampled chunks on the held-out validation demos (TCP position,
   gripper width, open/closed agreement).
 
+``<obs>+mlp`` passes the observation through a low-dim MLP (2 × 256, Mish) before it
+conditions the U-Net (``PolicyConfig.low_dim_mlp``); without it the observation reaches
+the U-Net's FiLM layers through one Mish and one Linear each.
+
 ``sim_positions`` is a diagnostic, not a policy input a phone could give: ``sim_state`` with
 its task-state values (held, in own box, next block, gripper closed) zeroed in training and
 in evaluation, i.e. the exact positions of every object, always in view. Between it,
@@ -75,19 +79,35 @@ MASKED = {'sim_positions': ('sim_state', SIM_STATE_FLAGS)}
 """Diagnostic kinds: (the observation kind they train on, the low-dim columns zeroed)."""
 
 
+MLP_SUFFIX = '+mlp'
+MLP = (256, 256)
+"""``<obs>+mlp``: the same observation through a low-dim MLP of these widths
+(``PolicyConfig.low_dim_mlp``) before it conditions the U-Net."""
+
+
+def _kind(obs: str) -> str:
+    base = obs.removesuffix(MLP_SUFFIX)
+    return MASKED[base][0] if base in MASKED else base
+
+
 def _plan(obs: str) -> DemoPlan:
-    kind = MASKED[obs][0] if obs in MASKED else obs
-    return DemoPlan.default(obs=kind)  # type: ignore[arg-type]
+    return DemoPlan.default(obs=_kind(obs))  # type: ignore[arg-type]
+
+
+def _policy_config(obs: str) -> Any:
+    config = _plan(obs).policy_config()
+    return config.with_(low_dim_mlp=MLP) if obs.endswith(MLP_SUFFIX) else config
 
 
 def _masked(obs: str) -> list[int]:
-    return MASKED[obs][1] if obs in MASKED else []
+    base = obs.removesuffix(MLP_SUFFIX)
+    return MASKED[base][1] if base in MASKED else []
 
 
 def demo_records(out: Path, obs: str, name: str, first_seed: int, count: int) -> list[Any]:
     """The ``count`` expert demos of ``obs`` from layout ``first_seed`` on, synthesised
     once into ``out/data-<obs>-<name>`` (under a lock shared by the workers)."""
-    kind = MASKED[obs][0] if obs in MASKED else obs
+    kind = _kind(obs)
     root = out / f'data-{kind}-{name}'
     with (out / '.synth.lock').open('w') as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
@@ -108,7 +128,7 @@ def demo_records(out: Path, obs: str, name: str, first_seed: int, count: int) ->
 def run_cell(out: Path, obs: str, demos: int, max_demos: int, args: argparse.Namespace
              ) -> dict[str, Any]:
     plan = _plan(obs)
-    policy_config = plan.policy_config()
+    policy_config = _policy_config(obs)
     spec = policy_config.observation
     train_records = demo_records(out, obs, 'train', TRAIN_SEED, max_demos)[:demos]
     val_records = demo_records(out, obs, 'validation', VALIDATION_SEED, VALIDATION_DEMOS)

@@ -24,9 +24,10 @@ pytestmark = pytest.mark.usefixtures('whole_system_alone')
 
 PACE_RATE = 10.0
 BUDGET = 800
-"""The quick run is paced (the quick study runs instant PI in real time), with a budget
-whose round outlasts the trainer's 100 finetuning steps at 10 steps per collected second:
-the pacing covers the trainer's whole run."""
+FINETUNE_STEPS = 300
+"""The quick run is paced (the quick study runs instant PI in real time): at 10 steps per
+collected second the trainer's 300 finetuning steps take 30 s of collection, which the
+round of 800 expert steps outlasts."""
 
 
 @pytest.fixture(scope='module')
@@ -35,7 +36,7 @@ def quick_run(tmp_path_factory: pytest.TempPathFactory, ros_env_module: dict[str
     out = tmp_path_factory.mktemp('demo') / 'out'
     proc = subprocess.run(
         [*CLI, '--quick', '--no-progress', '--out', str(out), '--pace-rate', str(PACE_RATE),
-         '--budget', str(BUDGET)],
+         '--budget', str(BUDGET), '--finetune-steps', str(FINETUNE_STEPS)],
         env=ros_env_module, capture_output=True, text=True, timeout=540)
     log = proc.stdout + proc.stderr
     assert proc.returncode == 0, log[-6000:]
@@ -109,8 +110,8 @@ def test_quick_demo_phones_saw_the_trainer_publish_new_models(quick_run: tuple) 
     versions = report['model_versions']
     assert len(versions) > 1
     assert versions[0] == report['arms']['base']['version']
-    assert report['trainer']['step'] == plan.base_steps + plan.finetune_steps
-    assert report['arms']['instant_pi']['finetune_steps'] == plan.finetune_steps
+    assert report['trainer']['step'] == plan.base_steps + FINETUNE_STEPS
+    assert report['arms']['instant_pi']['finetune_steps'] == FINETUNE_STEPS
     assert report['latency_ms']['count'] > 0
     assert 0 < report['latency_ms']['p50'] <= report['latency_ms']['p95']
     # under load vs the served model alone (bare predict, measured after the system stopped)

@@ -108,6 +108,29 @@ def test_policy_without_an_image_encoder_predicts_a_batch() -> None:
     assert out.dtype == np.float32
 
 
+def test_a_low_dim_mlp_conditions_the_unet_trains_at_its_lr_and_round_trips() -> None:
+    cfg = goal_config(low_dim_mlp=(16, 8))
+    model = tiny_model(cfg)
+    assert model.condition(None, torch.zeros(2, 3)).shape == (2, 8)
+    data = GoalDataset(16)
+    trainer = Trainer(model, data.normalizer(), TrainConfig(batch_size=8, warmup_steps=0), 2,
+                      'cpu')
+    mlp = model.low_dim_encoder
+    assert mlp is not None
+    before = [p.detach().clone() for p in mlp.parameters()]
+    trainer.step({k: torch.stack([data[i][k] for i in range(8)]) for k in data[0]})
+    assert any(not torch.equal(a, b) for a, b in zip(before, mlp.parameters(), strict=True))
+    ckpt = trainer.checkpoint('m1')
+    again = Checkpoint.from_bytes(ckpt.to_bytes())
+    assert again.config.low_dim_mlp == (16, 8)
+    obs = [Observation(None, g) for g in data.goal[:2]]
+    np.testing.assert_array_equal(
+        DiffusionPolicy.from_checkpoint(ckpt, 'cpu').predict(obs, seed=2),
+        DiffusionPolicy.from_checkpoint(again, 'cpu').predict(obs, seed=2))
+    with pytest.raises(PolicyConfigError, match='low_dim_mlp'):
+        goal_config(low_dim_mlp=(0,))
+
+
 def test_predict_rejects_an_observation_of_the_wrong_size() -> None:
     policy = DiffusionPolicy(tiny_model(goal_config()), GoalDataset(8).normalizer(), 'v', 'cpu')
     with pytest.raises(PolicyError, match=r'low_dim \(4,\), the policy takes \(3,\)'):

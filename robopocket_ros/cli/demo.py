@@ -50,6 +50,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--budget', type=int, default=None, metavar='B',
                         help='expert effort B of the PI round and of every control, in '
                              'expert-controlled control steps (default 2200; --quick: 200)')
+    parser.add_argument('--finetune-steps', type=int, default=None, metavar='F',
+                        help='finetuning steps F of the trainer and of every control '
+                             '(default 1100; --quick: 100)')
     add_pacing(parser)
     parser.add_argument('--obs', default='state', metavar='OBS',
                         choices=LiteralChoices('robopocket_ros.demo.plan', 'ObsKind'),
@@ -92,6 +95,8 @@ def run(args: argparse.Namespace) -> int:
             extra['pace_rate'] = pace_rate(args)
         if args.budget is not None:
             extra['budget'] = args.budget
+        if args.finetune_steps is not None:
+            extra['finetune_steps'] = args.finetune_steps
         plan = (kind.quick if args.quick else kind.default)(seed=args.seed, obs=args.obs,
                                                             **extra)
     except DemoError as exc:

@@ -94,13 +94,11 @@ def compile_openvino(model: DiffusionModel) -> tuple[Encoder | None, Denoiser]:
     cfg = model.config
     gen = torch.Generator().manual_seed(0)
     encoder = None
-    features = 0
     if model.encoder is not None:
         size = cfg.observation.image_size or 0
         image = torch.randint(0, 256, (2, 3, size, size), generator=gen, dtype=torch.uint8)
         encoder = _CompiledPart(ov, model.encoder, (image,), threads)
-        features = int(model.encoder.out_dim)  # type: ignore[arg-type]
     sample = torch.randn((2, cfg.pred_horizon, cfg.action_dim), generator=gen)
     steps = torch.full((2,), model.sampler.timesteps[0], dtype=torch.long)
-    cond = torch.randn((2, features + cfg.low_dim_size), generator=gen)
+    cond = torch.randn((2, model.condition_dim), generator=gen)
     return encoder, _CompiledPart(ov, model.unet, (sample, steps, cond), threads)

@@ -60,6 +60,10 @@ class PolicyConfig:
     extras_dims: Mapping[str, int] = field(default_factory=dict)
     encoder: EncoderConfig = field(default_factory=EncoderConfig)
     down_dims: tuple[int, ...] = (64, 128, 256)
+    low_dim_mlp: tuple[int, ...] = ()
+    """Hidden widths of an MLP (Linear + Mish each) the normalised low-dim vector passes
+    before it conditions the U-Net; () feeds it as it is (Diffusion Policy's low-dim
+    default)."""
     kernel_size: int = 5
     step_embed_dim: int = 128
     n_groups: int = 8
@@ -87,6 +91,9 @@ class PolicyConfig:
             raise PolicyConfigError(
                 f'down_dims {self.down_dims} must be positive multiples of n_groups '
                 f'{self.n_groups}')
+        if any(w < 1 for w in self.low_dim_mlp):
+            raise PolicyConfigError(f'low_dim_mlp widths must be positive, got '
+                                    f'{self.low_dim_mlp}')
         if self.kernel_size < 1 or self.kernel_size % 2 == 0:
             raise PolicyConfigError(
                 f'kernel_size must be odd and positive, got {self.kernel_size}')
@@ -152,8 +159,9 @@ class PolicyConfig:
             kwargs['observation'] = _observation_from_dict(kwargs['observation'])
         if 'encoder' in kwargs:
             kwargs['encoder'] = _encoder_from_dict(kwargs['encoder'])
-        if 'down_dims' in kwargs:
-            kwargs['down_dims'] = tuple(int(d) for d in kwargs['down_dims'])
+        for key in ('down_dims', 'low_dim_mlp'):
+            if key in kwargs:
+                kwargs[key] = tuple(int(d) for d in kwargs[key])
         try:
             return cls(**kwargs)
         except TypeError as exc:

@@ -34,8 +34,18 @@ class DiffusionModel(nn.Module):
         if config.observation.image_size is not None:
             self.encoder = build_encoder(config.encoder, load_weights=load_pretrained)
             image_dim = int(self.encoder.out_dim) * config.observation.arm_count  # type: ignore[arg-type]
+        self.low_dim_encoder: nn.Module | None = None
+        low_dim = config.low_dim_size
+        if config.low_dim_mlp:
+            layers: list[nn.Module] = []
+            for width in config.low_dim_mlp:
+                layers += [nn.Linear(low_dim, width), nn.Mish()]
+                low_dim = width
+            self.low_dim_encoder = nn.Sequential(*layers)
+        self.condition_dim = image_dim + low_dim
+        """Width of the global condition the U-Net takes."""
         self.unet = ConditionalUnet1D(
-            config.action_dim, image_dim + config.low_dim_size, config.down_dims,
+            config.action_dim, self.condition_dim, config.down_dims,
             config.kernel_size, config.step_embed_dim, config.n_groups)
         self.noise = DDPMNoise(config.train_steps, config.beta_schedule)
         self.sampler = DDIMSampler(config.train_steps, config.inference_steps,
@@ -47,13 +57,15 @@ class DiffusionModel(nn.Module):
         return [] if self.encoder is None else list(self.encoder.parameters())
 
     def denoiser_parameters(self) -> list[nn.Parameter]:
-        """Parameters of the U-Net."""
-        return list(self.unet.parameters())
+        """Parameters of the U-Net and of the low-dim MLP (both at the U-Net's LR)."""
+        mlp = [] if self.low_dim_encoder is None else list(self.low_dim_encoder.parameters())
+        return list(self.unet.parameters()) + mlp
 
     def condition(self, image: torch.Tensor | None, low_dim: torch.Tensor,
                   encoder: Encoder | None = None) -> torch.Tensor:
-        """Global condition (B, C): image features then the normalised low-dim vector;
-        ``encoder`` replaces the module (a compiled copy of it).
+        """Global condition (B, C): image features then the normalised low-dim vector
+        (through the low-dim MLP, if any); ``encoder`` replaces the module (a compiled copy
+        of it).
 
         A bimanual image holds the arms' views side by side (B, 3, H, arms · H): each view
         goes through the same encoder and the features are concatenated in arm order.
@@ -69,7 +81,7 @@ class DiffusionModel(nn.Module):
             else:
                 features = encode(torch.cat(image.chunk(arms, dim=-1), dim=0))
                 parts.append(torch.cat(features.chunk(arms, dim=0), dim=-1))
-        parts.append(low_dim)
+        parts.append(low_dim if self.low_dim_encoder is None else self.low_dim_encoder(low_dim))
         return torch.cat(parts, dim=-1)
 
     def loss(self, image: torch.Tensor | None, low_dim: torch.Tensor, action: torch.Tensor,

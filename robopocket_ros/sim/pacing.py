@@ -4,7 +4,8 @@ On a CPU the online trainer makes a few steps per second beside the phones and t
 so during a round of instant PI the policy the operators follow barely changes: "instant"
 cannot matter there, although a GPU trainer would have made hundreds of steps. In paced
 mode the simulated world stands in for that GPU: before each step an operator would take
-following the policy, its phone holds still (streaming still frames, outside any take)
+following the policy, and before a correction's take begins, its phone holds still
+(streaming still frames, outside any take)
 until the trainer has made ``rate`` steps per second of collection so far. The trainer's
 step comes from its own ``/trainer/status``, as the fleet dashboard shows it.
 

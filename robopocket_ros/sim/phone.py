@@ -387,6 +387,10 @@ class SimPhone:
                     expert_widths, cfg.rule, foresight.spread))
                 following = (foresight, stamp)
                 if decision is Decision.TAKE_OVER:
+                    while pace is not None and pace.behind():   # before the take begins
+                        pace.waited()
+                        paced_holds += 1
+                        await self.hold(1)
                     await self.client.intervene()
                     episode = await self.client.start_episode('correction', task=cfg.task,
                                                               scene=cfg.scene)
