@@ -1,4 +1,9 @@
-"""ament_python package: three top-level Python packages of one distribution."""
+"""ament_python package: one Python package, robopocket_ros.
+
+nodes/ and msg_adapters/ stay at the top of the repository and reach the package as
+robopocket_ros/nodes and robopocket_ros/msg_adapters, two relative symlinks that the build
+follows (a plain install copies their files, --symlink-install and pip -e link them).
+"""
 
 from glob import glob
 from pathlib import Path
@@ -17,7 +22,7 @@ def _requirements(name: str = 'requirements.txt') -> list[str]:
 setup(
     name=PACKAGE,
     version='0.1.0',
-    packages=find_packages(include=[f'{PACKAGE}*', 'msg_adapters*', 'nodes*']),
+    packages=find_packages(include=[PACKAGE, f'{PACKAGE}.*']),
     package_data={PACKAGE: ['py.typed', 'web/static/*']},
     data_files=[
         ('share/ament_index/resource_index/packages', [f'resource/{PACKAGE}']),
@@ -35,15 +40,15 @@ setup(
     license='Apache-2.0',
     entry_points={
         'console_scripts': [
-            'phone_bridge = nodes.phone_bridge:main',
-            'validator = nodes.validator:main',
-            'inference = nodes.inference:main',
-            'trainer = nodes.trainer:main',
-            'dataset_writer = nodes.dataset_writer:main',
-            'bag_replay = nodes.bag_replay:main',
-            'policy_runner = nodes.policy_runner:main',
-            'sim_robot = nodes.sim_robot:main',
-            'rig_aligner = nodes.rig_aligner:main',
+            'phone_bridge = robopocket_ros.nodes.phone_bridge:main',
+            'validator = robopocket_ros.nodes.validator:main',
+            'inference = robopocket_ros.nodes.inference:main',
+            'trainer = robopocket_ros.nodes.trainer:main',
+            'dataset_writer = robopocket_ros.nodes.dataset_writer:main',
+            'bag_replay = robopocket_ros.nodes.bag_replay:main',
+            'policy_runner = robopocket_ros.nodes.policy_runner:main',
+            'sim_robot = robopocket_ros.nodes.sim_robot:main',
+            'rig_aligner = robopocket_ros.nodes.rig_aligner:main',
             'robopocket = robopocket_ros.cli:main',
         ],
     },

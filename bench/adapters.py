@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from msg_adapters.image import (
+from robopocket_ros.msg_adapters.image import (
     compressed_from_msg,
     compressed_to_msg,
     image_from_msg,

@@ -123,7 +123,7 @@ def _subscriber(n: int, duration: float) -> dict[str, Any]:
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import CompressedImage
 
-    from nodes.qos import RECORD_SUB
+    from robopocket_ros.nodes.kit.qos import RECORD_SUB
 
     rclpy.init()
     node = rclpy.create_node('bench_counter')
@@ -211,7 +211,7 @@ def _bridge(token: str) -> tuple[Any, Any, list[tuple[float, float]], threading.
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.parameter import Parameter
 
-    from nodes.phone_bridge import PhoneBridgeNode
+    from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
 
     overhead_ms: list[tuple[float, float]] = []
 

@@ -156,7 +156,7 @@ class MetaListener:
         from rclpy.node import Node
         from std_msgs.msg import String
 
-        from nodes.qos import EVENTS
+        from robopocket_ros.nodes.kit.qos import EVENTS
 
         self.context = Context()
         rclpy.init(context=self.context, domain_id=domain_id)
@@ -255,8 +255,8 @@ def start_nodes(ckpt: Path, port: int, threads: int, log_dir: Path, domain_id: i
     for name, params in cmds.items():
         out = open(log_dir / f'{name}.log', 'wb')
         procs.append(subprocess.Popen(
-            [sys.executable, '-m', f'nodes.{name}', '--ros-args', *params], cwd=ROOT,
-            env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
+            [sys.executable, '-m', f'robopocket_ros.nodes.{name}', '--ros-args', *params],
+            cwd=ROOT, env=env, stdout=out, stderr=subprocess.STDOUT, start_new_session=True))
     return procs
 
 

@@ -39,9 +39,9 @@ from rclpy.node import Node  # noqa: E402
 from robot_helpers import constant_checkpoint  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 
-from msg_adapters.robot import events_from_array  # noqa: E402
-from nodes.qos import EVENTS  # noqa: E402
 from robopocket_ros.launcher import Supervisor, default_spec  # noqa: E402
+from robopocket_ros.msg_adapters.robot import events_from_array  # noqa: E402
+from robopocket_ros.nodes.kit.qos import EVENTS  # noqa: E402
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy  # noqa: E402
 from robopocket_ros.robot.evaluation import ros_environment  # noqa: E402
 from robopocket_ros.robot.runner import RunnerEvent  # noqa: E402

@@ -67,7 +67,7 @@ def subscriber(devices: list[str], seconds: float) -> None:
     from geometry_msgs.msg import PoseStamped
     from rclpy.executors import SingleThreadedExecutor
 
-    from nodes.qos import RECORD_SUB
+    from robopocket_ros.nodes.kit.qos import RECORD_SUB
 
     rclpy.init()
     node = rclpy.create_node('bench_soak_latency')

@@ -42,14 +42,14 @@ os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
 from rclpy.serialization import serialize_message  # noqa: E402
 from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 
-from msg_adapters.gripper import gripper_to_msg  # noqa: E402
-from msg_adapters.image import compressed_to_msg  # noqa: E402
-from msg_adapters.pose import pose_stamped_to_msg  # noqa: E402
 from robopocket_ros.dataset import DataRoot, EpisodeMeta  # noqa: E402
 from robopocket_ros.dataset.cdr import TYPESTORE  # noqa: E402
 from robopocket_ros.dataset.recorder import Incoming, Recorder  # noqa: E402
 from robopocket_ros.events import EpisodeEvent  # noqa: E402
 from robopocket_ros.geometry import matrix_from_pose7  # noqa: E402
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg  # noqa: E402
+from robopocket_ros.msg_adapters.image import compressed_to_msg  # noqa: E402
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg  # noqa: E402
 from robopocket_ros.wire.topics import GRIPPER, IMAGE, TCP_POSE, device_topic  # noqa: E402
 
 DEV = 'pocket_left'
@@ -163,9 +163,9 @@ def node_end_to_end(tmp: Path, data: list[list[tuple[str, str, bytes, int]]]) ->
     from conftest import spinning
     from writer_rig import FakeBridge, writer_node
 
-    from msg_adapters.gripper import gripper_to_msg as grip
-    from msg_adapters.image import compressed_to_msg as img
-    from msg_adapters.pose import pose_stamped_to_msg as pose_msg
+    from robopocket_ros.msg_adapters.gripper import gripper_to_msg as grip
+    from robopocket_ros.msg_adapters.image import compressed_to_msg as img
+    from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg as pose_msg
 
     context = Context()
     rclpy.init(context=context, domain_id=int(os.environ.get('ROS_DOMAIN_ID', '77')))
@@ -214,9 +214,9 @@ def replay_timing(tmp: Path) -> tuple[float, float, float, int]:
     sys.path.insert(0, str(ROOT / 'test'))
     from conftest import spinning
 
-    from nodes.bag_replay import BagReplayNode
-    from nodes.qos import RECORD_SUB
     from robopocket_ros.dataset import EpisodeReader
+    from robopocket_ros.nodes.bag_replay import BagReplayNode
+    from robopocket_ros.nodes.kit.qos import RECORD_SUB
 
     root = DataRoot(tmp / 'replay')
     root.acquire()

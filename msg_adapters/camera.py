@@ -11,8 +11,8 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from msg_adapters.time import to_time_msg
 from robopocket_ros.camera import CameraKind, CameraModel
+from robopocket_ros.msg_adapters.time import to_time_msg
 from robopocket_ros.wire.decode import camera_of
 
 _TO_ROS: dict[CameraKind, str] = {'fisheye': 'equidistant', 'pinhole': 'plumb_bob'}

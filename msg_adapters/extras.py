@@ -12,8 +12,8 @@ import numpy as np
 import numpy.typing as npt
 from sensor_msgs.msg import JointState
 
-from msg_adapters import AdapterError
-from msg_adapters.gripper import joints_to_msg
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.gripper import joints_to_msg
 from robopocket_ros.wire.decode import extras_of
 
 

@@ -11,13 +11,13 @@ import numpy.typing as npt
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Transform, Vector3
 from std_msgs.msg import Header
 
-from msg_adapters.time import to_time_msg
 from robopocket_ros.geometry import (
     GeometryError,
     matrix_from_pose7,
     matrix_to_pose7,
     normalize_quaternion,
 )
+from robopocket_ros.msg_adapters.time import to_time_msg
 from robopocket_ros.wire.decode import pose_matrix_of, pose_of
 
 

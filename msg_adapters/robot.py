@@ -23,8 +23,8 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from msg_adapters import AdapterError
-from msg_adapters.time import from_time_msg, to_time_msg
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.robot import JointTrajectoryCommand, RobotError
 from robopocket_ros.robot.runner import EventKind, RunnerEvent
 from robopocket_ros.verdict import Level

@@ -11,8 +11,8 @@ import numpy.typing as npt
 from geometry_msgs.msg import PoseStamped, Transform, TransformStamped, Vector3
 from std_msgs.msg import Header
 
-from msg_adapters.pose import transform_from_msg, transform_to_msg
-from msg_adapters.time import to_time_msg
+from robopocket_ros.msg_adapters.pose import transform_from_msg, transform_to_msg
+from robopocket_ros.msg_adapters.time import to_time_msg
 from robopocket_ros.wire.decode import stamp_of
 
 

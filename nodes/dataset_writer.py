@@ -30,11 +30,6 @@ from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
-from msg_adapters.events import event_from_msg, json_to_msg
-from nodes.kit import message_class
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED, RECORD_BACKLOG, mirror, qos_to_rosbags
-from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.cdr import TYPESTORE
@@ -45,6 +40,11 @@ from robopocket_ros.dataset.serving import EpisodeServer, ServeSettings
 from robopocket_ros.dataset.tf import LATCHED_QOS
 from robopocket_ros.dataset.usage import UsageMeter
 from robopocket_ros.events import EventError
+from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
+from robopocket_ros.nodes.kit.graph import message_class
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, RECORD_BACKLOG, mirror, qos_to_rosbags
+from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.wire import topics
 
 NODE_NAME = 'dataset_writer'

@@ -41,20 +41,6 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters.camera import camera_info_from_msg
-from msg_adapters.events import event_from_msg, json_to_msg
-from msg_adapters.image import compressed_to_msg
-from msg_adapters.model import checkpoint_from_msg
-from msg_adapters.trajectory import (
-    foresight_meta_to_msg,
-    trajectory_to_markers,
-    trajectory_to_path,
-)
-from msg_adapters.transform import transform_stamped_from_msg
-from nodes.kit import watch_devices
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
-from nodes.runner import run_node
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.config_meta import setting
 from robopocket_ros.errors import RobopocketError
@@ -77,6 +63,20 @@ from robopocket_ros.inference import (
     RigPairing,
 )
 from robopocket_ros.inference.session import Trigger
+from robopocket_ros.msg_adapters.camera import camera_info_from_msg
+from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
+from robopocket_ros.msg_adapters.model import checkpoint_from_msg
+from robopocket_ros.msg_adapters.trajectory import (
+    foresight_meta_to_msg,
+    trajectory_to_markers,
+    trajectory_to_path,
+)
+from robopocket_ros.msg_adapters.transform import transform_stamped_from_msg
+from robopocket_ros.nodes.kit.graph import watch_devices
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
+from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import PolicyConfig, resolve_backend, resolve_device
 from robopocket_ros.policy.host import PolicyHost

@@ -22,21 +22,6 @@ from rclpy.subscription import Subscription
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Header, String
 
-from msg_adapters.camera import camera_info_to_msg
-from msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
-from msg_adapters.events import event_to_msg
-from msg_adapters.extras import extras_to_msg
-from msg_adapters.gripper import gripper_to_msg
-from msg_adapters.image import compressed_to_msg
-from msg_adapters.pose import pose7_to_msg, pose_stamped_to_msg
-from msg_adapters.time import to_time_msg
-from msg_adapters.trajectory import foresight_meta_from_msg, foresight_path_from_msg
-from msg_adapters.transform import pose_to_transform_msg, transform_stamped_to_msg
-from nodes.fleet import FleetFeed
-from nodes.live_tf import live_tf
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB
-from nodes.runner import run_node
 from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer, SessionInfo, WorldFrame
 from robopocket_ros.bridge.errors import RelayError
 from robopocket_ros.bridge.relay import (
@@ -53,6 +38,21 @@ from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7, optical_in_tcp
 from robopocket_ros.geometry.poses import FloatArray
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
+from robopocket_ros.msg_adapters.events import event_to_msg
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
+from robopocket_ros.msg_adapters.pose import pose7_to_msg, pose_stamped_to_msg
+from robopocket_ros.msg_adapters.time import to_time_msg
+from robopocket_ros.msg_adapters.trajectory import foresight_meta_from_msg, foresight_path_from_msg
+from robopocket_ros.msg_adapters.transform import pose_to_transform_msg, transform_stamped_to_msg
+from robopocket_ros.nodes.kit.fleet import FleetFeed
+from robopocket_ros.nodes.kit.live_tf import live_tf
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
+from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.protocol import Foresight, Model, Pose7
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.wire import topics

@@ -39,16 +39,20 @@ from std_msgs.msg import Bool, UInt8MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters.model import checkpoint_from_msg
-from msg_adapters.robot import event_to_array, joint_trajectory_to_msg, stop_trajectory_msg
-from msg_adapters.trajectory import trajectory_to_markers, trajectory_to_path
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED, STREAM_SUB
-from nodes.robot_description import robot_description
-from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.inference import InferenceServer, ModelEvent, QueryRequest, QueryResult
+from robopocket_ros.msg_adapters.model import checkpoint_from_msg
+from robopocket_ros.msg_adapters.robot import (
+    event_to_array,
+    joint_trajectory_to_msg,
+    stop_trajectory_msg,
+)
+from robopocket_ros.msg_adapters.trajectory import trajectory_to_markers, trajectory_to_path
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
+from robopocket_ros.nodes.kit.robot_description import robot_description
+from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import Checkpoint, resolve_device
 from robopocket_ros.robot import (

@@ -25,13 +25,16 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import String
 
-from msg_adapters.transform import transform_stamped_from_msg, transform_stamped_to_msg
-from nodes.parameters import declare_config
-from nodes.qos import LATCHED, STREAM_SUB
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.config_meta import setting
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.geometry.poses import FloatArray
+from robopocket_ros.msg_adapters.transform import (
+    transform_stamped_from_msg,
+    transform_stamped_to_msg,
+)
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_SUB
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig import DetectionLimits, MarkerSpec, RigAligner, RigError, WorldAlignment
 from robopocket_ros.wire import topics
@@ -256,7 +259,7 @@ class RigAlignerNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the rig aligner node; a configuration it cannot use exits with status 2."""
-    from nodes.runner import run_node
+    from robopocket_ros.nodes.kit.runner import run_node
 
     try:
         run_node(RigAlignerNode, args)

@@ -34,20 +34,20 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Bool, String
 from trajectory_msgs.msg import JointTrajectory
 
-from msg_adapters.camera import camera_info_to_msg
-from msg_adapters.events import json_to_msg
-from msg_adapters.extras import extras_to_msg
-from msg_adapters.gripper import joints_to_msg
-from msg_adapters.image import compressed_to_msg
-from msg_adapters.robot import events_from_array, joint_trajectory_from_msg
-from msg_adapters.time import to_time_msg
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB
-from nodes.robot_description import robot_description
-from nodes.runner import run_node
 from robopocket_ros.atomic import write_atomic
 from robopocket_ros.config_meta import setting
 from robopocket_ros.errors import RobopocketError
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
+from robopocket_ros.msg_adapters.events import json_to_msg
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.msg_adapters.gripper import joints_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
+from robopocket_ros.msg_adapters.robot import events_from_array, joint_trajectory_from_msg
+from robopocket_ros.msg_adapters.time import to_time_msg
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
+from robopocket_ros.nodes.kit.robot_description import robot_description
+from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.robot import SimArm
 from robopocket_ros.robot.follower import TrajectoryFollower

@@ -23,15 +23,15 @@ from pathlib import Path
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
-from msg_adapters import AdapterError
-from msg_adapters.events import json_from_msg, json_to_msg
-from msg_adapters.model import checkpoint_to_msg
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED
-from nodes.runner import run_node
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorWorker
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.events import json_from_msg, json_to_msg
+from robopocket_ros.msg_adapters.model import checkpoint_to_msg
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
+from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import (
     LATEST_CHECKPOINT,

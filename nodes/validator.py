@@ -34,19 +34,19 @@ from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from msg_adapters.diagnostics import verdicts_to_array
-from msg_adapters.events import event_from_msg
-from msg_adapters.gripper import joints_to_msg
-from msg_adapters.transform import transform_stamped_from_msg
-from nodes.kit import watch_devices
-from nodes.parameters import declare_config
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.config_meta import setting
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import Arm
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.kinematics.rig_urdf import rig_urdf
+from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
+from robopocket_ros.msg_adapters.events import event_from_msg
+from robopocket_ros.msg_adapters.gripper import joints_to_msg
+from robopocket_ros.msg_adapters.transform import transform_stamped_from_msg
+from robopocket_ros.nodes.kit.graph import watch_devices
+from robopocket_ros.nodes.kit.parameters import declare_config
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import TrackingConfig
@@ -463,7 +463,7 @@ class ValidatorNode(Node):
 
 def main(args: list[str] | None = None) -> None:
     """Run the validator node; a configuration it cannot use exits with status 2."""
-    from nodes.runner import run_node
+    from robopocket_ros.nodes.kit.runner import run_node
 
     try:
         run_node(ValidatorNode, args)

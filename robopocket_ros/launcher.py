@@ -52,8 +52,8 @@ class NodeSpec:
     overrides: Mapping[str, str] = field(default_factory=dict)
 
     def argv(self) -> list[str]:
-        """The command line: ``python -m nodes.<name> --ros-args ...``."""
-        args = [sys.executable, '-m', f'nodes.{self.name}', '--ros-args',
+        """The command line: ``python -m robopocket_ros.nodes.<name> --ros-args ...``."""
+        args = [sys.executable, '-m', f'robopocket_ros.nodes.{self.name}', '--ros-args',
                 '--params-file', str(self.params_file)]
         for key, value in self.overrides.items():
             args += ['-p', f'{key}:={value}']

@@ -14,9 +14,9 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from nodes.phone_bridge import PhoneBridgeNode
-from nodes.qos import LATCHED, RECORD_SUB
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.nodes.kit.qos import LATCHED, RECORD_SUB
+from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import Pose7
 

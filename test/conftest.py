@@ -23,7 +23,7 @@ from rclpy.context import Context
 from rclpy.executors import Executor, SingleThreadedExecutor
 from rclpy.node import Node
 
-from nodes.kit import core_logs_to
+from robopocket_ros.nodes.kit.logs import core_logs_to
 
 
 def pytest_report_header() -> str | None:

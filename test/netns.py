@@ -160,9 +160,9 @@ class Host:
 
     def node(self, name: str, params: Mapping[str, str], env: Mapping[str, str] | None = None,
              ) -> subprocess.Popen[bytes]:
-        """``python -m nodes.<name>`` with its config/<name>.yaml and ``params``; its log is
-        ``<host>-<name>.log``."""
-        args = ['-m', f'nodes.{name}', '--ros-args', '--params-file',
+        """``python -m robopocket_ros.nodes.<name>`` with its config/<name>.yaml and
+        ``params``; its log is ``<host>-<name>.log``."""
+        args = ['-m', f'robopocket_ros.nodes.{name}', '--ros-args', '--params-file',
                 str(ROOT / 'config' / f'{name}.yaml')]
         for key, value in params.items():
             args += ['-p', f'{key}:={value}']

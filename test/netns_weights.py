@@ -22,8 +22,8 @@ import rclpy
 from rclpy.node import Node
 from std_msgs.msg import UInt8MultiArray
 
-from msg_adapters.model import checkpoint_from_msg, checkpoint_to_msg
-from nodes.qos import LATCHED
+from robopocket_ros.msg_adapters.model import checkpoint_from_msg, checkpoint_to_msg
+from robopocket_ros.nodes.kit.qos import LATCHED
 from robopocket_ros.wire import topics
 
 

@@ -9,9 +9,9 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import CameraInfo
 from strategies import stamps
 
-from msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
-from msg_adapters.time import from_time_msg
 from robopocket_ros.camera import CameraModel
+from robopocket_ros.msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)

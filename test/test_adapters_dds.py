@@ -1,6 +1,6 @@
 """Every adapter family through real DDS on loopback: publish, receive, convert back.
 
-Each case publishes with the QoS its topic uses (nodes/qos.py) and subscribes the way a
+Each case publishes with the QoS its topic uses (nodes/kit/qos.py) and subscribes the way a
 consumer does, in a fresh Context and domain, then checks the decoded value exactly.
 """
 
@@ -24,34 +24,44 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
-from msg_adapters.diagnostics import (
+from robopocket_ros.camera import CameraModel
+from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.geometry import matrix_from_pose7
+from robopocket_ros.msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
+from robopocket_ros.msg_adapters.diagnostics import (
     tracking_from_status,
     tracking_to_status,
     verdicts_from_array,
     verdicts_to_array,
 )
-from msg_adapters.events import event_from_msg, event_to_msg, json_from_msg, json_to_msg
-from msg_adapters.extras import extras_from_msg, extras_to_msg
-from msg_adapters.gripper import gripper_from_msg, gripper_to_msg, joints_from_msg, joints_to_msg
-from msg_adapters.image import (
+from robopocket_ros.msg_adapters.events import (
+    event_from_msg,
+    event_to_msg,
+    json_from_msg,
+    json_to_msg,
+)
+from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
+from robopocket_ros.msg_adapters.gripper import (
+    gripper_from_msg,
+    gripper_to_msg,
+    joints_from_msg,
+    joints_to_msg,
+)
+from robopocket_ros.msg_adapters.image import (
     compressed_from_msg,
     compressed_to_msg,
     image_from_msg,
     image_to_msg,
 )
-from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
-from msg_adapters.trajectory import (
+from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from robopocket_ros.msg_adapters.trajectory import (
     foresight_meta_from_msg,
     foresight_meta_to_msg,
     trajectory_from_path,
     trajectory_to_markers,
     trajectory_to_path,
 )
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.geometry import matrix_from_pose7
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
 from robopocket_ros.verdict import Level, Verdict

@@ -8,8 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import stamps
 
-from msg_adapters import AdapterError
-from msg_adapters.diagnostics import (
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.diagnostics import (
     tracking_from_status,
     tracking_to_status,
     verdict_from_status,
@@ -17,7 +17,7 @@ from msg_adapters.diagnostics import (
     verdicts_from_array,
     verdicts_to_array,
 )
-from msg_adapters.time import from_time_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import TRACKING_STATES

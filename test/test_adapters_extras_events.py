@@ -11,10 +11,15 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from msg_adapters import AdapterError
-from msg_adapters.events import event_from_msg, event_to_msg, json_from_msg, json_to_msg
-from msg_adapters.extras import extras_from_msg, extras_to_msg
 from robopocket_ros.events import ACTIONS, KINDS, EpisodeEvent, EventError
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.events import (
+    event_from_msg,
+    event_to_msg,
+    json_from_msg,
+    json_to_msg,
+)
+from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
 from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)

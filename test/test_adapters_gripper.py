@@ -9,8 +9,8 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 from strategies import stamps
 
-from msg_adapters import AdapterError
-from msg_adapters.gripper import (
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.gripper import (
     GRIPPER_JOINT,
     gripper_from_msg,
     gripper_to_msg,

@@ -11,15 +11,15 @@ from hypothesis.extra import numpy as hnp
 from sensor_msgs.msg import CompressedImage, Image
 from strategies import stamps
 
-from msg_adapters import AdapterError
-from msg_adapters.image import (
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.image import (
     ENCODINGS,
     compressed_from_msg,
     compressed_to_msg,
     image_from_msg,
     image_to_msg,
 )
-from msg_adapters.time import from_time_msg, to_time_msg
+from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.wire.errors import WireError
 

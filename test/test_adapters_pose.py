@@ -9,7 +9,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import finite, poses, quaternions, stamps
 
-from msg_adapters.pose import (
+from robopocket_ros.geometry import GeometryError, matrix_from_pose7
+from robopocket_ros.msg_adapters.pose import (
     pose7_to_msg,
     pose_from_msg,
     pose_stamped_from_msg,
@@ -18,7 +19,6 @@ from msg_adapters.pose import (
     transform_from_msg,
     transform_to_msg,
 )
-from robopocket_ros.geometry import GeometryError, matrix_from_pose7
 
 SETTINGS = settings(deadline=None, max_examples=60)
 

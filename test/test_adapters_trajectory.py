@@ -11,9 +11,10 @@ from std_msgs.msg import String
 from strategies import pose_batches
 from visualization_msgs.msg import Marker
 
-from msg_adapters import AdapterError
-from msg_adapters.time import from_time_msg
-from msg_adapters.trajectory import (
+from robopocket_ros.geometry import GeometryError
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.msg_adapters.trajectory import (
     COIN_DIAMETER,
     foresight_meta_from_msg,
     foresight_meta_to_msg,
@@ -22,7 +23,6 @@ from msg_adapters.trajectory import (
     trajectory_to_markers,
     trajectory_to_path,
 )
-from robopocket_ros.geometry import GeometryError
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
 
 SETTINGS = settings(deadline=None, max_examples=40)

@@ -32,12 +32,12 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
-from msg_adapters.transform import transform_stamped_to_msg
-from nodes.bag_replay import BagReplayNode, remap_stamps
-from nodes.kit import message_class
-from nodes.qos import LATCHED, RECORD_SUB
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.replay import schedule
+from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
+from robopocket_ros.nodes.bag_replay import BagReplayNode, remap_stamps
+from robopocket_ros.nodes.kit.graph import message_class
+from robopocket_ros.nodes.kit.qos import LATCHED, RECORD_SUB
 from robopocket_ros.rig import WorldAlignment
 from robopocket_ros.wire import topics
 
@@ -186,7 +186,7 @@ def test_remap_stamps_rewrites_nested_stamps() -> None:
 
 
 def test_remap_stamps_rewrites_the_stamp_of_an_extras_message() -> None:
-    from msg_adapters.extras import extras_from_msg, extras_to_msg
+    from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
 
     msg = remap_stamps(extras_to_msg([0.5, 2.0], 10 * 10**9, 'force'),
                        lambda ns: ns + 1_500_000_000)
@@ -199,8 +199,8 @@ def test_offline_pi_a_replayed_session_is_checked_by_the_validator(
         ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from msg_adapters.diagnostics import verdicts_from_array
-    from nodes.validator import ValidatorNode
+    from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array
+    from robopocket_ros.nodes.validator import ValidatorNode
 
     bag = recorded(root, n=20)
     listener = Listener(ros_context)

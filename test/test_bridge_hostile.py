@@ -21,7 +21,6 @@ from websockets.asyncio.client import ClientConnection, connect
 from websockets.exceptions import ConnectionClosed
 from writer_rig import writer_node
 
-from msg_adapters.events import event_from_msg
 from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer
 from robopocket_ros.bridge.gate import (
     BAD_TOKENS_PER_IP,
@@ -30,6 +29,7 @@ from robopocket_ros.bridge.gate import (
 )
 from robopocket_ros.bridge.server import PRE_AUTH_MAX_BYTES
 from robopocket_ros.bridge.session import MAX_EXTRAS_NAMES, STARTS_PER_S
+from robopocket_ros.msg_adapters.events import event_from_msg
 from robopocket_ros.phone import PhoneClientError
 from robopocket_ros.protocol import errors as codes
 from robopocket_ros.protocol.errors import MAX_REASON_CHARS

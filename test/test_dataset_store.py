@@ -27,9 +27,9 @@ from mcap_ros2.decoder import DecoderFactory
 from rclpy.serialization import deserialize_message, serialize_message
 from rosbags.rosbag2 import Reader
 
-from msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeReader, replay_trajectory
 from robopocket_ros.dataset.cdr import verdicts_of_cdr
+from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
 from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.topics import TCP_POSE, device_topic
 

@@ -19,9 +19,9 @@ from rosbags.rosbag2 import Reader
 from std_msgs.msg import String
 from writer_rig import FakeBridge, writer_node
 
-from msg_adapters.events import json_to_msg
-from nodes.qos import EVENTS
 from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.msg_adapters.events import json_to_msg
+from robopocket_ros.nodes.kit.qos import EVENTS
 from robopocket_ros.wire import topics
 
 DEV = 'pocket_left'
@@ -179,7 +179,7 @@ def test_the_foresight_meta_and_uncertainty_of_a_take_are_recorded(
 
 def _start_writer(data: Path, env: dict[str, str], log: Path) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
-        [sys.executable, '-m', 'nodes.dataset_writer', '--ros-args',
+        [sys.executable, '-m', 'robopocket_ros.nodes.dataset_writer', '--ros-args',
          '-p', f'data_root:={data}', '-p', 'discovery_period_s:=0.1',
          '-p', 'flush_period_s:=0.1'],
         env=env, stdout=log.open('wb'), stderr=subprocess.STDOUT,
@@ -235,8 +235,8 @@ def test_recorded_type_hashes_are_those_of_the_ros_types(ros_context: Context) -
     Foxglove would reject the types."""
     from rclpy.node import Node
 
-    from nodes.kit import message_class
     from robopocket_ros.dataset.cdr import TYPESTORE
+    from robopocket_ros.nodes.kit.graph import message_class
 
     types = sorted({'sensor_msgs/msg/CompressedImage', 'sensor_msgs/msg/CameraInfo',
                     'geometry_msgs/msg/PoseStamped', 'sensor_msgs/msg/JointState',

@@ -42,14 +42,6 @@ from rosbags.rosbag2 import Reader
 from std_msgs.msg import String
 from writer_rig import writer_node
 
-from msg_adapters.diagnostics import verdicts_from_array
-from msg_adapters.gripper import joints_to_msg
-from msg_adapters.pose import pose_stamped_to_msg
-from msg_adapters.transform import pose_to_transform_msg, transform_stamped_from_msg
-from nodes.dataset_writer import is_recorded
-from nodes.live_tf import live_tf
-from nodes.qos import LATCHED
-from nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.cdr import TYPESTORE, deserialize
 from robopocket_ros.dataset.recorder import Incoming, Recorder, Saved
@@ -66,6 +58,14 @@ from robopocket_ros.geometry import (
     world_to_arkit,
 )
 from robopocket_ros.kinematics import RobotModel
+from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array
+from robopocket_ros.msg_adapters.gripper import joints_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
+from robopocket_ros.msg_adapters.transform import pose_to_transform_msg, transform_stamped_from_msg
+from robopocket_ros.nodes.dataset_writer import is_recorded
+from robopocket_ros.nodes.kit.live_tf import live_tf
+from robopocket_ros.nodes.kit.qos import LATCHED
+from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.paths import config_file
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import Pose7

@@ -6,20 +6,18 @@ import importlib
 import inspect
 import pkgutil
 
-import msg_adapters
 import robopocket_ros
 from robopocket_ros.errors import RobopocketError
 
 
 def _error_classes() -> list[type[BaseException]]:
     found = []
-    for package in (robopocket_ros, msg_adapters):
-        names = [package.__name__] + [info.name for info in pkgutil.walk_packages(
-            package.__path__, f'{package.__name__}.')]
-        for name in names:
-            module = importlib.import_module(name)
-            found += [c for _, c in inspect.getmembers(module, inspect.isclass)
-                      if issubclass(c, BaseException) and c.__module__ == name]
+    names = ['robopocket_ros'] + [info.name for info in pkgutil.walk_packages(
+        robopocket_ros.__path__, 'robopocket_ros.')]
+    for name in names:
+        module = importlib.import_module(name)
+        found += [c for _, c in inspect.getmembers(module, inspect.isclass)
+                  if issubclass(c, BaseException) and c.__module__ == name]
     return found
 
 

@@ -21,12 +21,12 @@ from robot_helpers import trained_sim_checkpoint
 from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
-from msg_adapters.gripper import joints_from_msg
-from msg_adapters.robot import events_from_array, joint_trajectory_from_msg
-from nodes.policy_runner import PolicyRunnerNode
-from nodes.qos import EVENTS, STREAM_SUB
-from nodes.sim_robot import SimRobotNode
 from robopocket_ros.cli import main
+from robopocket_ros.msg_adapters.gripper import joints_from_msg
+from robopocket_ros.msg_adapters.robot import events_from_array, joint_trajectory_from_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, STREAM_SUB
+from robopocket_ros.nodes.policy_runner import PolicyRunnerNode
+from robopocket_ros.nodes.sim_robot import SimRobotNode
 from robopocket_ros.robot.runner import RunnerEvent
 from robopocket_ros.sim import PERCEIVED_STATE_SPEC, SimError, sim_extras
 

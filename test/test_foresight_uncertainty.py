@@ -18,8 +18,6 @@ from policy_helpers import (
     tiny_model,
 )
 
-from msg_adapters import AdapterError
-from msg_adapters.trajectory import COIN_DIAMETER, COIN_MAX_DIAMETER, trajectory_to_markers
 from robopocket_ros.foresight import GRIP_CLOSED_M, plan_spread
 from robopocket_ros.geometry import GeometryError
 from robopocket_ros.inference import (
@@ -29,6 +27,12 @@ from robopocket_ros.inference import (
     QueryResult,
     foresight_trajectory,
     query_seeds,
+)
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.trajectory import (
+    COIN_DIAMETER,
+    COIN_MAX_DIAMETER,
+    trajectory_to_markers,
 )
 from robopocket_ros.observation import TimedFrame, build_observation, encode_jpeg
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy, Normalizer, PolicyConfig

@@ -32,20 +32,20 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from msg_adapters.camera import camera_info_to_msg
-from msg_adapters.events import event_to_msg
-from msg_adapters.extras import extras_to_msg
-from msg_adapters.gripper import gripper_to_msg
-from msg_adapters.image import compressed_from_msg, compressed_to_msg
-from msg_adapters.model import checkpoint_to_msg
-from msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
-from msg_adapters.time import from_time_msg
-from msg_adapters.trajectory import foresight_meta_from_msg
-from nodes.inference import InferenceNode
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
+from robopocket_ros.msg_adapters.events import event_to_msg
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg
+from robopocket_ros.msg_adapters.image import compressed_from_msg, compressed_to_msg
+from robopocket_ros.msg_adapters.model import checkpoint_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.msg_adapters.trajectory import foresight_meta_from_msg
+from robopocket_ros.nodes.inference import InferenceNode
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.policy import Checkpoint
 from robopocket_ros.trajectory import ForesightMeta

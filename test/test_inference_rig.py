@@ -27,17 +27,17 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from writer_rig import AlignmentPublisher, writer_node
 
-from msg_adapters.transform import transform_stamped_to_msg
-from nodes.bag_replay import BagReplayNode
-from nodes.inference import InferenceNode
-from nodes.phone_bridge import PhoneBridgeNode
-from nodes.qos import LATCHED
 from robopocket_ros.actions import decode_actions
 from robopocket_ros.dataset import EpisodeReader
 from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments
 from robopocket_ros.events import Arm
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
 from robopocket_ros.inference import QueryResult, RigPairing
+from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
+from robopocket_ros.nodes.bag_replay import BagReplayNode
+from robopocket_ros.nodes.inference import InferenceNode
+from robopocket_ros.nodes.kit.qos import LATCHED
+from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
 from robopocket_ros.observation import (
     Observation,
     ObservationSpec,

@@ -17,10 +17,10 @@ from std_msgs.msg import String
 from test_inference_node import FakePhoneTopics, _checkpoint, _stream_until, inference_node
 from test_online_training import _record, base_checkpoint, data_root  # noqa: F401
 
-from msg_adapters.events import json_from_msg
-from nodes.qos import EVENTS
-from nodes.trainer import TrainerNode
 from robopocket_ros.dataset import DataRoot
+from robopocket_ros.msg_adapters.events import json_from_msg
+from robopocket_ros.nodes.kit.qos import EVENTS
+from robopocket_ros.nodes.trainer import TrainerNode
 from robopocket_ros.training.online import OnlineConfig, OnlineFinetuner
 from robopocket_ros.training.yielding import InferenceGate
 from robopocket_ros.wire import topics

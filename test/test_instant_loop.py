@@ -25,11 +25,11 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
-from msg_adapters.events import json_from_msg
-from msg_adapters.model import checkpoint_from_msg
-from nodes.qos import EVENTS, LATCHED
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.launcher import Supervisor, default_spec
+from robopocket_ros.msg_adapters.events import json_from_msg
+from robopocket_ros.msg_adapters.model import checkpoint_from_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.phone import PhoneClient, connect_retrying
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig

@@ -1,5 +1,6 @@
 """ruff (ruff.toml: line length 99) over the repository and mypy --strict (setup.cfg) on the
-ROS-free core, the message adapters and the nodes, run from the venv as CI runs them."""
+package (the ROS-free core and, through robopocket_ros/nodes and robopocket_ros/msg_adapters,
+the nodes and the message adapters), run from the venv as CI runs them."""
 
 from __future__ import annotations
 
@@ -23,5 +24,5 @@ def test_ruff_is_clean() -> None:
 
 
 def test_mypy_strict_is_clean_on_core_adapters_and_nodes() -> None:
-    proc = _run(str(BIN / 'mypy'), 'robopocket_ros', 'msg_adapters', 'nodes')
+    proc = _run(str(BIN / 'mypy'), 'robopocket_ros')
     assert proc.returncode == 0, proc.stdout + proc.stderr

@@ -1,4 +1,4 @@
-"""nodes/kit.py and nodes/qos.py on real rclpy nodes: core logs on /rosout, device
+"""nodes/kit/ (logs, graph, qos) on real rclpy nodes: core logs on /rosout, device
 discovery, message classes and the QoS the recorder and the replayer mirror."""
 
 from __future__ import annotations
@@ -14,8 +14,9 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import String
 
-from nodes.kit import core_logs_to, message_class, watch_devices
-from nodes.qos import (
+from robopocket_ros.nodes.kit.graph import message_class, watch_devices
+from robopocket_ros.nodes.kit.logs import core_logs_to
+from robopocket_ros.nodes.kit.qos import (
     LATCHED,
     RECORD_BACKLOG,
     STREAM_PUB,

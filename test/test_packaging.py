@@ -119,16 +119,20 @@ def test_share_holds_package_xml_config_launch_and_index_marker(
 
 
 def test_installed_python_packages_are_the_ones_imported(workspace: Workspace) -> None:
-    code = ('import msg_adapters, nodes, robopocket_ros\n'
+    code = ('import importlib.util, robopocket_ros\n'
+            'from robopocket_ros import msg_adapters, nodes\n'
+            'from robopocket_ros.nodes import validator\n'
             'from robopocket_ros.paths import share_dir\n'
-            'for m in (msg_adapters, nodes, robopocket_ros): print(m.__file__)\n'
+            'for m in (msg_adapters, nodes, validator, robopocket_ros): print(m.__file__)\n'
+            'print([n for n in ("nodes", "msg_adapters") if importlib.util.find_spec(n)])\n'
             'print(share_dir())')
     out = subprocess.run([str(VENV / 'bin' / 'python'), '-c', code], env=workspace.env,
                          cwd=workspace.base, capture_output=True, text=True, timeout=60,
                          check=True).stdout
-    *modules, share = out.splitlines()
+    *modules, top_level, share = out.splitlines()
     for path in modules:
         assert Path(path).is_relative_to(workspace.base), path
+    assert top_level == '[]', 'nodes and msg_adapters are installed only under robopocket_ros'
     # A copied install finds its share/ through the ament index; a symlinked one resolves
     # to the source checkout (where config/ lives next to the code).
     expected = (workspace.install / PACKAGE / 'share' / PACKAGE if workspace.mode == 'plain'

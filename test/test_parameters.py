@@ -1,7 +1,7 @@
-"""nodes/parameters.py on real rclpy Nodes, config/<node>.yaml == each node's defaults, and
+"""nodes/kit/parameters.py on real rclpy Nodes, config/<node>.yaml == each node's defaults, and
 the live parameters of each node changing what it does.
 
-Node modules follow the convention in nodes/parameters.py: ``NODE_NAME`` and one
+Node modules follow the convention in nodes/kit/parameters.py: ``NODE_NAME`` and one
 ``<Something>Config`` dataclass per module.
 """
 
@@ -25,20 +25,17 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-import nodes
-from nodes.parameters import (
+import robopocket_ros.nodes
+from robopocket_ros.config_meta import DESCRIPTION, setting
+from robopocket_ros.nodes.kit.parameters import (
     ParameterError,
     config_defaults,
     declare_config,
     flatten,
     leaves,
 )
-from robopocket_ros.config_meta import DESCRIPTION, setting
 
 ROOT = Path(__file__).resolve().parent.parent
-HELPER_MODULES = {'kit', 'parameters', 'qos', 'robot_description', 'runner'}
-
-
 def _positive(value: float, name: str) -> None:
     if not value > 0:
         raise ValueError(f'{name} must be > 0, got {value}')
@@ -245,10 +242,10 @@ def yaml_mismatches(node_name: str, config_type: type[Any], path: Path) -> list[
 
 
 def node_modules() -> list[ModuleType]:
-    """Every module in nodes/ other than the shared helpers."""
-    return [importlib.import_module(f'nodes.{info.name}')
-            for info in pkgutil.iter_modules(nodes.__path__)
-            if info.name not in HELPER_MODULES]
+    """Every module in nodes/: each is a node's program (the shared helpers are nodes/kit/)."""
+    return [importlib.import_module(f'robopocket_ros.nodes.{info.name}')
+            for info in pkgutil.iter_modules(robopocket_ros.nodes.__path__)
+            if not info.ispkg]
 
 
 def config_type_of(module: ModuleType) -> type[Any]:
@@ -284,13 +281,14 @@ def test_yaml_check_reports_missing_unknown_and_changed_values(tmp_path: Path) -
         f"{other} must hold only demo: ros__parameters: ..., got ['validator']"]
 
 
-def test_every_node_module_names_itself_and_its_config() -> None:
+def test_every_file_in_nodes_is_a_node_program_naming_itself_and_its_config() -> None:
     for module in node_modules():
-        if defines_a_node(module):
-            short = module.__name__.rsplit('.', 1)[1]
-            assert getattr(module, 'NODE_NAME', None) == short, (
-                f"{module.__name__} defines a Node: it needs NODE_NAME = '{short}'")
-            config_type_of(module)
+        short = module.__name__.rsplit('.', 1)[1]
+        assert defines_a_node(module) and callable(getattr(module, 'main', None)), (
+            f'{module.__name__} is not a node program: helpers belong in nodes/kit/')
+        assert getattr(module, 'NODE_NAME', None) == short, (
+            f"{module.__name__} defines a Node: it needs NODE_NAME = '{short}'")
+        config_type_of(module)
 
 
 def test_every_node_yaml_equals_its_config_defaults() -> None:
@@ -337,8 +335,8 @@ def test_validator_thresholds_apply_to_the_next_frames(
         ros_context: Context, executor: SingleThreadedExecutor) -> None:
     from test_validator_node import DT_NS, T0_NS, FakeBridge, circle
 
-    from nodes.validator import ValidatorNode
     from robopocket_ros.kinematics import RobotModel
+    from robopocket_ros.nodes.validator import ValidatorNode
     from robopocket_ros.paths import config_file
 
     model = RobotModel(config_file('rizon4_robotiq.urdf'))
@@ -377,8 +375,8 @@ def test_validator_thresholds_apply_to_the_next_frames(
 def test_bag_replay_loop_false_ends_a_loop(ros_context: Context, tmp_path: Path) -> None:
     from dataset_helpers import line_episode, make_meta, write_episode
 
-    from nodes.bag_replay import BagReplayNode
     from robopocket_ros.dataset import DataRoot
+    from robopocket_ros.nodes.bag_replay import BagReplayNode
 
     root = DataRoot(tmp_path / 'data')
     root.acquire()

@@ -19,11 +19,6 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Header, String
 
-from msg_adapters.diagnostics import verdicts_to_array
-from msg_adapters.pose import pose_stamped_from_msg
-from msg_adapters.time import from_time_msg
-from msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
-from nodes.qos import EVENTS, LATCHED
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import (
     arkit_to_world,
@@ -32,6 +27,11 @@ from robopocket_ros.geometry import (
     tcp_from_arkit_camera,
     world_to_arkit,
 )
+from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
+from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.phone import PhoneClientError
 from robopocket_ros.protocol import Foresight, Frame, Hello, Pong, encode, parse_server
 from robopocket_ros.protocol import errors as codes

@@ -12,7 +12,7 @@ from bridge_rig import Collector, phone, running_bridge
 from conftest import free_port, wait_until
 from geometry_msgs.msg import PoseStamped
 
-from msg_adapters.time import from_time_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.protocol import ClockError, ClockEstimator, ClockSample, marzullo
 
 OFFSET_NS = 3_700_000_000

@@ -12,11 +12,11 @@ from conftest import free_port, wait_until
 from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 
-from msg_adapters.pose import pose_stamped_from_msg
-from msg_adapters.time import from_time_msg
-from nodes.qos import LATCHED, RECORD_SUB
 from robopocket_ros.cli import phone as phone_cli
 from robopocket_ros.dataset import DataRoot, EpisodeMeta
+from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.nodes.kit.qos import LATCHED, RECORD_SUB
 
 TYPES = {
     'tcp_pose': (PoseStamped, 'geometry_msgs/msg/PoseStamped', RECORD_SUB),

@@ -25,15 +25,15 @@ from sensor_msgs.msg import CompressedImage, JointState
 from std_msgs.msg import Bool, UInt8MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from msg_adapters.extras import extras_to_msg
-from msg_adapters.gripper import joints_to_msg
-from msg_adapters.image import compressed_to_msg
-from msg_adapters.model import checkpoint_to_msg
-from msg_adapters.robot import events_from_array, joint_trajectory_from_msg
-from nodes.policy_runner import PolicyRunnerNode
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB
-from nodes.robot_description import robot_description, validator_config
 from robopocket_ros.kinematics import RobotModel
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.msg_adapters.gripper import joints_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
+from robopocket_ros.msg_adapters.model import checkpoint_to_msg
+from robopocket_ros.msg_adapters.robot import events_from_array, joint_trajectory_from_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
+from robopocket_ros.nodes.kit.robot_description import robot_description, validator_config
+from robopocket_ros.nodes.policy_runner import PolicyRunnerNode
 from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.robot import (
     CAMERA_STALE,

@@ -26,19 +26,22 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import String
 
-from msg_adapters.camera import camera_info_to_msg
-from msg_adapters.diagnostics import tracking_to_status
-from msg_adapters.gripper import gripper_to_msg
-from msg_adapters.image import compressed_to_msg
-from msg_adapters.pose import pose_stamped_to_msg
-from msg_adapters.transform import transform_stamped_from_msg, transform_stamped_to_msg
-from nodes.qos import LATCHED, STREAM_PUB
-from nodes.rig_aligner import RigAlignerNode
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.cli import main
 from robopocket_ros.geometry import invert, matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.geometry.rotations import rotation_angle, rotation_exp
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
+from robopocket_ros.msg_adapters.transform import (
+    transform_stamped_from_msg,
+    transform_stamped_to_msg,
+)
+from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_PUB
+from robopocket_ros.nodes.rig_aligner import RigAlignerNode
 from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.rig import (
     MarkerDetector,

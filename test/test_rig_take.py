@@ -23,8 +23,6 @@ from rosbags.rosbag2 import Reader
 from std_msgs.msg import String
 from writer_rig import AlignmentPublisher, writer_node
 
-from msg_adapters.transform import transform_stamped_to_msg
-from nodes.phone_bridge import PhoneBridgeNode
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.cdr import deserialize
 from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments, rig_frame_pairs
@@ -41,6 +39,8 @@ from robopocket_ros.geometry import (
     tcp_from_arkit_camera,
     world_to_arkit,
 )
+from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
+from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import EpisodeAck, Pose7

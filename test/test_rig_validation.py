@@ -18,17 +18,17 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from test_validator_node import FakeBridge
 
-from msg_adapters.events import event_to_msg
-from msg_adapters.pose import pose_stamped_to_msg
-from msg_adapters.transform import transform_stamped_to_msg
-from nodes.qos import EVENTS, LATCHED, STREAM_SUB
-from nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.events import Arm, EpisodeEvent
 from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, KinematicsError, RobotModel
 from robopocket_ros.kinematics.capsules import ArmCapsules, segment_distances
 from robopocket_ros.kinematics.links import RobotLinks
 from robopocket_ros.kinematics.rig_urdf import rig_urdf
+from robopocket_ros.msg_adapters.events import event_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
+from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
+from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.paths import config_file
 from robopocket_ros.two_arm import (
     ARM_DISTANCE,

@@ -46,7 +46,7 @@ def test_recorded_extras_are_the_stamped_joint_states_the_bridge_publishes(
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
-    from msg_adapters.extras import extras_from_msg, extras_to_msg
+    from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
     from robopocket_ros.wire.topics import extras_topic
 
     root = DataRoot(tmp_path)

@@ -21,21 +21,21 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Bool, String
 from trajectory_msgs.msg import JointTrajectory
 
-from msg_adapters import AdapterError
-from msg_adapters.camera import camera_info_from_msg
-from msg_adapters.extras import extras_from_msg
-from msg_adapters.gripper import joints_from_msg
-from msg_adapters.image import compressed_from_msg
-from msg_adapters.robot import (
+from robopocket_ros.geometry import relative
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.camera import camera_info_from_msg
+from robopocket_ros.msg_adapters.extras import extras_from_msg
+from robopocket_ros.msg_adapters.gripper import joints_from_msg
+from robopocket_ros.msg_adapters.image import compressed_from_msg
+from robopocket_ros.msg_adapters.robot import (
     joint_trajectory_from_msg,
     joint_trajectory_to_msg,
     stop_trajectory_msg,
 )
-from msg_adapters.time import from_time_msg
-from nodes.qos import EVENTS, LATCHED, STREAM_SUB
-from nodes.robot_description import robot_description
-from nodes.sim_robot import SimRobotNode
-from robopocket_ros.geometry import relative
+from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
+from robopocket_ros.nodes.kit.robot_description import robot_description
+from robopocket_ros.nodes.sim_robot import SimRobotNode
 from robopocket_ros.observation import decode_jpeg
 from robopocket_ros.robot import JointTrajectoryCommand, RobotError, SimArm, TrajectoryFollower
 from robopocket_ros.sim import DEFAULT_CAMERA, SIM_STATE_DIM, World

@@ -16,12 +16,12 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String, UInt8MultiArray
 from test_online_training import SPEC, START
 
-from msg_adapters.events import json_from_msg, json_to_msg
-from msg_adapters.model import checkpoint_from_msg
-from nodes.qos import EVENTS, LATCHED
-from nodes.trainer import TrainerNode
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.msg_adapters.events import json_from_msg, json_to_msg
+from robopocket_ros.msg_adapters.model import checkpoint_from_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
+from robopocket_ros.nodes.trainer import TrainerNode
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.wire import topics

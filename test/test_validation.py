@@ -7,9 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
 from robopocket_ros.geometry import GeometryError
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
+from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import POSITION_JUMP
 from robopocket_ros.validation import BAD_POSE, GRIPPER_RANGE, DeviceValidator

@@ -17,12 +17,12 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
-from msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
-from msg_adapters.gripper import gripper_to_msg, joints_from_msg
-from msg_adapters.pose import pose_stamped_to_msg
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB
-from nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.kinematics import RobotModel
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg, joints_from_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
+from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.paths import config_file
 from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire import topics

@@ -37,14 +37,14 @@ from web_browser import (
 )
 from writer_rig import writer_node
 
-from msg_adapters.pose import pose_stamped_from_msg
-from msg_adapters.time import from_time_msg
-from msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
-from nodes.inference import InferenceNode
-from nodes.qos import EVENTS
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.geometry import arkit_to_world, matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.geometry.frames import tcp_from_arkit_camera
+from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg
+from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
+from robopocket_ros.nodes.inference import InferenceNode
+from robopocket_ros.nodes.kit.qos import EVENTS
 from robopocket_ros.policy import Checkpoint
 from robopocket_ros.protocol import (
     Episode,

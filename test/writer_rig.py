@@ -16,19 +16,19 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import String
 
-from msg_adapters.camera import camera_info_to_msg
-from msg_adapters.diagnostics import tracking_to_status, verdicts_to_array
-from msg_adapters.events import event_to_msg
-from msg_adapters.extras import extras_to_msg
-from msg_adapters.gripper import gripper_to_msg
-from msg_adapters.image import compressed_to_msg
-from msg_adapters.pose import pose_stamped_to_msg
-from msg_adapters.transform import transform_stamped_to_msg
-from nodes.dataset_writer import DatasetWriterNode
-from nodes.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeAction, EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_to_array
+from robopocket_ros.msg_adapters.events import event_to_msg
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
+from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
+from robopocket_ros.nodes.dataset_writer import DatasetWriterNode
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.rig import WorldAlignment
 from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire import topics

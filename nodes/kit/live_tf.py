@@ -12,8 +12,8 @@ from typing import Any
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.node import Node
 
-from msg_adapters.transform import pose_to_transform_msg
-from nodes.qos import LATCHED, STREAM_PUB
+from robopocket_ros.msg_adapters.transform import pose_to_transform_msg
+from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_PUB
 from robopocket_ros.wire import topics
 
 

@@ -14,11 +14,11 @@ from typing import Any
 from rclpy.node import Node
 from std_msgs.msg import String
 
-from msg_adapters import AdapterError
-from msg_adapters.events import json_from_msg
-from nodes.qos import EVENTS, LATCHED
 from robopocket_ros.bridge.session import SessionView
 from robopocket_ros.dashboard import FleetBoard
+from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.events import json_from_msg
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.wire import topics
 
 

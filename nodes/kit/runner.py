@@ -10,7 +10,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.utilities import try_shutdown
 
-from nodes.kit import core_logs_to
+from robopocket_ros.nodes.kit.logs import core_logs_to
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:

@@ -13,10 +13,10 @@ from typing import Any
 
 import yaml
 
-from nodes.parameters import ParameterError, build, convert, flatten, leaves
-from nodes.validator import NODE_NAME as VALIDATOR
-from nodes.validator import ValidatorConfig, load_model
 from robopocket_ros.kinematics import RobotModel
+from robopocket_ros.nodes.kit.parameters import ParameterError, build, convert, flatten, leaves
+from robopocket_ros.nodes.validator import NODE_NAME as VALIDATOR
+from robopocket_ros.nodes.validator import ValidatorConfig, load_model
 from robopocket_ros.paths import config_file
 
 
