@@ -11,6 +11,8 @@ import dataclasses
 import importlib
 import inspect
 import pkgutil
+import subprocess
+import sys
 from pathlib import Path
 from types import ModuleType
 from typing import Any, Literal
@@ -29,6 +31,7 @@ import robopocket_ros.nodes
 from robopocket_ros.config_meta import DESCRIPTION, setting
 from robopocket_ros.nodes.kit.parameters import (
     ParameterError,
+    UnknownParameterError,
     config_defaults,
     declare_config,
     flatten,
@@ -412,3 +415,39 @@ def test_phone_bridge_feedback_rate_applies_to_the_next_verdicts(
         assert bridge._device('pocket_left').throttle.admit(True, now + 10**8)
         port = bridge.set_parameters([Parameter('bridge.port', value=1)])[0]
         assert not port.successful and 'read-only' in port.reason
+
+
+def test_an_override_the_node_does_not_declare_is_refused_naming_the_nearest(
+    ros_context: Context,
+) -> None:
+    node = _node(ros_context, '-p', 'rat_hz:=10.0', name='demo')
+    with pytest.raises(UnknownParameterError) as err:
+        declare_config(node, DemoConfig)
+    assert str(err.value) == ("demo: unknown parameter 'rat_hz' (nearest declared: 'rate_hz'): "
+                              'not declared by this node')
+
+
+def test_a_flat_name_that_moved_under_a_prefix_is_named_with_its_new_prefix(
+    ros_context: Context,
+) -> None:
+    from robopocket_ros.nodes.phone_bridge import PhoneBridgeConfig
+
+    node = _node(ros_context, '-p', 'port:=9000', '-p', 'token:=X', name='phone_bridge')
+    with pytest.raises(UnknownParameterError) as err:
+        declare_config(node, PhoneBridgeConfig)
+    assert str(err.value) == (
+        "phone_bridge: unknown parameter 'port' (nearest declared: 'bridge.port'), 'token' "
+        "(nearest declared: 'bridge.token'): not declared by this node")
+
+
+def test_phone_bridge_given_an_old_flat_name_exits_at_start_with_one_line(
+    ros_env: dict[str, str],
+) -> None:
+    proc = subprocess.run(
+        [sys.executable, '-m', 'robopocket_ros.nodes.phone_bridge', '--ros-args',
+         '-p', 'port:=9000', '-p', 'token:=X'],
+        env=ros_env, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == 1
+    assert proc.stderr.strip().splitlines()[-1] == (
+        "error: phone_bridge: unknown parameter 'port' (nearest declared: 'bridge.port'), "
+        "'token' (nearest declared: 'bridge.token'): not declared by this node")

@@ -18,6 +18,10 @@ defines ``NODE_NAME = '<name>'`` and its config dataclass ``<Something>Config``;
 ``<NODE_NAME>: {ros__parameters: {...}}`` holding exactly that dataclass's defaults (nested
 mappings there are the dotted names).
 
+An override the node does not declare (a params file's or ``-p``'s name that is no field)
+is refused: :func:`declare_config` raises :class:`UnknownParameterError` naming it and the
+nearest declared name (``port`` → ``bridge.port``), and the node exits at start with that line.
+
 Integers given for a float parameter (``rate_hz: 30`` in YAML, ``-p rate_hz:=30``, or
 ``[1, 2]`` for a ``list[float]``) are accepted as floats, at start-up and at run time.
 """
@@ -25,6 +29,7 @@ Integers given for a float parameter (``rate_hz: 30`` in YAML, ``-p rate_hz:=30`
 from __future__ import annotations
 
 import dataclasses
+import difflib
 import typing
 from collections.abc import Callable, Collection
 from typing import Any, Literal, TypeVar
@@ -53,6 +58,40 @@ _ELEMENT_TYPES: dict[Any, Parameter.Type] = {
 
 class ParameterError(RobopocketError):
     """A parameter value of the wrong type, or a config field that cannot be a parameter."""
+
+
+class UnknownParameterError(ParameterError):
+    """An override of a parameter the node does not declare."""
+
+
+ROS_OWN_PREFIXES = ('qos_overrides.',)
+"""Overrides rclpy itself reads (publisher/subscription QoS), never declared by a config."""
+
+
+def nearest_name(name: str, declared: Collection[str]) -> str | None:
+    """The declared name a user most likely meant by ``name``: one ending in ``.<name>``
+    (an old flat name now under a prefix), else the closest spelling."""
+    moved = sorted((d for d in declared if d.endswith(f'.{name}')), key=len)
+    if moved:
+        return moved[0]
+    close = difflib.get_close_matches(name, list(declared), n=1, cutoff=0.0)
+    return close[0] if close else None
+
+
+def refuse_unknown_overrides(node: Node, declared: Collection[str]) -> None:
+    """Raise :class:`UnknownParameterError` if ``node`` was given an override (params file,
+    ``-p``) of a parameter it has not declared; ``declared`` are the names to suggest."""
+    # rclpy keeps the overrides meant for this node (by its name) and has no public getter.
+    overrides = node._parameter_overrides
+    unknown = sorted(name for name in overrides
+                     if not node.has_parameter(name) and not name.startswith(ROS_OWN_PREFIXES))
+    if unknown:
+        hints = []
+        for name in unknown:
+            nearest = nearest_name(name, declared)
+            hints.append(f"'{name}'" + (f" (nearest declared: '{nearest}')" if nearest else ''))
+        raise UnknownParameterError(f'{node.get_name()}: unknown parameter '
+                                    f"{', '.join(hints)}: not declared by this node")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -194,7 +233,8 @@ def declare_config(node: Node, config_type: type[T], *, live: Collection[str] = 
 
     Parameters named by ``live`` (names or prefixes) stay writable: a change is converted,
     built into a new config (validated) and passed to ``apply``, which must put it in
-    effect; every other parameter is read-only.
+    effect; every other parameter is read-only. An override of a name that is not declared
+    raises :class:`UnknownParameterError`.
     """
     declared = leaves(config_type)
     unknown = [p for p in live if not any(is_live(leaf.name, [p]) for leaf in declared)]
@@ -206,6 +246,7 @@ def declare_config(node: Node, config_type: type[T], *, live: Collection[str] = 
     by_name = {leaf.name: leaf for leaf in declared}
     values = {leaf.name: _declare(node, leaf, descriptor_for(leaf, not is_live(leaf.name, live)))
               for leaf in declared}
+    refuse_unknown_overrides(node, [leaf.name for leaf in declared])
     config = build(config_type, values)
     if apply is None:
         return config

@@ -11,13 +11,15 @@ from rclpy.node import Node
 from rclpy.utilities import try_shutdown
 
 from robopocket_ros.nodes.kit.logs import core_logs_to
+from robopocket_ros.nodes.kit.parameters import UnknownParameterError
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:
     """Init rclpy, build the node, spin it until Ctrl-C or shutdown, then clean up.
 
     From when the node exists until it is destroyed, the core's Python logging goes to the
-    node's ROS logger (/rosout).
+    node's ROS logger (/rosout). An override the node does not declare ends the program at
+    start with one line on stderr (exit status 1).
     """
     rclpy.init(args=args)
     with ExitStack() as logs:
@@ -30,6 +32,8 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None
             executor.spin()
         except (KeyboardInterrupt, ExternalShutdownException):
             pass
+        except UnknownParameterError as exc:
+            raise SystemExit(f'error: {exc}') from None
         finally:
             if node is not None:
                 node.destroy_node()
