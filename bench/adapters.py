@@ -16,13 +16,9 @@ from typing import Any
 
 import numpy as np
 
-from robopocket_ros.msg_adapters.image import (
-    compressed_from_msg,
-    compressed_to_msg,
-    image_from_msg,
-    image_to_msg,
-)
+from robopocket_ros.msg_adapters.image import compressed_to_msg, image_from_msg, image_to_msg
 from robopocket_ros.observation import encode_jpeg
+from robopocket_ros.wire.decode import jpeg_of
 
 WIDTH, HEIGHT = 640, 480
 
@@ -68,7 +64,7 @@ def main() -> None:
         'copy 921,600 B (bytes)': timed(lambda: bytes(raw), n),
         'copy 921,600 B (np.copy)': timed(lambda: np.copy(rgb), n),
         'compressed_to_msg': timed(lambda: compressed_to_msg(jpeg, 1, 'cam'), n),
-        'compressed_from_msg': timed(lambda: compressed_from_msg(jpeg_msg), n),
+        'jpeg_of': timed(lambda: jpeg_of(jpeg_msg)[0], n),
         f'copy {len(jpeg):,} B (bytes)': timed(lambda: bytes(coded), n),
     }
     print(f'{"operation":<28} {"p50 ms":>8} {"p95 ms":>8}')
@@ -81,7 +77,7 @@ def main() -> None:
             'copy 921,600 B (bytes)': 'image_bytes_copy',
             'copy 921,600 B (np.copy)': 'image_np_copy',
             'compressed_to_msg': 'compressed_to_msg',
-            'compressed_from_msg': 'compressed_from_msg',
+            'jpeg_of': 'jpeg_of',
             f'copy {len(jpeg):,} B (bytes)': 'jpeg_bytes_copy'}
     for name, key in keys.items():
         figures[f'{key}_p50_ms'], figures[f'{key}_p95_ms'] = (round(v, 4) for v in rows[name])

@@ -1,4 +1,4 @@
-"""CameraModel ↔ sensor_msgs/CameraInfo.
+"""CameraModel → sensor_msgs/CameraInfo.
 
 fisheye (OpenCV's equidistant model, k1..k4) is ``equidistant``; pinhole is ``plumb_bob``
 (k1, k2, p1, p2[, k3]), or ``rational_polynomial`` when it has 8 coefficients. Decoding is
@@ -13,7 +13,6 @@ from std_msgs.msg import Header
 
 from robopocket_ros.camera import CameraKind, CameraModel
 from robopocket_ros.msg_adapters.time import to_time_msg
-from robopocket_ros.wire.decode import camera_of
 
 _TO_ROS: dict[CameraKind, str] = {'fisheye': 'equidistant', 'pinhole': 'plumb_bob'}
 
@@ -32,8 +31,3 @@ def camera_info_to_msg(model: CameraModel, stamp_ns: int, frame_id: str) -> Came
         d=[float(c) for c in model.distortion], k=k.ravel(), r=np.eye(3).ravel(),
         p=p.ravel(),
     )
-
-
-def camera_info_from_msg(msg: CameraInfo) -> CameraModel:
-    """The camera model of a CameraInfo (intrinsics from K; raises on skew or unknown models)."""
-    return camera_of(msg)

@@ -1,4 +1,4 @@
-"""Frame verdicts and tracking state ↔ diagnostic_msgs/DiagnosticStatus and DiagnosticArray.
+"""Frame verdicts and tracking state → diagnostic_msgs/DiagnosticStatus and DiagnosticArray.
 
 A verdict is a status named ``<device>/frame`` with hardware_id ``<device>``, message the
 comma-joined reasons (``ok`` when there are none) and key/values ``seq``, ``stamp_ns``,
@@ -22,9 +22,6 @@ from robopocket_ros.wire.decode import (
     FEATURES_KEY,
     METRIC_PREFIX,
     TRACKING_STAMP_KEY,
-    tracking_of,
-    verdict_of,
-    verdicts_of,
 )
 from robopocket_ros.wire.topics import TRACKING_STATES
 
@@ -51,20 +48,10 @@ def verdict_to_status(v: Verdict) -> DiagnosticStatus:
                             message=reasons or 'ok', hardware_id=v.device, values=values)
 
 
-def verdict_from_status(s: DiagnosticStatus) -> Verdict:
-    """The verdict a ``<device>/frame`` DiagnosticStatus carries."""
-    return verdict_of(s)
-
-
 def verdicts_to_array(verdicts: Iterable[Verdict], stamp_ns: int) -> DiagnosticArray:
     """A DiagnosticArray stamped ``stamp_ns`` with one status per verdict."""
     return DiagnosticArray(header=Header(stamp=to_time_msg(stamp_ns)),
                            status=[verdict_to_status(v) for v in verdicts])
-
-
-def verdicts_from_array(arr: DiagnosticArray) -> list[Verdict]:
-    """The verdicts of a DiagnosticArray, in order."""
-    return verdicts_of(arr)
 
 
 def tracking_to_status(device: str, state: str, features: int, stamp_ns: int
@@ -82,8 +69,3 @@ def tracking_to_status(device: str, state: str, features: int, stamp_ns: int
                             message=state, hardware_id=device,
                             values=[KeyValue(key=FEATURES_KEY, value=str(features)),
                                     KeyValue(key=TRACKING_STAMP_KEY, value=str(stamp_ns))])
-
-
-def tracking_from_status(s: DiagnosticStatus) -> tuple[str, int, int]:
-    """``(state, features, stamp_ns)`` of a ``<device>/tracking`` status."""
-    return tracking_of(s)

@@ -1,4 +1,4 @@
-"""Extras vectors (further sensors on the handheld, sim scene state) ↔ sensor_msgs/JointState.
+"""Extras vectors (further sensors on the handheld, sim scene state) → sensor_msgs/JointState.
 
 An extras stream ``<name>`` of N values travels as a JointState whose header carries the
 phone frame's stamp, with joints ``<name>.0`` … ``<name>.<N-1>`` and the values as
@@ -14,7 +14,6 @@ from sensor_msgs.msg import JointState
 
 from robopocket_ros.msg_adapters import AdapterError
 from robopocket_ros.msg_adapters.gripper import joints_to_msg
-from robopocket_ros.wire.decode import extras_of
 
 
 def extras_names(name: str, size: int) -> list[str]:
@@ -32,8 +31,3 @@ def extras_to_msg(values: npt.ArrayLike, stamp_ns: int, name: str) -> JointState
     if not np.all(np.isfinite(v)):
         raise AdapterError(f'extras values must be finite, got {v.tolist()}')
     return joints_to_msg(extras_names(name, v.size), v.astype(np.float64), stamp_ns)
-
-
-def extras_from_msg(msg: JointState) -> tuple[npt.NDArray[np.float32], int]:
-    """``(values as float32, stamp_ns)`` of an extras JointState (values in ``position``)."""
-    return extras_of(msg)

@@ -1,4 +1,4 @@
-"""Gripper width and joint vectors ↔ sensor_msgs/JointState."""
+"""Gripper width and joint vectors → sensor_msgs/JointState (decoding: wire.decode)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,6 @@ from std_msgs.msg import Header
 
 from robopocket_ros.msg_adapters import AdapterError
 from robopocket_ros.msg_adapters.time import to_time_msg
-from robopocket_ros.wire.decode import gripper_of, joints_of
 from robopocket_ros.wire.topics import GRIPPER_JOINT
 
 
@@ -23,11 +22,6 @@ def gripper_to_msg(width: float, stamp_ns: int, frame_id: str = '') -> JointStat
         raise AdapterError(f'gripper width must be a finite number of metres, got {width!r}')
     return JointState(header=Header(stamp=to_time_msg(stamp_ns), frame_id=frame_id),
                       name=[GRIPPER_JOINT], position=[value])
-
-
-def gripper_from_msg(msg: JointState) -> tuple[float, int]:
-    """``(width in metres, stamp_ns)`` of a JointState that has a ``gripper_width`` joint."""
-    return gripper_of(msg)
 
 
 def joints_to_msg(
@@ -46,8 +40,3 @@ def joints_to_msg(
         raise AdapterError(f'joint positions must be finite, got {values.tolist()}')
     return JointState(header=Header(stamp=to_time_msg(stamp_ns)), name=names,
                       position=values.tolist())
-
-
-def joints_from_msg(msg: JointState) -> tuple[list[str], npt.NDArray[np.float64], int]:
-    """``(names, positions, stamp_ns)`` of a JointState; names and positions must pair up."""
-    return joints_of(msg)

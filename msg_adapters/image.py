@@ -1,4 +1,4 @@
-"""numpy ↔ sensor_msgs/Image (rgb8, bgr8, rgba8, mono8, 16UC1) and JPEG ↔ CompressedImage.
+"""numpy ↔ sensor_msgs/Image (rgb8, bgr8, rgba8, mono8, 16UC1) and JPEG → CompressedImage.
 
 No cv_bridge: an Image is filled with ``array.tobytes()`` and read with ``np.frombuffer``
 (zero copy when rows are unpadded and the byte order is native).
@@ -15,7 +15,7 @@ from std_msgs.msg import Header
 
 from robopocket_ros.msg_adapters import AdapterError
 from robopocket_ros.msg_adapters.time import to_time_msg
-from robopocket_ros.wire.decode import JPEG_MAGIC, jpeg_of
+from robopocket_ros.wire.decode import JPEG_MAGIC
 
 ENCODINGS: dict[str, tuple[np.dtype[np.generic], int]] = {
     'rgb8': (np.dtype(np.uint8), 3),
@@ -102,8 +102,3 @@ def compressed_to_msg(jpeg: bytes, stamp_ns: int = 0, frame_id: str = '') -> Com
     msg = CompressedImage(header=_header(stamp_ns, frame_id), format='jpeg')
     msg.data = bytes(jpeg)
     return msg
-
-
-def compressed_from_msg(msg: CompressedImage) -> bytes:
-    """The JPEG bytes of a CompressedImage; rejects other formats and non-JPEG data."""
-    return jpeg_of(msg)[0]

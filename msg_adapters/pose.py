@@ -18,7 +18,6 @@ from robopocket_ros.geometry import (
     normalize_quaternion,
 )
 from robopocket_ros.msg_adapters.time import to_time_msg
-from robopocket_ros.wire.decode import pose_matrix_of, pose_of
 
 
 def _pose7(pose7: npt.ArrayLike) -> npt.NDArray[np.float64]:
@@ -50,20 +49,10 @@ def pose_to_msg(matrix: npt.ArrayLike) -> Pose:
     return _pose_of_pose7(matrix_to_pose7(p))
 
 
-def pose_from_msg(msg: Pose) -> npt.NDArray[np.float64]:
-    """The 4×4 matrix of a Pose; its quaternion is normalised, NaN or zero norm rejected."""
-    return pose_matrix_of(msg)
-
-
 def pose_stamped_to_msg(matrix: npt.ArrayLike, stamp_ns: int, frame_id: str) -> PoseStamped:
     """A PoseStamped of a 4×4 pose in ``frame_id`` at ``stamp_ns``."""
     return PoseStamped(header=Header(stamp=to_time_msg(stamp_ns), frame_id=frame_id),
                        pose=pose_to_msg(matrix))
-
-
-def pose_stamped_from_msg(msg: PoseStamped) -> tuple[npt.NDArray[np.float64], int, str]:
-    """``(4×4 pose, stamp_ns, frame_id)`` of a PoseStamped."""
-    return pose_of(msg)
 
 
 def transform_to_msg(matrix: npt.ArrayLike) -> Transform:
@@ -74,6 +63,7 @@ def transform_to_msg(matrix: npt.ArrayLike) -> Transform:
 
 
 def transform_from_msg(msg: Transform) -> npt.NDArray[np.float64]:
-    """The 4×4 matrix of a Transform (quaternion checked as in :func:`pose_from_msg`)."""
+    """The 4×4 matrix of a Transform (quaternion checked as in
+    :func:`robopocket_ros.wire.decode.pose_matrix_of`)."""
     t, q = msg.translation, msg.rotation
     return matrix_from_pose7([t.x, t.y, t.z, q.x, q.y, q.z, q.w])

@@ -17,9 +17,10 @@ from std_msgs.msg import ColorRGBA, Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
 from robopocket_ros.msg_adapters import AdapterError
-from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath, Trajectory
+from robopocket_ros.wire.decode import pose_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
@@ -53,7 +54,7 @@ def foresight_path_from_msg(path: Path) -> ForesightPath:
     frame_id = str(path.header.frame_id)
     poses, stamps = [], []
     for i, stamped in enumerate(path.poses):
-        pose, stamp, pose_frame = pose_stamped_from_msg(stamped)
+        pose, stamp, pose_frame = pose_of(stamped)
         if pose_frame not in ('', frame_id):
             raise AdapterError(f'path is in {frame_id!r} but pose {i} is in {pose_frame!r}')
         poses.append(pose)

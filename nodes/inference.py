@@ -24,7 +24,6 @@ per arm, each in its phone's world, with the same query id and model version.
 
 from __future__ import annotations
 
-import functools
 import threading
 import time
 from dataclasses import dataclass, field
@@ -37,7 +36,7 @@ from nav_msgs.msg import Path
 from rclpy.node import Node
 from rclpy.publisher import Publisher
 from rclpy.subscription import Subscription
-from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
+from sensor_msgs.msg import CameraInfo, CompressedImage
 from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
@@ -63,7 +62,6 @@ from robopocket_ros.inference import (
     RigPairing,
 )
 from robopocket_ros.inference.session import Trigger
-from robopocket_ros.msg_adapters.camera import camera_info_from_msg
 from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
 from robopocket_ros.msg_adapters.image import compressed_to_msg
 from robopocket_ros.msg_adapters.model import checkpoint_from_msg
@@ -74,15 +72,16 @@ from robopocket_ros.msg_adapters.trajectory import (
 )
 from robopocket_ros.msg_adapters.transform import transform_stamped_from_msg
 from robopocket_ros.nodes.kit.graph import watch_devices
+from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
-from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import PolicyConfig, resolve_backend, resolve_device
 from robopocket_ros.policy.host import PolicyHost
 from robopocket_ros.trajectory import ForesightMeta
 from robopocket_ros.wire import topics
-from robopocket_ros.wire.decode import extras_of, gripper_of, jpeg_of, pose_of
+from robopocket_ros.wire.decode import camera_of, pose_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.session import SessionMeta
@@ -142,8 +141,9 @@ class _Device:
         self.session = DeviceSession(device, node.rules, FrameJoin(
             'exact', need_image=node.need_image, need_extras=node.need_extras))
         self.camera: CameraModel | None = None
-        self.extras: dict[str, Subscription] = {}
         self._node = node
+        self.intake = FrameIntake(node, device, self.session.join, self._frame,
+                                  ('tcp_pose', 'gripper', 'image'), lock=node.lock)
         t = topics.device_topic
         self.path_pub: Publisher = node.create_publisher(
             Path, t(device, topics.FORESIGHT_PATH), EVENTS)
@@ -158,12 +158,6 @@ class _Device:
             self.overlay_pub = node.create_publisher(
                 CompressedImage, t(device, topics.FORESIGHT_OVERLAY), STREAM_PUB)
         self.subs = [
-            node.create_subscription(PoseStamped, t(device, topics.TCP_POSE), self._on_pose,
-                                     STREAM_SUB),
-            node.create_subscription(JointState, t(device, topics.GRIPPER), self._on_gripper,
-                                     STREAM_SUB),
-            node.create_subscription(CompressedImage, t(device, topics.IMAGE), self._on_image,
-                                     STREAM_SUB),
             node.create_subscription(PoseStamped, t(device, topics.ROBOT_BASE),
                                      self._on_robot_base, LATCHED),
             node.create_subscription(CameraInfo, t(device, topics.CAMERA_INFO),
@@ -176,55 +170,11 @@ class _Device:
                                      LATCHED),
         ]
 
-    def add_extras(self, name: str) -> None:
-        """Subscribe one extras stream of this device (once)."""
-        if name in self.extras:
-            return
-        self.extras[name] = self._node.create_subscription(
-            JointState, topics.extras_topic(self.device, name),
-            functools.partial(self._on_extras, name), STREAM_SUB)
-
     def _warn(self, what: str, exc: Exception) -> None:
         self._node.get_logger().warning(f'{self.device}: {what} ignored: {exc}',
                                         throttle_duration_sec=5.0)
 
     # -- callbacks (executor thread): convert, update the session, maybe submit ---------------
-    def _on_pose(self, msg: PoseStamped) -> None:
-        try:
-            pose, stamp, _ = pose_of(msg)
-        except WireError as exc:
-            self._warn('tcp_pose', exc)
-            return
-        with self._node.lock:
-            self._frame(self.session.join.add_pose(stamp, pose))
-
-    def _on_gripper(self, msg: JointState) -> None:
-        try:
-            width, stamp = gripper_of(msg)
-        except WireError as exc:
-            self._warn('gripper', exc)
-            return
-        with self._node.lock:
-            self._frame(self.session.join.add_gripper(stamp, width))
-
-    def _on_image(self, msg: CompressedImage) -> None:
-        try:
-            jpeg, stamp = jpeg_of(msg)
-        except WireError as exc:
-            self._warn('image', exc)
-            return
-        with self._node.lock:
-            self._frame(self.session.join.add_image(stamp, jpeg))
-
-    def _on_extras(self, name: str, msg: JointState) -> None:
-        try:
-            values, stamp = extras_of(msg)
-        except WireError as exc:
-            self._warn(f'extras {name}', exc)
-            return
-        with self._node.lock:
-            self._frame(self.session.join.add_extras(name, stamp, values))
-
     def _on_robot_base(self, msg: PoseStamped) -> None:
         try:
             pose, _, _ = pose_of(msg)
@@ -236,7 +186,7 @@ class _Device:
 
     def _on_camera_info(self, msg: CameraInfo) -> None:
         try:
-            self.camera = camera_info_from_msg(msg)
+            self.camera = camera_of(msg)
         except RobopocketError as exc:
             self._warn('camera_info', exc)
 
@@ -265,9 +215,8 @@ class _Device:
         with self._node.lock:
             self._node.set_member(self.device, meta)
 
-    def _frame(self, frame: TimedFrame | None) -> None:
-        if frame is None:
-            return
+    def _frame(self, frame: TimedFrame) -> None:
+        """A joined frame (under the node lock): maybe a query."""
         cfg = self._node.server.config
         horizon, dt = (cfg.exec_horizon, cfg.action_dt) if cfg else (8, 0.1)
         self._node.route(self, frame, self.session.on_frame(frame, horizon, dt))
@@ -422,7 +371,7 @@ class InferenceNode(Node):
             self.devices[device] = _Device(self, device)
             self.get_logger().info(f'serving device {device}')
         if name.startswith(topics.EXTRAS_PREFIX) and device in self.devices:
-            self.devices[device].add_extras(name[len(topics.EXTRAS_PREFIX):])
+            self.devices[device].intake.add_extras(name[len(topics.EXTRAS_PREFIX):])
 
     # -- rigs (executor thread, under the lock) ---------------------------------------------
     def set_member(self, device: str, meta: SessionMeta) -> None:

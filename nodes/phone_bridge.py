@@ -39,7 +39,7 @@ from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7, optical_in_tcp
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
-from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status
 from robopocket_ros.msg_adapters.events import event_to_msg
 from robopocket_ros.msg_adapters.extras import extras_to_msg
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg
@@ -56,6 +56,7 @@ from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.protocol import Foresight, Model, Pose7
 from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.wire import topics
+from robopocket_ros.wire.decode import verdicts_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.session import SessionMeta
 
@@ -170,7 +171,7 @@ class _Device:
 
     def _on_validity(self, msg: DiagnosticArray) -> None:
         try:
-            verdicts = verdicts_from_array(msg)
+            verdicts = verdicts_of(msg)
         except WireError as exc:
             self._node.get_logger().warning(f'{self.device}: validity not relayed: {exc}')
             return

@@ -1,7 +1,7 @@
 """Rig aligner node: one world for the two phones of a rig, from a printed ArUco marker.
 
 Subscribes to both arms' ``camera/image/compressed``, ``tcp_pose``, ``gripper`` and
-``tracking`` (joined by stamp, the frame contract's ``exact`` join) and their latched
+``tracking`` (the node kit's frame intake: joined by stamp, ``exact``) and their latched
 ``camera/camera_info`` and ``camera/tcp_to_camera``. At most ``rate_hz`` frames per device
 (with tracking ``normal``) go to a worker thread, which looks for the marker and feeds the
 core's :class:`~robopocket_ros.rig.RigAligner`; the callbacks only convert and hand over.
@@ -19,10 +19,9 @@ import time
 from collections import Counter
 from dataclasses import dataclass, field
 
-from diagnostic_msgs.msg import DiagnosticStatus
-from geometry_msgs.msg import PoseStamped, TransformStamped
+from geometry_msgs.msg import TransformStamped
 from rclpy.node import Node
-from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
+from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import String
 
 from robopocket_ros.camera import CameraModel
@@ -33,12 +32,13 @@ from robopocket_ros.msg_adapters.transform import (
     transform_stamped_from_msg,
     transform_stamped_to_msg,
 )
+from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
-from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_SUB
+from robopocket_ros.nodes.kit.qos import LATCHED
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig import DetectionLimits, MarkerSpec, RigAligner, RigError, WorldAlignment
 from robopocket_ros.wire import topics
-from robopocket_ros.wire.decode import camera_of, gripper_of, jpeg_of, pose_of, tracking_of
+from robopocket_ros.wire.decode import camera_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.join import FrameJoin
 
@@ -81,11 +81,9 @@ class _Job:
 
 @dataclass
 class _Arm:
-    """One arm's join and latched camera state (executor-owned)."""
+    """One arm's latched camera state (executor-owned)."""
 
     device: str
-    join: FrameJoin = field(default_factory=lambda: FrameJoin('exact', need_image=True,
-                                                              need_tracking=True))
     camera: CameraModel | None = None
     optical_in_tcp: FloatArray | None = None
     next_s: float = 0.0                      # monotonic: no hand-over before this
@@ -108,6 +106,7 @@ class RigAlignerNode(Node):
         """Per device, what the frames handed to the worker gave (``sighting`` or why not)."""
         self.latest: WorldAlignment | None = None
         self._arms = {device: _Arm(device) for device in (cfg.left, cfg.right)}
+        self._intakes: dict[str, FrameIntake] = {}
         self._jobs: dict[str, _Job] = {}     # the newest frame per device, for the worker
         self._wake = threading.Condition()
         self._stopping = False
@@ -124,14 +123,10 @@ class RigAlignerNode(Node):
         def t(name: str) -> str:
             return topics.device_topic(device, name)
 
-        self.create_subscription(CompressedImage, t(topics.IMAGE),
-                                 lambda m: self._on_image(device, m), STREAM_SUB)
-        self.create_subscription(PoseStamped, t(topics.TCP_POSE),
-                                 lambda m: self._on_pose(device, m), STREAM_SUB)
-        self.create_subscription(JointState, t(topics.GRIPPER),
-                                 lambda m: self._on_gripper(device, m), STREAM_SUB)
-        self.create_subscription(DiagnosticStatus, t(topics.TRACKING),
-                                 lambda m: self._on_tracking(device, m), STREAM_SUB)
+        self._intakes[device] = FrameIntake(
+            self, device, FrameJoin('exact', need_image=True, need_tracking=True),
+            lambda frame: self._joined(device, frame),
+            ('image', 'tcp_pose', 'gripper', 'tracking'), world_only=True)
         self.create_subscription(CameraInfo, t(topics.CAMERA_INFO),
                                  lambda m: self._on_camera_info(device, m), LATCHED)
         self.create_subscription(TransformStamped, t(topics.CAMERA_EXTRINSIC),
@@ -155,46 +150,10 @@ class RigAlignerNode(Node):
         except RobopocketError as exc:     # WireError, GeometryError
             self._warn(device, 'camera/tcp_to_camera', exc)
 
-    def _on_image(self, device: str, msg: CompressedImage) -> None:
-        try:
-            jpeg, stamp_ns = jpeg_of(msg)
-        except WireError as exc:
-            self._warn(device, 'image', exc)
-            return
-        self._joined(device, self._arms[device].join.add_image(stamp_ns, jpeg))
-
-    def _on_pose(self, device: str, msg: PoseStamped) -> None:
-        try:
-            pose, stamp_ns, frame_id = pose_of(msg)
-        except WireError as exc:
-            self._warn(device, 'tcp_pose', exc)
-            return
-        if frame_id != topics.WORLD_FRAME:
-            self._warn(device, 'tcp_pose', WireError(f'frame {frame_id!r}'))
-            return
-        self._joined(device, self._arms[device].join.add_pose(stamp_ns, pose))
-
-    def _on_gripper(self, device: str, msg: JointState) -> None:
-        try:
-            width, stamp_ns = gripper_of(msg)
-        except WireError as exc:
-            self._warn(device, 'gripper', exc)
-            return
-        self._joined(device, self._arms[device].join.add_gripper(stamp_ns, width))
-
-    def _on_tracking(self, device: str, msg: DiagnosticStatus) -> None:
-        try:
-            state, features, stamp_ns = tracking_of(msg)
-        except WireError as exc:
-            self._warn(device, 'tracking', exc)
-            return
-        self._joined(device, self._arms[device].join.add_tracking(stamp_ns, state, features))
-
-    def _joined(self, device: str, frame: TimedFrame | None) -> None:
+    def _joined(self, device: str, frame: TimedFrame) -> None:
         """Hand a complete, well-tracked frame to the worker, at most ``rate_hz``."""
         arm = self._arms[device]
-        arm.join.take_dropped()
-        if frame is None or frame.jpeg is None or frame.tracking != TRACKING_OK:
+        if frame.jpeg is None or frame.tracking != TRACKING_OK:
             return
         now = time.monotonic()
         if now < arm.next_s:

@@ -2,10 +2,10 @@
 
 One node serves the whole fleet: a timer looks for ``/<device>/tcp_pose`` topics and
 subscribes each new device's tcp_pose, tracking, gripper and robot_base (or only the devices
-in the ``devices`` parameter). Callbacks only convert, join a frame's pose, gripper and
-tracking by their common stamp (the frame contract's ``exact`` join; tracking once the device
-has sent one, so a source without tracking, such as a simulated recording, is still checked)
-and queue; a frame given up incomplete gets an ``incomplete_frame`` verdict. A worker
+in the ``devices`` parameter). The node kit's frame intake joins a frame's pose, gripper and
+tracking by their common stamp (the ``exact`` join; tracking once the device has sent one,
+so a source without tracking, such as a simulated recording, is still checked); callbacks
+only queue; a frame given up incomplete gets an ``incomplete_frame`` verdict. A worker
 thread runs the checks and publishes ``/<device>/validity`` (one DiagnosticStatus per frame)
 and ``/<device>/robot/joint_states`` (the IK solution). The robot's URDF is latched on
 ``/robot_description`` at start, so RViz and Foxglove can draw the virtual robot.
@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from diagnostic_msgs.msg import DiagnosticArray
 from geometry_msgs.msg import PoseStamped, TransformStamped
 from rclpy.node import Node
 from rclpy.publisher import Publisher
@@ -45,8 +45,9 @@ from robopocket_ros.msg_adapters.events import event_from_msg
 from robopocket_ros.msg_adapters.gripper import joints_to_msg
 from robopocket_ros.msg_adapters.transform import transform_stamped_from_msg
 from robopocket_ros.nodes.kit.graph import watch_devices
+from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
-from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
+from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import TrackingConfig
@@ -54,8 +55,9 @@ from robopocket_ros.two_arm import ARM_PREFIXES, RigCheckConfig, RigPairing, oth
 from robopocket_ros.validation import BAD_POSE, DeviceValidator
 from robopocket_ros.verdict import Verdict, add_check
 from robopocket_ros.wire import topics
-from robopocket_ros.wire.decode import gripper_of, pose_of, stamp_of, tracking_of
+from robopocket_ros.wire.decode import pose_of
 from robopocket_ros.wire.errors import WireError
+from robopocket_ros.wire.intake import PartError
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
@@ -113,22 +115,16 @@ def device_validator(device: str, model: RobotModel, config: ValidatorConfig) ->
                            matrix_from_pose7(config.robot_base), config.gripper_max_width)
 
 
-def _stamp_or_zero(header: object) -> int:
-    """The stamp of a header, or 0 where the stamp itself is unusable."""
-    try:
-        return stamp_of(header)
-    except WireError:
-        return 0
-
-
 @dataclass(frozen=True)
-class _Frame:
+class _Check:
+    """A joined frame of a device, for the worker to check."""
+
     device: str
-    pose: np.ndarray
-    stamp_ns: int
-    state: str | None
-    features: int | None
-    gripper_width: float | None
+    frame: TimedFrame
+
+    @property
+    def stamp_ns(self) -> int:
+        return self.frame.stamp_ns
 
 
 @dataclass(frozen=True)
@@ -144,7 +140,7 @@ class _Reject:
     reason: str
 
 
-_Job = _Frame | _Base | _Reject | None
+_Job = _Check | _Base | _Reject | None
 
 
 @dataclass(frozen=True)
@@ -156,15 +152,15 @@ class _RigTopics:
 
 @dataclass
 class _Device:
-    """Per-device state: the core validator (worker-owned, under ``lock``), the frame join
-    (executor-owned) and the topics."""
+    """Per-device state: the core validator (worker-owned, under ``lock``), the frame
+    intake (executor-owned) and the topics."""
 
     validator: DeviceValidator
     validity_pub: Publisher
     joints_pub: Publisher
+    intake: FrameIntake
     subscriptions: list[Subscription] = field(default_factory=list)
     lock: threading.Lock = field(default_factory=threading.Lock)
-    join: FrameJoin = field(default_factory=lambda: FrameJoin('exact'))
 
 
 class ValidatorNode(Node):
@@ -227,17 +223,15 @@ class ValidatorNode(Node):
             DiagnosticArray, topics.device_topic(device, topics.VALIDITY), EVENTS)
         joints = self.create_publisher(
             JointState, topics.device_topic(device, topics.JOINT_STATES), STREAM_PUB)
-        entry = _Device(device_validator(device, self.model, self.config), validity, joints)
+        # Tracking once the device has sent one, so a source without tracking is checked.
+        intake = FrameIntake(
+            self, device, FrameJoin('exact'), lambda frame: self._put(_Check(device, frame)),
+            ('tcp_pose', 'tracking', 'gripper'), world_only=True, tracking_once_heard=True,
+            on_bad=lambda exc: self._on_bad(device, exc),
+            on_dropped=lambda stamps: self._on_dropped(device, stamps))
+        entry = _Device(device_validator(device, self.model, self.config), validity, joints,
+                        intake)
         entry.subscriptions = [
-            self.create_subscription(
-                PoseStamped, topics.device_topic(device, topics.TCP_POSE),
-                lambda msg: self._on_pose(device, msg), STREAM_SUB),
-            self.create_subscription(
-                DiagnosticStatus, topics.device_topic(device, topics.TRACKING),
-                lambda msg: self._on_tracking(device, msg), STREAM_SUB),
-            self.create_subscription(
-                JointState, topics.device_topic(device, topics.GRIPPER),
-                lambda msg: self._on_gripper(device, msg), STREAM_SUB),
             self.create_subscription(
                 PoseStamped, topics.device_topic(device, topics.ROBOT_BASE),
                 lambda msg: self._on_robot_base(device, msg), LATCHED),
@@ -250,49 +244,16 @@ class ValidatorNode(Node):
 
     # Callbacks: convert and queue, nothing heavier. ------------------------------------------
 
-    def _on_pose(self, device: str, msg: PoseStamped) -> None:
-        try:
-            pose, stamp_ns, frame_id = pose_of(msg)
-        except WireError as exc:
-            self.get_logger().warning(f'{device}: unusable tcp_pose ({exc})',
-                                      throttle_duration_sec=5.0)
-            self._put(_Reject(device, _stamp_or_zero(msg.header), BAD_POSE))
-            return
-        if frame_id != topics.WORLD_FRAME:
-            self.get_logger().warning(
-                f'{device}: tcp_pose is in frame {frame_id!r}, expected '
-                f'{topics.WORLD_FRAME!r}', throttle_duration_sec=5.0)
-            self._put(_Reject(device, stamp_ns, WRONG_FRAME))
-            return
-        self._joined(device, self._devices[device].join.add_pose(stamp_ns, pose))
+    def _on_bad(self, device: str, exc: PartError) -> None:
+        """An unusable tcp_pose still gets a verdict."""
+        if exc.kind == 'tcp_pose':
+            self._put(_Reject(device, exc.stamp_ns, WRONG_FRAME if exc.wrong_frame
+                              else BAD_POSE))
 
-    def _on_tracking(self, device: str, msg: DiagnosticStatus) -> None:
-        try:
-            state, features, stamp_ns = tracking_of(msg)
-        except WireError as exc:
-            self.get_logger().warning(f'{device}: unusable tracking status ({exc})',
-                                      throttle_duration_sec=5.0)
-            return
-        join = self._devices[device].join
-        join.need_tracking = True    # from the first one on, a frame waits for its tracking
-        self._joined(device, join.add_tracking(stamp_ns, state, features))
-
-    def _on_gripper(self, device: str, msg: JointState) -> None:
-        try:
-            width, stamp_ns = gripper_of(msg)
-        except WireError as exc:
-            self.get_logger().warning(f'{device}: unusable gripper state ({exc})',
-                                      throttle_duration_sec=5.0)
-            return
-        self._joined(device, self._devices[device].join.add_gripper(stamp_ns, width))
-
-    def _joined(self, device: str, frame: TimedFrame | None) -> None:
-        """Queue a joined frame, and a verdict for every frame the join gave up."""
-        for stamp_ns in self._devices[device].join.take_dropped():
+    def _on_dropped(self, device: str, stamps: list[int]) -> None:
+        """A verdict for every frame the join gave up."""
+        for stamp_ns in stamps:
             self._put(_Reject(device, stamp_ns, INCOMPLETE))
-        if frame is not None:
-            self._put(_Frame(device, frame.tcp_pose, frame.stamp_ns, frame.tracking,
-                             frame.features, frame.gripper_width))
 
     def _on_robot_base(self, device: str, msg: PoseStamped) -> None:
         try:
@@ -383,7 +344,7 @@ class ValidatorNode(Node):
             return
         rig_pubs.description.publish(String(data=text))
 
-    def _put(self, job: _Frame | _Base | _Reject) -> None:
+    def _put(self, job: _Check | _Base | _Reject) -> None:
         if isinstance(job, _Base):
             try:
                 self._queue.put(job, timeout=1.0)  # rare and must not be lost: wait for room
@@ -427,15 +388,16 @@ class ValidatorNode(Node):
             except Exception as exc:  # the worker must survive any one bad frame
                 self.get_logger().error(f'{job.device}: check failed: {exc!r}')
 
-    def _verdict(self, job: _Frame | _Reject) -> Verdict:
+    def _verdict(self, job: _Check | _Reject) -> Verdict:
         entry = self._devices[job.device]
         with entry.lock:
             if isinstance(job, _Reject):
                 return entry.validator.reject(job.stamp_ns, job.reason)
-            verdict = entry.validator.check(job.pose, job.stamp_ns, job.state, job.features,
-                                            job.gripper_width)
+            frame = job.frame
+            verdict = entry.validator.check(frame.tcp_pose, frame.stamp_ns, frame.tracking,
+                                            frame.features, frame.gripper_width)
             with self._rig_lock:
-                part = self._rigs.check(job.device, verdict, job.pose,
+                part = self._rigs.check(job.device, verdict, frame.tcp_pose,
                                         entry.validator.robot_base)
         return verdict if part is None else add_check(verdict, part)
 

@@ -10,8 +10,9 @@ from sensor_msgs.msg import CameraInfo
 from strategies import stamps
 
 from robopocket_ros.camera import CameraModel
-from robopocket_ros.msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.time import from_time_msg
+from robopocket_ros.wire.decode import camera_of
 from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
@@ -35,7 +36,7 @@ def test_camera_info_round_trips(model: CameraModel, stamp_ns: int) -> None:
     msg = camera_info_to_msg(model, stamp_ns, 'pocket/camera_optical')
     assert msg.header.frame_id == 'pocket/camera_optical'
     assert from_time_msg(msg.header.stamp) == stamp_ns
-    assert camera_info_from_msg(msg) == model
+    assert camera_of(msg) == model
 
 
 @pytest.mark.parametrize(('model', 'n', 'name'), [
@@ -63,14 +64,14 @@ def test_unknown_distortion_model_rejected() -> None:
     msg = camera_info_to_msg(CameraModel('pinhole', 4, 4, 1.0, 1.0, 2.0, 2.0), 0, 'c')
     msg.distortion_model = 'kannala_brandt'
     with pytest.raises(WireError, match="'kannala_brandt' is not one of"):
-        camera_info_from_msg(msg)
+        camera_of(msg)
 
 
 def test_skewed_k_rejected() -> None:
     msg = camera_info_to_msg(CameraModel('pinhole', 4, 4, 1.0, 1.0, 2.0, 2.0), 0, 'c')
     msg.k[1] = 0.5
     with pytest.raises(WireError, match='K must be'):
-        camera_info_from_msg(msg)
+        camera_of(msg)
 
 
 def test_camera_info_with_wrong_distortion_count_rejected() -> None:
@@ -78,9 +79,9 @@ def test_camera_info_with_wrong_distortion_count_rejected() -> None:
                                          (0.0, 0.0, 0.0, 0.0)), 0, 'c')
     msg.d = [0.0] * 5
     with pytest.raises(WireError, match='fisheye distortion needs'):
-        camera_info_from_msg(msg)
+        camera_of(msg)
 
 
 def test_uncalibrated_camera_info_rejected() -> None:
     with pytest.raises(WireError, match='uncalibrated'):
-        camera_info_from_msg(CameraInfo())
+        camera_of(CameraInfo())

@@ -27,33 +27,18 @@ from visualization_msgs.msg import Marker, MarkerArray
 from robopocket_ros.camera import CameraModel
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.geometry import matrix_from_pose7
-from robopocket_ros.msg_adapters.camera import camera_info_from_msg, camera_info_to_msg
-from robopocket_ros.msg_adapters.diagnostics import (
-    tracking_from_status,
-    tracking_to_status,
-    verdicts_from_array,
-    verdicts_to_array,
-)
+from robopocket_ros.msg_adapters.camera import camera_info_to_msg
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_to_array
 from robopocket_ros.msg_adapters.events import (
     event_from_msg,
     event_to_msg,
     json_from_msg,
     json_to_msg,
 )
-from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
-from robopocket_ros.msg_adapters.gripper import (
-    gripper_from_msg,
-    gripper_to_msg,
-    joints_from_msg,
-    joints_to_msg,
-)
-from robopocket_ros.msg_adapters.image import (
-    compressed_from_msg,
-    compressed_to_msg,
-    image_from_msg,
-    image_to_msg,
-)
-from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg, joints_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg, image_from_msg, image_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.trajectory import (
     foresight_meta_from_msg,
     foresight_meta_to_msg,
@@ -65,6 +50,16 @@ from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.decode import (
+    camera_of,
+    extras_of,
+    gripper_of,
+    joints_of,
+    jpeg_of,
+    pose_of,
+    tracking_of,
+    verdicts_of,
+)
 
 STAMP = 1_765_000_000_123_456_789
 RGB = np.random.default_rng(0).integers(0, 256, (48, 64, 3), dtype=np.uint8)
@@ -114,13 +109,13 @@ CASES: dict[str, Case] = {
     'image_16uc1': Case(Image, lambda: image_to_msg(DEPTH, '16UC1', STAMP),
                         lambda m: np.testing.assert_array_equal(image_from_msg(m), DEPTH)),
     'compressed_image': Case(CompressedImage, lambda: compressed_to_msg(JPEG, STAMP),
-                             lambda m: _assert_equal(compressed_from_msg(m), JPEG)),
+                             lambda m: _assert_equal(jpeg_of(m)[0], JPEG)),
     'pose_stamped': Case(PoseStamped, lambda: pose_stamped_to_msg(POSE, STAMP, 'world'),
-                         lambda m: _assert_pose(pose_stamped_from_msg(m))),
+                         lambda m: _assert_pose(pose_of(m))),
     'gripper': Case(JointState, lambda: gripper_to_msg(0.0425, STAMP),
-                    lambda m: _assert_equal(gripper_from_msg(m), (0.0425, STAMP))),
+                    lambda m: _assert_equal(gripper_of(m), (0.0425, STAMP))),
     'joints': Case(JointState, lambda: joints_to_msg(['j1', 'j2'], [0.5, -1.25], STAMP),
-                   lambda m: _assert_joints(joints_from_msg(m))),
+                   lambda m: _assert_joints(joints_of(m))),
     'foresight_path': Case(Path, lambda: trajectory_to_path(TRAJ), _check_path, EVENTS, EVENTS),
     'foresight_meta': Case(String, lambda: foresight_meta_to_msg(META),
                            lambda m: _assert_equal(foresight_meta_from_msg(m), META),
@@ -128,14 +123,14 @@ CASES: dict[str, Case] = {
     'foresight_markers': Case(MarkerArray, lambda: trajectory_to_markers(TRAJ, 'f', STAMP),
                               _check_markers, EVENTS, EVENTS),
     'camera_info': Case(CameraInfo, lambda: camera_info_to_msg(CAMERA, STAMP, 'pocket/cam'),
-                        lambda m: _assert_equal(camera_info_from_msg(m), CAMERA),
+                        lambda m: _assert_equal(camera_of(m), CAMERA),
                         LATCHED, LATCHED),
     'validity': Case(DiagnosticArray, lambda: verdicts_to_array(VERDICTS, STAMP),
-                     lambda m: _assert_equal(verdicts_from_array(m), VERDICTS), EVENTS, EVENTS),
+                     lambda m: _assert_equal(verdicts_of(m), VERDICTS), EVENTS, EVENTS),
     'tracking': Case(DiagnosticStatus, lambda: tracking_to_status('pocket', 'normal', 312, 9),
-                     lambda m: _assert_equal(tracking_from_status(m), ('normal', 312, 9))),
+                     lambda m: _assert_equal(tracking_of(m), ('normal', 312, 9))),
     'extras': Case(JointState, lambda: extras_to_msg([1.5, -2.25, 3.0], STAMP, 'force'),
-                   lambda m: _assert_extras(extras_from_msg(m))),
+                   lambda m: _assert_extras(extras_of(m))),
     'episode_event': Case(String, lambda: event_to_msg(EVENT),
                           lambda m: _assert_equal(event_from_msg(m), EVENT), EVENTS, EVENTS),
     'json': Case(String, lambda: json_to_msg({'episode': 'e-1', 'status': 'saved'}),

@@ -10,15 +10,13 @@ from strategies import stamps
 
 from robopocket_ros.msg_adapters import AdapterError
 from robopocket_ros.msg_adapters.diagnostics import (
-    tracking_from_status,
     tracking_to_status,
-    verdict_from_status,
     verdict_to_status,
-    verdicts_from_array,
     verdicts_to_array,
 )
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.decode import tracking_of, verdict_of, verdicts_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import TRACKING_STATES
 
@@ -37,7 +35,7 @@ verdicts = st.builds(
 @SETTINGS
 @given(verdicts)
 def test_verdict_round_trips(verdict: Verdict) -> None:
-    assert verdict_from_status(verdict_to_status(verdict)) == verdict
+    assert verdict_of(verdict_to_status(verdict)) == verdict
 
 
 @SETTINGS
@@ -45,7 +43,7 @@ def test_verdict_round_trips(verdict: Verdict) -> None:
 def test_verdict_array_round_trips(items: list[Verdict], stamp_ns: int) -> None:
     arr = verdicts_to_array(items, stamp_ns)
     assert from_time_msg(arr.header.stamp) == stamp_ns
-    assert verdicts_from_array(arr) == items
+    assert verdicts_of(arr) == items
 
 
 def test_verdict_status_fields() -> None:
@@ -74,14 +72,14 @@ def test_reason_that_cannot_be_joined_rejected(reason: str) -> None:
 
 def test_status_of_another_kind_is_not_a_verdict() -> None:
     with pytest.raises(WireError, match='is not a frame verdict'):
-        verdict_from_status(tracking_to_status('p', 'normal', 3, 7))
+        verdict_of(tracking_to_status('p', 'normal', 3, 7))
 
 
 def test_verdict_status_missing_a_key_rejected() -> None:
     status = verdict_to_status(Verdict('p', 1, 2, True, Level.OK))
     status.values = [kv for kv in status.values if kv.key != 'stamp_ns']
     with pytest.raises(WireError, match="lacks the key 'stamp_ns'"):
-        verdict_from_status(status)
+        verdict_of(status)
 
 
 def test_verdict_status_with_bad_number_rejected() -> None:
@@ -89,7 +87,7 @@ def test_verdict_status_with_bad_number_rejected() -> None:
     status.values = [KeyValue(key=kv.key, value='x' if kv.key == 'seq' else kv.value)
                      for kv in status.values]
     with pytest.raises(WireError, match='malformed number'):
-        verdict_from_status(status)
+        verdict_of(status)
 
 
 @pytest.mark.parametrize(('state', 'level'), [
@@ -113,7 +111,7 @@ def test_tracking_level_follows_state(state: str, level: bytes) -> None:
 @given(devices, st.sampled_from(TRACKING_STATES), st.integers(0, 10**6),
        st.integers(0, 2**31 * 10**9 - 1))
 def test_tracking_round_trips(device: str, state: str, features: int, stamp: int) -> None:
-    assert tracking_from_status(tracking_to_status(device, state, features, stamp)) == (
+    assert tracking_of(tracking_to_status(device, state, features, stamp)) == (
         state, features, stamp)
 
 
@@ -121,7 +119,7 @@ def test_tracking_status_without_its_stamp_is_refused() -> None:
     status = tracking_to_status('p', 'normal', 3, 7)
     status.values = status.values[:1]
     with pytest.raises(WireError, match="lacks the key 'stamp_ns'"):
-        tracking_from_status(status)
+        tracking_of(status)
 
 
 def test_unknown_tracking_state_rejected() -> None:
@@ -137,4 +135,4 @@ def test_bad_feature_count_rejected(features: object) -> None:
 
 def test_infinite_metric_survives_the_round_trip() -> None:
     verdict = Verdict('p', 1, 2, False, Level.ERROR, ('singular',), {'kappa': float('inf')})
-    assert verdict_from_status(verdict_to_status(verdict)).metrics == {'kappa': float('inf')}
+    assert verdict_of(verdict_to_status(verdict)).metrics == {'kappa': float('inf')}

@@ -19,7 +19,8 @@ from robopocket_ros.msg_adapters.events import (
     json_from_msg,
     json_to_msg,
 )
-from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
+from robopocket_ros.msg_adapters.extras import extras_to_msg
+from robopocket_ros.wire.decode import extras_of
 from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=60)
@@ -45,7 +46,7 @@ def test_extras_round_trip(values: list[float], stamp_ns: int) -> None:
     assert list(msg.name) == [f'sim_state.{i}' for i in range(len(values))]
     assert list(msg.velocity) == [] and list(msg.effort) == []
     assert msg.header.frame_id == ''
-    back, stamp = extras_from_msg(msg)
+    back, stamp = extras_of(msg)
     assert stamp == stamp_ns
     assert back.dtype == np.float32
     np.testing.assert_array_equal(back, np.asarray(values, dtype=np.float32))
@@ -76,19 +77,19 @@ def test_empty_extras_name_rejected() -> None:
 def test_non_finite_extras_message_rejected() -> None:
     msg = JointState(name=['force.0'], position=[float('inf')])
     with pytest.raises(WireError, match='finite'):
-        extras_from_msg(msg)
+        extras_of(msg)
 
 
 def test_extras_names_positions_mismatch_rejected() -> None:
     msg = JointState(name=['force.0', 'force.1'], position=[1.0])
     with pytest.raises(WireError, match='bad extras message: JointState has 2 names but 1'):
-        extras_from_msg(msg)
+        extras_of(msg)
 
 
 def test_extras_overflowing_float32_rejected() -> None:
     msg = JointState(name=['force.0'], position=[1e300])
     with pytest.raises(WireError, match='finite as float32'):
-        extras_from_msg(msg)
+        extras_of(msg)
 
 
 @SETTINGS

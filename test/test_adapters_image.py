@@ -14,13 +14,13 @@ from strategies import stamps
 from robopocket_ros.msg_adapters import AdapterError
 from robopocket_ros.msg_adapters.image import (
     ENCODINGS,
-    compressed_from_msg,
     compressed_to_msg,
     image_from_msg,
     image_to_msg,
 )
 from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.observation import encode_jpeg
+from robopocket_ros.wire.decode import jpeg_of
 from robopocket_ros.wire.errors import WireError
 
 SETTINGS = settings(deadline=None, max_examples=40)
@@ -133,7 +133,7 @@ def test_jpeg_round_trips(rgb: np.ndarray, stamp_ns: int) -> None:
     assert msg.format == 'jpeg'
     assert msg.header.frame_id == 'pocket/camera_optical'
     assert from_time_msg(msg.header.stamp) == stamp_ns
-    assert compressed_from_msg(msg) == jpeg
+    assert jpeg_of(msg)[0] == jpeg
 
 
 def test_non_jpeg_bytes_rejected() -> None:
@@ -144,13 +144,13 @@ def test_non_jpeg_bytes_rejected() -> None:
 def test_compressed_image_in_another_format_rejected() -> None:
     msg = CompressedImage(format='png', data=b'\x89PNG')
     with pytest.raises(WireError, match="is not 'jpeg'"):
-        compressed_from_msg(msg)
+        jpeg_of(msg)
 
 
 def test_compressed_image_claiming_jpeg_with_other_bytes_rejected() -> None:
     msg = CompressedImage(format='jpeg', data=b'\x00\x01\x02\x03')
     with pytest.raises(WireError, match='its data is not JPEG'):
-        compressed_from_msg(msg)
+        jpeg_of(msg)
 
 
 def test_single_channel_image_with_channel_axis_is_accepted() -> None:

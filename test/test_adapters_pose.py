@@ -12,13 +12,12 @@ from strategies import finite, poses, quaternions, stamps
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7
 from robopocket_ros.msg_adapters.pose import (
     pose7_to_msg,
-    pose_from_msg,
-    pose_stamped_from_msg,
     pose_stamped_to_msg,
     pose_to_msg,
     transform_from_msg,
     transform_to_msg,
 )
+from robopocket_ros.wire.decode import pose_matrix_of, pose_of
 
 SETTINGS = settings(deadline=None, max_examples=60)
 
@@ -26,13 +25,13 @@ SETTINGS = settings(deadline=None, max_examples=60)
 @SETTINGS
 @given(poses())
 def test_pose_round_trips(pose: np.ndarray) -> None:
-    np.testing.assert_allclose(pose_from_msg(pose_to_msg(pose)), pose, atol=1e-9)
+    np.testing.assert_allclose(pose_matrix_of(pose_to_msg(pose)), pose, atol=1e-9)
 
 
 @SETTINGS
 @given(poses(), stamps, st.sampled_from(['world', 'robot_base', '']))
 def test_pose_stamped_round_trips(pose: np.ndarray, stamp_ns: int, frame: str) -> None:
-    back, stamp, frame_id = pose_stamped_from_msg(pose_stamped_to_msg(pose, stamp_ns, frame))
+    back, stamp, frame_id = pose_of(pose_stamped_to_msg(pose, stamp_ns, frame))
     np.testing.assert_allclose(back, pose, atol=1e-9)
     assert (stamp, frame_id) == (stamp_ns, frame)
 
@@ -51,7 +50,7 @@ def test_pose7_is_normalised(xyz: tuple[float, float, float], q: np.ndarray,
     o = msg.orientation
     np.testing.assert_allclose([o.x, o.y, o.z, o.w], q, atol=1e-12)
     assert (msg.position.x, msg.position.y, msg.position.z) == xyz
-    np.testing.assert_allclose(pose_from_msg(msg), matrix_from_pose7([*xyz, *q]), atol=1e-12)
+    np.testing.assert_allclose(pose_matrix_of(msg), matrix_from_pose7([*xyz, *q]), atol=1e-12)
 
 
 def test_pose_message_fields_hold_position_and_xyzw() -> None:
@@ -64,7 +63,7 @@ def test_pose_message_fields_hold_position_and_xyzw() -> None:
 
 def test_unnormalised_pose_message_is_normalised() -> None:
     msg = Pose(position=Point(x=1.0), orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=2.0))
-    np.testing.assert_array_equal(pose_from_msg(msg)[:3, :3], np.eye(3))
+    np.testing.assert_array_equal(pose_matrix_of(msg)[:3, :3], np.eye(3))
 
 
 @pytest.mark.parametrize(('q', 'match'), [
@@ -74,7 +73,7 @@ def test_unnormalised_pose_message_is_normalised() -> None:
 def test_bad_quaternion_in_message_rejected(q: tuple[float, ...], match: str) -> None:
     x, y, z, w = q
     with pytest.raises(GeometryError, match=match):
-        pose_from_msg(Pose(orientation=Quaternion(x=x, y=y, z=z, w=w)))
+        pose_matrix_of(Pose(orientation=Quaternion(x=x, y=y, z=z, w=w)))
     with pytest.raises(GeometryError, match=match):
         transform_from_msg(Transform(rotation=Quaternion(x=x, y=y, z=z, w=w)))
     with pytest.raises(GeometryError, match=match):
@@ -83,7 +82,7 @@ def test_bad_quaternion_in_message_rejected(q: tuple[float, ...], match: str) ->
 
 def test_nan_position_rejected() -> None:
     with pytest.raises(GeometryError, match='position has non-finite'):
-        pose_from_msg(Pose(position=Point(x=float('nan'))))
+        pose_matrix_of(Pose(position=Point(x=float('nan'))))
     with pytest.raises(GeometryError, match='position has non-finite'):
         pose7_to_msg([float('nan'), 0.0, 0.0, 0.0, 0.0, 0.0, 1.0])
 

@@ -186,11 +186,12 @@ def test_remap_stamps_rewrites_nested_stamps() -> None:
 
 
 def test_remap_stamps_rewrites_the_stamp_of_an_extras_message() -> None:
-    from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
+    from robopocket_ros.msg_adapters.extras import extras_to_msg
+    from robopocket_ros.wire.decode import extras_of
 
     msg = remap_stamps(extras_to_msg([0.5, 2.0], 10 * 10**9, 'force'),
                        lambda ns: ns + 1_500_000_000)
-    values, stamp = extras_from_msg(msg)
+    values, stamp = extras_of(msg)
     assert stamp == 11_500_000_000
     assert values.tolist() == [0.5, 2.0]
 
@@ -199,8 +200,8 @@ def test_offline_pi_a_replayed_session_is_checked_by_the_validator(
         ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
     from diagnostic_msgs.msg import DiagnosticArray
 
-    from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array
     from robopocket_ros.nodes.validator import ValidatorNode
+    from robopocket_ros.wire.decode import verdicts_of
 
     bag = recorded(root, n=20)
     listener = Listener(ros_context)
@@ -213,14 +214,14 @@ def test_offline_pi_a_replayed_session_is_checked_by_the_validator(
                        'the validator subscribed before the replay starts')
             wait_until(node.done.is_set, 20, 'replay done')
             wait_until(lambda: len([v for d in listener.got[f'/{DEV}/validity']
-                                    for v in verdicts_from_array(
+                                    for v in verdicts_of(
                                         deserialize_message(d, DiagnosticArray))]) >= 20,
                        15, 'a verdict per replayed frame')
         finally:
             node.destroy_node()
             validator.destroy_node()
     verdicts = [v for d in listener.got[f'/{DEV}/validity']
-                for v in verdicts_from_array(deserialize_message(d, DiagnosticArray))]
+                for v in verdicts_of(deserialize_message(d, DiagnosticArray))]
     replayed = [deserialize_message(d, PoseStamped).header.stamp
                 for d in listener.got[f'/{DEV}/tcp_pose']]
     assert sorted(v.stamp_ns for v in verdicts) == [s.sec * 10**9 + s.nanosec

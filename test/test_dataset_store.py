@@ -29,8 +29,9 @@ from rosbags.rosbag2 import Reader
 
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeReader, replay_trajectory
 from robopocket_ros.dataset.cdr import verdicts_of_cdr
-from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
+from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.decode import verdicts_of
 from robopocket_ros.wire.topics import TCP_POSE, device_topic
 
 DEV = 'pocket_left'
@@ -306,7 +307,7 @@ def test_core_verdict_parsing_agrees_with_msg_adapters() -> None:
     data = serialize_message(verdicts_to_array(verdicts, T0))
     from diagnostic_msgs.msg import DiagnosticArray
 
-    ros_side = verdicts_from_array(deserialize_message(data, DiagnosticArray))
+    ros_side = verdicts_of(deserialize_message(data, DiagnosticArray))
     core_side = verdicts_of_cdr(data)
     strip = lambda vs: [(v.device, v.seq, v.stamp_ns, v.valid, v.level, v.reasons)  # noqa: E731
                         for v in vs]

@@ -58,7 +58,6 @@ from robopocket_ros.geometry import (
     world_to_arkit,
 )
 from robopocket_ros.kinematics import RobotModel
-from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array
 from robopocket_ros.msg_adapters.gripper import joints_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.transform import pose_to_transform_msg, transform_stamped_from_msg
@@ -70,7 +69,7 @@ from robopocket_ros.paths import config_file
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import Pose7
 from robopocket_ros.wire import topics
-from robopocket_ros.wire.decode import recorded_verdicts
+from robopocket_ros.wire.decode import recorded_verdicts, verdicts_of
 
 DEV = 'pocket_left'
 T0 = 1_765_000_000_000_000_000
@@ -372,7 +371,7 @@ def test_a_take_with_the_validator_records_the_robot_its_link_tf_and_the_layout_
                                             topics.EPISODE, topics.TCP_POSE, topics.ROBOT_BASE,
                                             topics.JOINT_STATES, topics.VALIDITY)),
                                         20.0, 'writer subscribed to the validator too')
-                while not any(v.valid for m in list(verdicts) for v in verdicts_from_array(m)):
+                while not any(v.valid for m in list(verdicts) for v in verdicts_of(m)):
                     await frame(p)            # until the validator checks frames (not recorded)
                 episode = await p.start_episode(task='robot')
                 await asyncio.wait_for(p.episode_ack.get(), 10)

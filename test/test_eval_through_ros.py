@@ -22,13 +22,13 @@ from sensor_msgs.msg import JointState
 from trajectory_msgs.msg import JointTrajectory
 
 from robopocket_ros.cli import main
-from robopocket_ros.msg_adapters.gripper import joints_from_msg
 from robopocket_ros.msg_adapters.robot import events_from_array, joint_trajectory_from_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, STREAM_SUB
 from robopocket_ros.nodes.policy_runner import PolicyRunnerNode
 from robopocket_ros.nodes.sim_robot import SimRobotNode
 from robopocket_ros.robot.runner import RunnerEvent
 from robopocket_ros.sim import PERCEIVED_STATE_SPEC, SimError, sim_extras
+from robopocket_ros.wire.decode import joints_of
 
 SEED = 1_000_000
 
@@ -69,7 +69,7 @@ def test_a_checkpoint_drives_the_simulated_arm_through_ros(
 
     def on_joints(msg: JointState) -> None:
         with lock:
-            joints.append(joints_from_msg(msg)[1])
+            joints.append(joints_of(msg)[1])
 
     watcher.create_subscription(DiagnosticArray, '/policy_runner/diagnostics', on_diag, EVENTS)
     watcher.create_subscription(JointState, '/joint_states', on_joints, STREAM_SUB)

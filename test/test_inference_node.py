@@ -39,9 +39,9 @@ from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.events import event_to_msg
 from robopocket_ros.msg_adapters.extras import extras_to_msg
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg
-from robopocket_ros.msg_adapters.image import compressed_from_msg, compressed_to_msg
+from robopocket_ros.msg_adapters.image import compressed_to_msg
 from robopocket_ros.msg_adapters.model import checkpoint_to_msg
-from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg, pose_stamped_to_msg
+from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.msg_adapters.trajectory import foresight_meta_from_msg
 from robopocket_ros.nodes.inference import InferenceNode
@@ -49,6 +49,7 @@ from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
 from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.policy import Checkpoint
 from robopocket_ros.trajectory import ForesightMeta
+from robopocket_ros.wire.decode import jpeg_of, pose_of
 
 DEVICE = 'pocket_left'
 S = 1_000_000_000
@@ -367,10 +368,10 @@ def test_phone_through_the_bridge_gets_foresight_in_arkit_world_intervenes_and_s
     assert phone_version == 'v2'
     assert [m.extra['trigger'] for m in meta[:3]] == ['start', 'intervene', 'intervene']
     assert len(first.poses) == 16 and len(first.gripper) == 16
-    world = np.stack([pose_stamped_from_msg(p)[0] for p in paths[0].poses])
+    world = np.stack([pose_of(p)[0] for p in paths[0].poses])
     np.testing.assert_allclose(np.stack([matrix_from_pose7(p) for p in first.poses]),
                                world_to_arkit(world), atol=1e-6)
-    stamps = [pose_stamped_from_msg(p)[1] for p in poses]
+    stamps = [pose_of(p)[1] for p in poses]
     assert meta[0].stamp_ns == stamps[0]  # predicted from the phone's first frame
     assert meta[1].stamp_ns == stamps[-1]  # the button: the latest frame
     assert [from_time_msg(p.header.stamp) for p in paths[:3]] == [m.stamp_ns for m in meta[:3]]
@@ -390,7 +391,8 @@ def test_a_low_dim_policy_over_extras_serves_frames_that_carry_no_image(
             spinning(executor):
         goal_pub.publish(extras_to_msg([0.05, -0.02, 0.01], fake.stamp, 'goal'))
         wait_until(lambda: node.server.version == 'goal-v1' and DEVICE in node.devices
-                   and 'goal' in node.devices[DEVICE].extras, 20.0, 'model and extras topic')
+                   and 'goal' in node.devices[DEVICE].intake.extras, 20.0,
+                   'model and extras topic')
 
         def pose_only() -> None:
             fake.stamp += FRAME_DT
@@ -422,7 +424,7 @@ def test_overlay_is_published_when_enabled_and_the_camera_is_known(
                    'ready')
         wait_until(lambda: node.devices[DEVICE].camera is not None, 20.0, 'camera info')
         _stream_until(fake, lambda: overlays, 'an overlay')
-    image = decode_jpeg(compressed_from_msg(overlays[0]))
+    image = decode_jpeg(jpeg_of(overlays[0])[0])
     assert image.shape == (48, 64, 3)
     assert overlays[0].header.frame_id == f'{DEVICE}/camera_optical'
     assert from_time_msg(overlays[0].header.stamp) == fake.metas[0].stamp_ns

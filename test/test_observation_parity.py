@@ -108,7 +108,7 @@ def _live_observations(context: Context, executor: SingleThreadedExecutor, bag: 
                 Parameter('rate', value=0.5), Parameter('delay_s', value=1.5),
                 Parameter('exit_when_done', value=False)])
             wait_until(lambda: DEV in inference.devices
-                       and SIM_STATE_EXTRA in inference.devices[DEV].extras, 10.0,
+                       and SIM_STATE_EXTRA in inference.devices[DEV].intake.extras, 10.0,
                        'inference subscribed to the replayed topics')
             wait_until(replay.done.is_set, 30.0, 'replay done')
             session = inference.devices[DEV].session

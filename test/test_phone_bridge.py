@@ -28,7 +28,6 @@ from robopocket_ros.geometry import (
     world_to_arkit,
 )
 from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
-from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
@@ -37,6 +36,7 @@ from robopocket_ros.protocol import Foresight, Frame, Hello, Pong, encode, parse
 from robopocket_ros.protocol import errors as codes
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
 from robopocket_ros.verdict import Level, Verdict
+from robopocket_ros.wire.decode import pose_of
 
 CAMERA_POSE = (0.3, 1.2, -0.4, 0.1, 0.2, -0.3, float(np.sqrt(1 - 0.14)))
 
@@ -70,7 +70,7 @@ def test_frame_publishes_tcp_pose_in_world_image_gripper_tracking_and_extras(
                 return frame.stamp_ns
         stamp = _run(go())
         wait_until(lambda: infos, 10.0, 'camera info')
-    tcp, pose_stamp, frame_id = pose_stamped_from_msg(poses[0])
+    tcp, pose_stamp, frame_id = pose_of(poses[0])
     want = tcp_from_arkit_camera(matrix_from_pose7(CAMERA_POSE), matrix_from_pose7(TCP_IN_CAMERA))
     np.testing.assert_allclose(tcp, want, atol=1e-9)
     assert frame_id == 'world'
@@ -264,7 +264,7 @@ def test_intervene_and_robot_base_are_published(ros_context, executor, port):
                 await p.send_robot_base(base)
                 await asyncio.to_thread(wait_until, lambda: presses and bases, 10.0, 'events')
         _run(go())
-    pose, _, frame_id = pose_stamped_from_msg(bases[0])
+    pose, _, frame_id = pose_of(bases[0])
     np.testing.assert_allclose(pose, arkit_to_world(matrix_from_pose7(base)), atol=1e-9)
     assert frame_id == 'world'
     assert presses[0].frame_id == 'pocket_left'

@@ -14,9 +14,9 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 
 from robopocket_ros.cli import phone as phone_cli
 from robopocket_ros.dataset import DataRoot, EpisodeMeta
-from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.nodes.kit.qos import LATCHED, RECORD_SUB
+from robopocket_ros.wire.decode import pose_of
 
 TYPES = {
     'tcp_pose': (PoseStamped, 'geometry_msgs/msg/PoseStamped', RECORD_SUB),
@@ -77,8 +77,8 @@ def test_replayed_episode_republishes_the_recorded_tcp_poses(ros_context, execut
         wait_until(lambda: len(copies) == FRAMES and len(copy_grips) == FRAMES, 10.0,
                    'replayed frames')
     for original, copy in zip(originals, copies, strict=True):
-        np.testing.assert_allclose(pose_stamped_from_msg(copy)[0],
-                                   pose_stamped_from_msg(original)[0], atol=1e-9)
+        np.testing.assert_allclose(pose_of(copy)[0],
+                                   pose_of(original)[0], atol=1e-9)
     assert [round(g.position[0], 9) for g in copy_grips] == [round(0.002 * i, 9)
                                                              for i in range(FRAMES)]
     assert len(copy_images) == FRAMES // 2

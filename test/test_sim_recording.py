@@ -46,7 +46,8 @@ def test_recorded_extras_are_the_stamped_joint_states_the_bridge_publishes(
     from rclpy.serialization import deserialize_message
     from sensor_msgs.msg import JointState
 
-    from robopocket_ros.msg_adapters.extras import extras_from_msg, extras_to_msg
+    from robopocket_ros.msg_adapters.extras import extras_to_msg
+    from robopocket_ros.wire.decode import extras_of
     from robopocket_ros.wire.topics import extras_topic
 
     root = DataRoot(tmp_path)
@@ -63,6 +64,6 @@ def test_recorded_extras_are_the_stamped_joint_states_the_bridge_publishes(
         want = extras_to_msg(encode_sim_state(state), START + k * 100_000_000,
                              SIM_STATE_EXTRA)
         assert msg == want
-        values, stamp = extras_from_msg(msg)
+        values, stamp = extras_of(msg)
         assert stamp == START + k * 100_000_000
         np.testing.assert_array_equal(values, encode_sim_state(state))

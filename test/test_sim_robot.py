@@ -23,10 +23,6 @@ from trajectory_msgs.msg import JointTrajectory
 
 from robopocket_ros.geometry import relative
 from robopocket_ros.msg_adapters import AdapterError
-from robopocket_ros.msg_adapters.camera import camera_info_from_msg
-from robopocket_ros.msg_adapters.extras import extras_from_msg
-from robopocket_ros.msg_adapters.gripper import joints_from_msg
-from robopocket_ros.msg_adapters.image import compressed_from_msg
 from robopocket_ros.msg_adapters.robot import (
     joint_trajectory_from_msg,
     joint_trajectory_to_msg,
@@ -39,6 +35,7 @@ from robopocket_ros.nodes.sim_robot import SimRobotNode
 from robopocket_ros.observation import decode_jpeg
 from robopocket_ros.robot import JointTrajectoryCommand, RobotError, SimArm, TrajectoryFollower
 from robopocket_ros.sim import DEFAULT_CAMERA, SIM_STATE_DIM, World
+from robopocket_ros.wire.decode import camera_of, extras_of, joints_of, jpeg_of
 from robopocket_ros.wire.topics import GRIPPER_JOINT
 
 S = 1_000_000_000
@@ -151,7 +148,7 @@ class Listener:
 
     def latest_joints(self) -> tuple[list[str], np.ndarray, int]:
         with self._lock:
-            return joints_from_msg(self.joints[-1])
+            return joints_of(self.joints[-1])
 
 
 @pytest.fixture
@@ -176,15 +173,15 @@ def test_every_step_publishes_joints_camera_and_extras_with_one_stamp(
     with spinning(executor, node, seen.node):
         wait_until(lambda: len(seen.joints) >= 3 and len(seen.images) >= 3
                    and len(seen.extras) >= 3 and seen.infos, 10.0, 'the arm state')
-    names, q, stamp = joints_from_msg(seen.joints[1])
+    names, q, stamp = joints_of(seen.joints[1])
     assert names == [*node.arm.model.joint_names, GRIPPER_JOINT]
     assert q[-1] == pytest.approx(0.085)
     image_stamps = {from_time_msg(m.header.stamp) for m in seen.images}
-    extras = {extras_from_msg(m)[1]: extras_from_msg(m)[0] for m in seen.extras}
+    extras = {extras_of(m)[1]: extras_of(m)[0] for m in seen.extras}
     assert stamp in image_stamps and stamp in extras and extras[stamp].size == SIM_STATE_DIM
-    assert decode_jpeg(compressed_from_msg(seen.images[0])).shape == (480, 640, 3)
+    assert decode_jpeg(jpeg_of(seen.images[0])[0]).shape == (480, 640, 3)
     assert seen.images[0].header.frame_id == 'wrist/camera_optical'
-    assert camera_info_from_msg(seen.infos[0]) == DEFAULT_CAMERA
+    assert camera_of(seen.infos[0]) == DEFAULT_CAMERA
 
 
 def test_a_joint_trajectory_moves_the_arm_and_an_empty_one_stops_it(
@@ -235,7 +232,7 @@ def test_episodes_are_scored_and_the_results_written(sim: Any, executor: Executo
     clock = [from_time_msg(m.clock) for m in seen.clock]
     assert clock == sorted(clock)
     # lockstep: states are stamped on the sim clock, whole control steps apart
-    stamps = sorted({joints_from_msg(m)[2] for m in seen.joints})
+    stamps = sorted({joints_of(m)[2] for m in seen.joints})
     assert len(stamps) >= 10 and all(d % (S // 10) == 0 for d in np.diff(stamps))
 
 

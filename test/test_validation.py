@@ -9,11 +9,12 @@ import pytest
 
 from robopocket_ros.geometry import GeometryError
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
-from robopocket_ros.msg_adapters.diagnostics import verdicts_from_array, verdicts_to_array
+from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
 from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import POSITION_JUMP
 from robopocket_ros.validation import BAD_POSE, GRIPPER_RANGE, DeviceValidator
 from robopocket_ros.verdict import EpisodeSummary, Level, Verdict
+from robopocket_ros.wire.decode import verdicts_of
 
 HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
 DT_NS = 16_666_667
@@ -131,7 +132,7 @@ def test_episode_summary_survives_the_validity_topic_round_trip(model: RobotMode
     states = ['normal'] * 60
     states[10:12] = ['not_available'] * 2
     verdicts = run(validator(model), poses, states)
-    received = [w for v in verdicts for w in verdicts_from_array(verdicts_to_array([v], 0))]
+    received = [w for v in verdicts for w in verdicts_of(verdicts_to_array([v], 0))]
     summary = EpisodeSummary.of(received)
     assert summary.as_dict() == EpisodeSummary.of(verdicts).as_dict()
     assert summary.as_dict() == {

@@ -18,14 +18,15 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
 from robopocket_ros.kinematics import RobotModel
-from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_from_array
-from robopocket_ros.msg_adapters.gripper import gripper_to_msg, joints_from_msg
+from robopocket_ros.msg_adapters.diagnostics import tracking_to_status
+from robopocket_ros.msg_adapters.gripper import gripper_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
 from robopocket_ros.paths import config_file
 from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire import topics
+from robopocket_ros.wire.decode import joints_of, verdicts_of
 
 DT_NS = 16_666_667
 T0_NS = 5_000_000_000
@@ -50,10 +51,10 @@ class FakeBridge:
         for d in devices:
             self.node.create_subscription(
                 DiagnosticArray, topics.device_topic(d, topics.VALIDITY),
-                lambda msg, d=d: self.verdicts[d].extend(verdicts_from_array(msg)), EVENTS)
+                lambda msg, d=d: self.verdicts[d].extend(verdicts_of(msg)), EVENTS)
             self.node.create_subscription(
                 JointState, topics.device_topic(d, topics.JOINT_STATES),
-                lambda msg, d=d: self.joints[d].append(joints_from_msg(msg)), STREAM_PUB)
+                lambda msg, d=d: self.joints[d].append(joints_of(msg)), STREAM_PUB)
         self.sent: dict[str, list[int]] = defaultdict(list)
         self._waited = 0
 
@@ -252,7 +253,7 @@ def test_tracking_of_the_same_stamp_is_used_and_a_frame_missing_it_is_answered_i
     def warmed_up() -> bool:
         if not bridge.verdicts[dev]:
             bridge.send(dev, circle(model, 0), warm)
-        return bool(bridge.verdicts[dev]) and validator._devices[dev].join.need_tracking
+        return bool(bridge.verdicts[dev]) and validator._devices[dev].intake.join.need_tracking
 
     spin_until(executor, warmed_up, timeout=20.0, what='a first verdict')
     publish_all()

@@ -40,7 +40,6 @@ from writer_rig import writer_node
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.geometry import arkit_to_world, matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.geometry.frames import tcp_from_arkit_camera
-from robopocket_ros.msg_adapters.pose import pose_stamped_from_msg
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.msg_adapters.trajectory import foresight_meta_to_msg, trajectory_to_path
 from robopocket_ros.nodes.inference import InferenceNode
@@ -62,6 +61,7 @@ from robopocket_ros.protocol import (
     unpack,
 )
 from robopocket_ros.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.wire.decode import pose_of
 
 pytestmark = needs_chromium
 DEVICE = 'web_phone'
@@ -453,7 +453,7 @@ def test_an_xr_viewer_pose_reaches_ros_as_the_tcp_pose_the_arkit_convention_give
             tcp_in_camera))
         held_at = len(poses)
         wait_until(lambda: len(poses) > held_at + 30, 10.0, 'frames with the held pose')
-        published = pose_stamped_from_msg(poses[-1])[0]
+        published = pose_of(poses[-1])[0]
     assert np.allclose(published, expected, atol=1e-6), (published, expected)
     assert pose == pytest.approx([0.3, 1.4, -0.2, *q])
     # Position: ROS x = -z_ar, y = -x_ar, z = y_ar, of the TCP offset in the camera.

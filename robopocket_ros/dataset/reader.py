@@ -21,15 +21,8 @@ from robopocket_ros.dataset.store import EpisodeRecord, read_bag_meta
 from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.verdict import Verdict
-from robopocket_ros.wire.decode import (
-    extras_of,
-    gripper_of,
-    jpeg_of,
-    pose_matrix_of,
-    pose_of,
-    recorded_verdicts,
-)
-from robopocket_ros.wire.errors import WireError
+from robopocket_ros.wire.decode import pose_matrix_of, recorded_verdicts
+from robopocket_ros.wire.intake import Part, PartError, PartKind, add_part, decode_part
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,
@@ -152,38 +145,31 @@ def align_frames(messages: Iterable[RawMessage], device: str,
     live nodes skip it (it never loses the episode).
     """
     dev = device
-    pose_topic, grip_topic = device_topic(dev, TCP_POSE), device_topic(dev, GRIPPER)
-    image_topic, validity_topic = device_topic(dev, IMAGE), device_topic(dev, VALIDITY)
+    kinds: dict[str, PartKind] = {device_topic(dev, TCP_POSE): 'tcp_pose',
+                                  device_topic(dev, GRIPPER): 'gripper',
+                                  device_topic(dev, IMAGE): 'image'}
+    validity_topic = device_topic(dev, VALIDITY)
     extras_root = device_topic(dev, EXTRAS_PREFIX)
-    parts: list[tuple[int, int, str, Any]] = []    # (stamp, pose last, stream, value)
+    parts: list[Part] = []
     verdicts: dict[int, Verdict] = {}
     skipped = 0
     for raw in messages:
         if not frame_topic(dev, raw.topic, images):
             continue
         msg = deserialize(raw.data, raw.msgtype)
+        if raw.topic == validity_topic:
+            verdicts.update((v.stamp_ns, v) for v in recorded_verdicts(msg) if v.device == dev)
+            continue
+        kind = kinds.get(raw.topic, 'extras')
+        if kind == 'extras' and raw.msgtype != EXTRAS_TYPE:
+            raise DatasetError(
+                f'{raw.topic} is recorded as {raw.msgtype}, not {EXTRAS_TYPE}: extras '
+                'without a header cannot be matched to their frames (see '
+                'docs/dataset.md, "Extras")')
         try:
-            if raw.topic == validity_topic:
-                verdicts.update((v.stamp_ns, v) for v in recorded_verdicts(msg)
-                                if v.device == dev)
-            elif raw.topic == pose_topic:
-                pose, stamp, _ = pose_of(msg)
-                parts.append((stamp, 1, TCP_POSE, pose))
-            elif raw.topic == grip_topic:
-                width, stamp = gripper_of(msg)
-                parts.append((stamp, 0, GRIPPER, width))
-            elif raw.topic == image_topic:
-                jpeg, stamp = jpeg_of(msg)
-                parts.append((stamp, 0, IMAGE, jpeg))
-            else:
-                if raw.msgtype != EXTRAS_TYPE:
-                    raise DatasetError(
-                        f'{raw.topic} is recorded as {raw.msgtype}, not {EXTRAS_TYPE}: extras '
-                        'without a header cannot be matched to their frames (see '
-                        'docs/dataset.md, "Extras")')
-                values, stamp = extras_of(msg)
-                parts.append((stamp, 0, raw.topic[len(extras_root):], values))
-        except WireError as exc:     # the live nodes ignore such a message too
+            parts.append(decode_part(kind, msg, raw.topic[len(extras_root):]
+                                     if kind == 'extras' else ''))
+        except PartError as exc:     # the live nodes ignore such a message too
             skipped += 1
             if skipped == 1:
                 LOG.warning('%s at %d ns ignored: %s', raw.topic, raw.log_ns, exc)
@@ -192,15 +178,8 @@ def align_frames(messages: Iterable[RawMessage], device: str,
     join = FrameJoin('hold')
     frames: list[TimedFrame] = []
     # Stamp order, each stamp's pose after its other parts: what the hold join expects.
-    for stamp, _, stream, value in sorted(parts, key=lambda p: (p[0], p[1])):
-        if stream == TCP_POSE:
-            frame = join.add_pose(stamp, value)
-        elif stream == GRIPPER:
-            frame = join.add_gripper(stamp, value)
-        elif stream == IMAGE:
-            frame = join.add_image(stamp, value)
-        else:
-            frame = join.add_extras(stream, stamp, value)
+    for part in sorted(parts, key=lambda p: (p.stamp_ns, p.kind == 'tcp_pose')):
+        frame = add_part(join, part)
         if frame is None:
             continue
         verdict = verdicts.get(frame.stamp_ns)
