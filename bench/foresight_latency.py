@@ -373,7 +373,7 @@ def demo_data(plan: DemoPlan, root: Path) -> None:
 def demo_checkpoint(plan: DemoPlan, root: Path, path: Path) -> Checkpoint:
     """The demo's policy with random weights and the recorded data's normaliser."""
     from robopocket_ros.dataset import DataRoot
-    from robopocket_ros.dataset.samples import SampleDataset
+    from robopocket_ros.dataset.reading.samples import SampleDataset
 
     cfg = plan.policy_config()
     stats = SampleDataset(DataRoot(root).episodes(), cfg.observation, cfg.pred_horizon,

@@ -226,7 +226,7 @@ def saved_take(data: Path, episode: str, device: str = LEGIT, wait_s: float = 10
     """The saved episode read back: status, reason, frames (tcp_pose) and images, or where
     it was left."""
     from robopocket_ros.dataset import DataRoot, EpisodeReader
-    from robopocket_ros.dataset.index import EpisodeRecord
+    from robopocket_ros.dataset.catalogue.index import EpisodeRecord
 
     root = DataRoot(data)
     deadline = time.monotonic() + wait_s

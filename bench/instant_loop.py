@@ -33,7 +33,7 @@ ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from robopocket_ros.dataset import DataRoot  # noqa: E402
-from robopocket_ros.dataset.samples import SampleDataset  # noqa: E402
+from robopocket_ros.dataset.reading.samples import SampleDataset  # noqa: E402
 from robopocket_ros.launcher import Supervisor, default_spec  # noqa: E402
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig  # noqa: E402
 from robopocket_ros.policy.checkpoint import Checkpoint  # noqa: E402

@@ -55,7 +55,7 @@ from typing import Any
 import torch
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.demo.phases import synthesise_demos
 from robopocket_ros.demo.plan import EVAL_SEED, DemoPlan
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy

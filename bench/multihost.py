@@ -65,7 +65,7 @@ def _say(answer: dict[str, Any]) -> None:
 def role_serve(root: str, host: str) -> None:
     """The writer side of the HTTP transfer: serve ``root`` until stdin closes."""
     from robopocket_ros.dataset import DataRoot
-    from robopocket_ros.dataset.serving import EpisodeServer
+    from robopocket_ros.dataset.remote.serving import EpisodeServer
 
     server = EpisodeServer(DataRoot(Path(root)), host, EPISODE_PORT)
     server.start()
@@ -78,7 +78,7 @@ def role_mirror(root: str, url: str) -> None:
     """The trainer side: mirror ``url`` into ``root``, retrying after failures like the
     trainer's MirrorWorker (every second); says when a fifth has arrived, then the result."""
     from robopocket_ros.dataset import DataRoot
-    from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorError
+    from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorError
 
     told = False
 
@@ -193,7 +193,7 @@ ROLES: dict[str, Callable[..., None]] = {
 
 
 def _sha256(path: Path) -> str:
-    from robopocket_ros.dataset.manifest import sha256_of
+    from robopocket_ros.dataset.remote.manifest import sha256_of
 
     return sha256_of(path)
 
@@ -319,7 +319,7 @@ def _with_cut(receiver: Lines, trainer: Host, cut_s: float) -> dict[str, Any]:
 
 def _same_bag(source: Path, target: Path) -> bool:
     from robopocket_ros.dataset import DataRoot
-    from robopocket_ros.dataset.manifest import ManifestCache
+    from robopocket_ros.dataset.remote.manifest import ManifestCache
 
     ids = [m.episode_id for m in DataRoot(source).load_index()]
     if [m.episode_id for m in DataRoot(target).load_index()] != ids:

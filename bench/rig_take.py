@@ -8,7 +8,7 @@ server's (and from each other) by known amounts, and each ping and pong is delay
 JPEG, captured at the same instants (each stamped by its own clock). The left phone
 starts a rig take, the right phone stops it after ``--seconds``; the saved episode is
 read back and each left frame is paired with the nearest right frame
-(``robopocket_ros.dataset.pairing``). Goal: the largest pairing offset within the
+(``robopocket_ros.dataset.reading.pairing``). Goal: the largest pairing offset within the
 clock-sync bound, 5 ms (the paper's).
 
     .venv/bin/python bench/rig_take.py [--seconds 10] [--left-offset-s 3.7]
@@ -37,7 +37,7 @@ sys.path.insert(0, str(BENCH))
 from hostile import CAMERA, TOKEN, System, free_port, make_jpeg, start_take  # noqa: E402
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader  # noqa: E402
-from robopocket_ros.dataset.pairing import rig_frame_pairs  # noqa: E402
+from robopocket_ros.dataset.reading.pairing import rig_frame_pairs  # noqa: E402
 from robopocket_ros.events import Arm  # noqa: E402
 from robopocket_ros.phone import PhoneClient, connect_retrying  # noqa: E402
 

@@ -29,7 +29,7 @@ from std_msgs.msg import String
 
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import EpisodeMeta, EpisodeReader
-from robopocket_ros.dataset.replay import (
+from robopocket_ros.dataset.reading.replay import (
     DEFAULT_EXCLUDE,
     StampMap,
     is_latched,
@@ -38,7 +38,7 @@ from robopocket_ros.dataset.replay import (
     retarget,
     schedule,
 )
-from robopocket_ros.dataset.tf import DERIVED_TOPICS
+from robopocket_ros.dataset.recording.tf import DERIVED_TOPICS
 from robopocket_ros.events import Arm
 from robopocket_ros.nodes.kit.graph import message_class
 from robopocket_ros.nodes.kit.parameters import ParameterError, declare_config

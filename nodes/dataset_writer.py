@@ -11,9 +11,10 @@ bag gets the virtual robot's link TF derived from it; without one, no link TF (l
 at the first episode). Every rig's world alignment topics in the graph
 (``/rig/<rig>/right_world_in_left``, ``/rig/<rig>/alignment``) are subscribed latched; the
 recorder puts them into that rig's takes. Callbacks only queue the raw bytes, per device
-(:mod:`~robopocket_ros.dataset.queues`); one disk thread serves the devices in turn, runs the
-:class:`~robopocket_ros.dataset.recorder.Recorder`, and publishes its outcomes: the
-``episode_ack`` and ``replay`` for the phone, and ``/dataset/episodes`` for the trainer.
+(:mod:`~robopocket_ros.dataset.recording.queues`); one disk thread serves the devices in
+turn, runs the :class:`~robopocket_ros.dataset.recording.recorder.Recorder`, and publishes
+its outcomes: the ``episode_ack`` and ``replay`` for the phone, and ``/dataset/episodes``
+for the trainer.
 """
 
 from __future__ import annotations
@@ -32,13 +33,13 @@ from std_msgs.msg import String
 
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot
+from robopocket_ros.dataset.catalogue.index import EpisodeRecord
+from robopocket_ros.dataset.catalogue.usage import UsageMeter
 from robopocket_ros.dataset.cdr import TYPESTORE
-from robopocket_ros.dataset.index import EpisodeRecord
-from robopocket_ros.dataset.queues import DeviceQueues, Forget, Item
-from robopocket_ros.dataset.recorder import RIG_TYPES, Ack, Incoming, Outcome, Recorder, Saved
-from robopocket_ros.dataset.serving import EpisodeServer, ServeSettings
-from robopocket_ros.dataset.tf import LATCHED_QOS
-from robopocket_ros.dataset.usage import UsageMeter
+from robopocket_ros.dataset.recording.queues import DeviceQueues, Forget, Item
+from robopocket_ros.dataset.recording.recorder import Ack, Incoming, Outcome, Recorder, Saved
+from robopocket_ros.dataset.recording.tf import LATCHED_QOS
+from robopocket_ros.dataset.remote.serving import EpisodeServer, ServeSettings
 from robopocket_ros.events import EventError
 from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
 from robopocket_ros.nodes.kit.graph import message_class
@@ -219,7 +220,7 @@ class DatasetWriterNode(Node):
         rig = topics.split_rig_topic(topic)
         if rig is not None:
             self._known.add(topic)
-            if types == [RIG_TYPES.get(rig[1])] and topic not in self._rig_subs:
+            if types == [topics.RIG_TYPES.get(rig[1])] and topic not in self._rig_subs:
                 self._subscribe_rig(topic, rig[1], types[0])
             return
         split = topics.split_device_topic(topic)

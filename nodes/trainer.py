@@ -25,7 +25,7 @@ from std_msgs.msg import String, UInt8MultiArray
 
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
-from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorWorker
+from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorWorker
 from robopocket_ros.msg_adapters import AdapterError
 from robopocket_ros.msg_adapters.events import json_from_msg, json_to_msg
 from robopocket_ros.msg_adapters.model import checkpoint_to_msg

@@ -33,7 +33,7 @@ from rclpy.serialization import deserialize_message, serialize_message
 from std_msgs.msg import String
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
-from robopocket_ros.dataset.replay import schedule
+from robopocket_ros.dataset.reading.replay import schedule
 from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
 from robopocket_ros.nodes.bag_replay import BagReplayNode, remap_stamps
 from robopocket_ros.nodes.kit.graph import message_class

@@ -28,8 +28,8 @@ from policy_helpers import IDENTITY_R6D, random_observations, tiny_pose_checkpoi
 from robopocket_ros.actions import decode_arm_actions
 from robopocket_ros.cli import main
 from robopocket_ros.dataset import DataRoot, EpisodeReader, EpisodeRecord
-from robopocket_ros.dataset.pairing import paired_rig_frames
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.pairing import paired_rig_frames
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.geometry import pose9_from_matrix
 from robopocket_ros.observation import ObservationSpec, build_observation
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy, PolicyConfig

@@ -25,7 +25,7 @@ from web_browser import chromium, needs_chromium, open_page, playwright_session
 from writer_rig import writer_node
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.nodes.inference import InferenceNode
 from robopocket_ros.nodes.trainer import TrainerNode
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig

@@ -19,7 +19,7 @@ from dataset_helpers import (
 )
 
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.geometry import pose9_from_matrix
 from robopocket_ros.observation import ObservationSpec
 

@@ -30,9 +30,9 @@ from writer_rig import writer_node
 
 from robopocket_ros.cli import main
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.index import parse_index, read_bag_meta
-from robopocket_ros.dataset.labels import Edit, edit_steps, finish_pending
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.catalogue.index import parse_index, read_bag_meta
+from robopocket_ros.dataset.catalogue.labels import Edit, edit_steps, finish_pending
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.events import EpisodeEvent, EventError
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig

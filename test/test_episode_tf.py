@@ -44,8 +44,8 @@ from writer_rig import writer_node
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.cdr import TYPESTORE, deserialize
-from robopocket_ros.dataset.recorder import Incoming, Recorder, Saved
-from robopocket_ros.dataset.tf import EpisodeTf, pose_tf_bytes
+from robopocket_ros.dataset.recording.recorder import Incoming, Recorder, Saved
+from robopocket_ros.dataset.recording.tf import EpisodeTf, pose_tf_bytes
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.foresight.project import camera_optical_pose
 from robopocket_ros.geometry import (
@@ -468,7 +468,7 @@ def test_link_tf_needs_the_urdf_follows_its_changes_and_skips_unknown_joints(
     assert [t.child_frame_id for t in transforms] == [f'{DEV}/robot/link{i}' for i in range(1, 8)]
     assert transforms[0].header.frame_id == f'{DEV}/robot/base_link'
 
-    with caplog.at_level(logging.WARNING, logger='robopocket_ros.dataset.tf'):
+    with caplog.at_level(logging.WARNING, logger='robopocket_ros.dataset.recording.tf'):
         for stamp in (8, 9):                                     # a name the URDF lacks
             assert tf.derive(JOINTS, js, _joints([*ARM[:6], 'elbow'], RIZON4_HOME, stamp)) \
                 is None
@@ -481,7 +481,7 @@ def test_link_tf_needs_the_urdf_follows_its_changes_and_skips_unknown_joints(
     tcp = {t.child_frame_id: t for t in
            deserialize(changed.data, 'tf2_msgs/msg/TFMessage').transforms}[f'{DEV}/robot/tcp']
     assert tcp.transform.translation.z == pytest.approx(0.25)
-    with caplog.at_level(logging.WARNING, logger='robopocket_ros.dataset.tf'):
+    with caplog.at_level(logging.WARNING, logger='robopocket_ros.dataset.recording.tf'):
         broken = tf.derive(topics.ROBOT_DESCRIPTION, 'std_msgs/msg/String',
                            _string('<robot'))
     assert broken is not None                                     # the robot's statics go

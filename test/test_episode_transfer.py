@@ -13,9 +13,9 @@ import pytest
 from dataset_helpers import line_episode, make_meta, write_episode
 
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
-from robopocket_ros.dataset.manifest import Manifest, sha256_of
-from robopocket_ros.dataset.mirror import EpisodeMirror, MirrorError
-from robopocket_ros.dataset.serving import API, EpisodeServer
+from robopocket_ros.dataset.remote.manifest import Manifest, sha256_of
+from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorError
+from robopocket_ros.dataset.remote.serving import API, EpisodeServer
 
 DEV = 'pocket_left'
 S = 1_000_000_000
@@ -168,7 +168,7 @@ def test_idle_connections_cost_bounded_threads_and_the_server_recovers(
     import threading
     import time
 
-    from robopocket_ros.dataset.serving import MAX_CONNECTIONS
+    from robopocket_ros.dataset.remote.serving import MAX_CONNECTIONS
 
     root, server = source
     _record(root, 'ep0', 0)
@@ -195,7 +195,7 @@ def test_the_mirror_worker_survives_a_commit_that_fails_here_and_reports_it(
     import threading
     import time
 
-    from robopocket_ros.dataset.mirror import MirrorWorker
+    from robopocket_ros.dataset.remote.mirror import MirrorWorker
 
     root, server = source
     _record(root, 'ep0', 0)

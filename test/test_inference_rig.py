@@ -29,7 +29,7 @@ from writer_rig import AlignmentPublisher, writer_node
 
 from robopocket_ros.actions import decode_actions
 from robopocket_ros.dataset import EpisodeReader
-from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments
+from robopocket_ros.dataset.reading.pairing import paired_rig_frames, rig_alignments
 from robopocket_ros.events import Arm
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
 from robopocket_ros.inference import QueryResult, RigPairing

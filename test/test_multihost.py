@@ -22,7 +22,7 @@ from netns_phone import PhoneProcess
 from policy_helpers import tiny_pose_checkpoint
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.manifest import ManifestCache
+from robopocket_ros.dataset.remote.manifest import ManifestCache
 
 _WHY_NOT = unavailable()
 if _WHY_NOT is not None:

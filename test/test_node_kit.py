@@ -34,7 +34,7 @@ def test_a_core_log_record_emitted_inside_a_node_appears_on_rosout(
     listener = Node('rosout_listener', context=ros_context)
     seen: list[Log] = []
     listener.create_subscription(Log, '/rosout', seen.append, QoSProfile(depth=100))
-    core = logging.getLogger('robopocket_ros.dataset.recorder')
+    core = logging.getLogger('robopocket_ros.dataset.recording.recorder')
     with spinning(executor, listener):
         with core_logs_to(node):
             wait_until(lambda: node.count_subscribers('/rosout') > 0, 10, 'the /rosout listener')
@@ -47,7 +47,7 @@ def test_a_core_log_record_emitted_inside_a_node_appears_on_rosout(
             wait_until(logged, 10, 'the core INFO line on /rosout')
         hit = next(m for m in list(seen) if 'saved episode e1' in m.msg)
         assert hit.level == Log.INFO
-        assert hit.msg.startswith('[robopocket_ros.dataset.recorder] ')
+        assert hit.msg.startswith('[robopocket_ros.dataset.recording.recorder] ')
     assert not logging.getLogger('robopocket_ros').handlers  # removed after the block
     node.destroy_node()
     listener.destroy_node()

@@ -11,7 +11,7 @@ import pytest
 from dataset_helpers import line_episode, make_meta, write_episode
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint

@@ -15,7 +15,7 @@ import pytest
 from policy_helpers import GoalDataset, goal_config, tiny_model
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.index import parse_index, read_bag_meta
+from robopocket_ros.dataset.catalogue.index import parse_index, read_bag_meta
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.protocol import ClockEstimator, ClockSample
 from robopocket_ros.training.online import LATEST_CHECKPOINT, OnlineConfig, OnlineFinetuner
@@ -159,7 +159,8 @@ RECORD_LOOP = '''
 import os, pathlib, signal, sys
 sys.path.insert(0, sys.argv[2])
 from dataset_helpers import line_episode, make_meta
-from robopocket_ros.dataset import DataRoot, index, store
+from robopocket_ros.dataset import DataRoot
+from robopocket_ros.dataset.catalogue import index, root as catalogue
 data, _, prefix, crash = sys.argv[1:5]
 
 
@@ -174,7 +175,7 @@ def die_before(owner, name, when=lambda *args: True):
 
 
 if crash == 'closed':          # bag closed in .incoming, not yet renamed
-    die_before(store.DataRoot, 'commit')
+    die_before(catalogue.Catalogue, 'commit')
 elif crash == 'renamed':       # in episodes/, not yet in the index
     die_before(index.EpisodeIndex, 'add')
 elif crash == 'indexed':       # indexed, start metadata (.json sidecar) not yet removed

@@ -25,10 +25,14 @@ from writer_rig import AlignmentPublisher, writer_node
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.cdr import deserialize
-from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments, rig_frame_pairs
-from robopocket_ros.dataset.reader import HOLD_SLACK_NS, hold_indices
-from robopocket_ros.dataset.recorder import Incoming, Recorder, Saved
-from robopocket_ros.dataset.samples import SampleDataset, episode_samples
+from robopocket_ros.dataset.reading.pairing import (
+    paired_rig_frames,
+    rig_alignments,
+    rig_frame_pairs,
+)
+from robopocket_ros.dataset.reading.reader import HOLD_SLACK_NS, hold_indices
+from robopocket_ros.dataset.reading.samples import SampleDataset, episode_samples
+from robopocket_ros.dataset.recording.recorder import Incoming, Recorder, Saved
 from robopocket_ros.events import EpisodeAction, EpisodeEvent
 from robopocket_ros.geometry import (
     invert,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.demo.plan import DemoPlan
 from robopocket_ros.geometry import invert
 from robopocket_ros.sim import (

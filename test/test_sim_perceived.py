@@ -11,7 +11,7 @@ import pytest
 from test_sim_phone import FAST, TOKEN, ScriptedServer, bridge
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.demo.plan import DemoError, DemoPlan
 from robopocket_ros.observation import Observation
 from robopocket_ros.sim import (

@@ -17,7 +17,7 @@ from std_msgs.msg import String, UInt8MultiArray
 from test_online_training import SPEC, START
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.msg_adapters.events import json_from_msg, json_to_msg
 from robopocket_ros.msg_adapters.model import checkpoint_from_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from robopocket_ros.dataset import DataRoot
-from robopocket_ros.dataset.samples import SampleDataset
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.demo.phases import synthesise_demos
 from robopocket_ros.demo.plan import DemoPlan
 from robopocket_ros.policy import Checkpoint

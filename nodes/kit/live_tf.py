@@ -1,7 +1,8 @@
 """Live ``/tf`` and ``/tf_static`` where tf2_msgs imports (a full ROS 2 install).
 
 PyPI's ROS has no tf2_msgs: there :func:`live_tf` logs once that live TF is off and returns
-None (the episode bags carry ``/tf`` and ``/tf_static`` either way, robopocket_ros/dataset/tf.py).
+None (the episode bags carry ``/tf`` and ``/tf_static`` either way,
+robopocket_ros/dataset/recording/tf.py).
 """
 
 from __future__ import annotations

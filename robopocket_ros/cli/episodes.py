@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
                                     user=args.user, status=args.status, outcome=args.outcome,
                                     tags=args.tag)
         else:
-            from robopocket_ros.dataset import labels
+            from robopocket_ros.dataset.catalogue import labels
             records = labels.trash(root)
         for record in records:
             _print(record, args.json)
@@ -90,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _edit(root: DataRoot, args: argparse.Namespace) -> int:
     """label, delete or restore one episode; an unknown id or a bad tag is bad input."""
-    from robopocket_ros.dataset import labels
+    from robopocket_ros.dataset.catalogue import labels
     from robopocket_ros.events import EventError
 
     if not args.episode:

@@ -24,7 +24,7 @@ import numpy.typing as npt
 from robopocket_ros.atomic import fsync_path
 from robopocket_ros.dataset import DataRoot, EpisodeReader, EpisodeRecord
 from robopocket_ros.dataset.meta import EpisodeMeta
-from robopocket_ros.dataset.reader import HOLD_SLACK_NS, hold_indices, tick_stamps
+from robopocket_ros.dataset.reading.reader import HOLD_SLACK_NS, hold_indices, tick_stamps
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import EpisodeKind, Outcome
 from robopocket_ros.geometry import invert, rotation_log

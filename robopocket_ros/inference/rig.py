@@ -5,7 +5,7 @@ The rig's queries fire on its left arm's schedule (the left device's
 :class:`~robopocket_ros.inference.session.DeviceSession` rules; an intervene on either
 phone fires from the left arm's latest frame). :class:`RigPairing` pairs the firing left
 frame with the right arm's frame nearest in stamp, by the training pairing's rule and bound
-(:mod:`robopocket_ros.dataset.pairing`: the nearest, a tie to the earlier, at most
+(:mod:`robopocket_ros.wire.pairing`: the nearest, a tie to the earlier, at most
 ``RIG_PAIR_SLACK_NS`` apart), so a live query sees the pair a bag of the same frames trains
 on. It waits for a right frame at or after the left frame's stamp (only then is the
 nearest known), but not past ``slack_ns`` of later left frames (the right arm lags or has
@@ -21,13 +21,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from robopocket_ros.dataset.pairing import RIG_PAIR_SLACK_NS, nearest_indices
 from robopocket_ros.foresight.uncertainty import PlanSpread, plan_spread
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.inference.session import Trigger
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig.world import rig_in_left_world
 from robopocket_ros.trajectory import Trajectory
+from robopocket_ros.wire.pairing import RIG_PAIR_SLACK_NS, nearest_indices
 
 RIGHT_HISTORY = 64
 """Right frames kept to pair with (about 2 s at 30 Hz)."""

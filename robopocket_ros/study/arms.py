@@ -20,8 +20,8 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
-from robopocket_ros.dataset.lock import INDEX_LOCK_NAME, LOCK_NAME
-from robopocket_ros.dataset.store import ROOT_ID_NAME
+from robopocket_ros.dataset.catalogue.lock import INDEX_LOCK_NAME, LOCK_NAME
+from robopocket_ros.dataset.catalogue.root import ROOT_ID_NAME
 from robopocket_ros.demo import phases
 from robopocket_ros.demo.report import latency
 from robopocket_ros.demo.run import Timer, run_pi_arm

@@ -238,13 +238,13 @@ def train_data_root(
     """Train on the finished episodes under ``data_root`` (optionally one task / kind /
     outcome, only those carrying every tag in ``tags``: the filters of DataRoot.episodes).
 
-    Samples come from :class:`robopocket_ros.dataset.samples.SampleDataset` (10 Hz, masked
+    Samples come from :class:`robopocket_ros.dataset.reading.samples.SampleDataset` (10 Hz, masked
     windows); the normaliser is fitted on its statistics; extras lengths come from the data.
     ``validation_root``: held-out episodes (the same filters) whose validation loss is
     scored every ``train_config.validate_every`` steps (see :func:`train`).
     """
     from robopocket_ros.dataset import DataRoot, DatasetError
-    from robopocket_ros.dataset.samples import SampleDataset
+    from robopocket_ros.dataset.reading.samples import SampleDataset
 
     def samples(path: str | Path) -> SampleDataset:
         root = DataRoot(path)

@@ -8,7 +8,7 @@ correction episodes arrive. Every batch mixes offline demos and online correctio
 corrections it sleeps on an event: no busy loop.
 
 Only episodes with status ``complete`` (and of ``task``, ``outcome`` and ``tags`` when set,
-judged when an episode joins a pool) are used; :class:`~robopocket_ros.dataset.samples.
+judged when an episode joins a pool) are used; :class:`~robopocket_ros.dataset.reading.samples.
 SampleDataset` drops every window that touches an invalid frame and masks the action steps
 that run past an episode's end. After a restart (``state_dir`` holds ``latest.ckpt`` and
 ``online_state.json``) training resumes from the last published model, step and data.
@@ -33,8 +33,8 @@ import torch
 from robopocket_ros.atomic import remove_partial_writes, write_atomic
 from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
-from robopocket_ros.dataset.samples import SampleDataset
-from robopocket_ros.dataset.store import NO_OUTCOME
+from robopocket_ros.dataset.catalogue.root import NO_OUTCOME
+from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.errors import RobopocketError
 from robopocket_ros.events import OUTCOMES
 from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError

@@ -103,6 +103,14 @@ RIG_JOINT_STATES = 'joint_states'            # sensor_msgs/JointState (arm-prefi
 RIG_ALIGNMENT = 'alignment'                  # std_msgs/String JSON WorldAlignment, rig_aligner
 RIG_RIGHT_IN_LEFT = 'right_world_in_left'    # geometry_msgs/TransformStamped, latched, rig_aligner
 
+LATCHED_NAMES = frozenset({CAMERA_INFO, CAMERA_EXTRINSIC, ROBOT_BASE})
+"""Per-device topics published latched, the device's standing state: an episode records
+the last one at its start."""
+RIG_TYPES: Final = {RIG_RIGHT_IN_LEFT: 'geometry_msgs/msg/TransformStamped',
+                    RIG_ALIGNMENT: 'std_msgs/msg/String'}
+"""The rig aligner's per-rig topics (``/rig/<rig>/<name>``) with their types: what a rig
+take records of its rig."""
+
 
 def device_topic(device: str, name: str) -> str:
     """The absolute name of a per-device topic, e.g. ``/pocket_left/tcp_pose``."""

@@ -6,12 +6,16 @@ from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from robopocket_ros.dataset.catalogue.root import Catalogue, read_bag_meta
 from robopocket_ros.dataset.cdr import RawMessage
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
-from robopocket_ros.dataset.reader import EpisodeReader
-from robopocket_ros.dataset.recorder import LATCHED_NAMES, RIG_TYPES
-from robopocket_ros.dataset.store import DataRoot, read_bag_meta
-from robopocket_ros.wire.topics import split_device_topic, split_rig_topic
+from robopocket_ros.dataset.reading.reader import EpisodeReader
+from robopocket_ros.wire.topics import (
+    LATCHED_NAMES,
+    RIG_TYPES,
+    split_device_topic,
+    split_rig_topic,
+)
 
 DEFAULT_EXCLUDE: tuple[str, ...] = ('episode', 'validity', 'robot/joint_states', 'foresight/')
 """Per-device topics not played by default: episode events (a writer would record the replay
@@ -25,7 +29,7 @@ def replay_sources(path: Path | str) -> list[Path]:
     if (where / 'metadata.yaml').is_file():
         return [where]
     if (where / 'episodes').is_dir():
-        return [r.path for r in DataRoot(where).episodes()]
+        return [r.path for r in Catalogue(where).episodes()]
     if where.is_dir():
         bags = [p for p in where.iterdir() if (p / 'metadata.yaml').is_file()]
         return sorted(bags, key=lambda p: (read_bag_meta(p).start_ns, p.name))

@@ -24,17 +24,15 @@ import os
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Final, Literal, get_args
+from typing import Final, Literal, get_args
 
 import yaml
 
 from robopocket_ros.atomic import fsync_path, write_atomic
-from robopocket_ros.dataset.index import EpisodeRecord, index_key, read_bag_meta
+from robopocket_ros.dataset.catalogue.index import EpisodeRecord, index_key, read_bag_meta
+from robopocket_ros.dataset.catalogue.root import Catalogue
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, check_episode_id
 from robopocket_ros.events import Outcome, check_outcome, check_tags
-
-if TYPE_CHECKING:
-    from robopocket_ros.dataset.store import DataRoot
 
 LOG = logging.getLogger(__name__)
 
@@ -81,7 +79,7 @@ class Edit:
             raise DatasetError(f'bad edit intent {text!r}: {exc!r}') from exc
 
 
-def label(root: DataRoot, episode_id: str, *, outcome: Outcome | _Keep | None = KEEP,
+def label(root: Catalogue, episode_id: str, *, outcome: Outcome | _Keep | None = KEEP,
           add_tags: Iterable[str] = (), remove_tags: Iterable[str] = ()) -> EpisodeMeta:
     """Set (or, with None, clear) a finished episode's outcome, add and remove tags; returns
     its metadata as saved. Raises UnknownEpisodeError, DatasetError or EventError (a bad
@@ -99,7 +97,7 @@ def label(root: DataRoot, episode_id: str, *, outcome: Outcome | _Keep | None = 
         return target
 
 
-def delete(root: DataRoot, episode_id: str) -> Path:
+def delete(root: Catalogue, episode_id: str) -> Path:
     """Move a finished episode into ``trash/`` (nothing is ever deleted); returns where."""
     with root.index.lock:
         finish_pending(root)
@@ -111,7 +109,7 @@ def delete(root: DataRoot, episode_id: str) -> Path:
     return root.trash_dir / episode_id
 
 
-def restore(root: DataRoot, episode_id: str) -> EpisodeRecord:
+def restore(root: Catalogue, episode_id: str) -> EpisodeRecord:
     """Move an episode back from ``trash/`` into ``episodes/`` (with its labels)."""
     with root.index.lock:
         finish_pending(root)
@@ -124,7 +122,7 @@ def restore(root: DataRoot, episode_id: str) -> EpisodeRecord:
     return root.episode(episode_id)
 
 
-def trash(root: DataRoot) -> list[EpisodeRecord]:
+def trash(root: Catalogue) -> list[EpisodeRecord]:
     """The episodes in ``trash/``, in index order (unreadable ones are logged and left out)."""
     if not root.trash_dir.is_dir():
         return []
@@ -137,7 +135,7 @@ def trash(root: DataRoot) -> list[EpisodeRecord]:
     return sorted(records, key=lambda r: index_key(r.meta))
 
 
-def finish_pending(root: DataRoot) -> Edit | None:
+def finish_pending(root: Catalogue) -> Edit | None:
     """Complete the edit a crash left half done (if any); returns it. Takes the index lock."""
     with root.index.lock:
         path = root.index.edit_path
@@ -150,7 +148,7 @@ def finish_pending(root: DataRoot) -> Edit | None:
         return edit
 
 
-def edit_steps(root: DataRoot, edit: Edit) -> Iterator[str]:
+def edit_steps(root: Catalogue, edit: Edit) -> Iterator[str]:
     """Do ``edit`` step by step, yielding each step's name once it is on disk: the intent,
     the edit's own steps, the intent removed. The caller holds the index lock; leaving the
     iteration part way is what a crash leaves (:func:`finish_pending` completes it)."""
@@ -167,12 +165,12 @@ def edit_steps(root: DataRoot, edit: Edit) -> Iterator[str]:
     yield 'done'
 
 
-def _run(root: DataRoot, edit: Edit) -> None:
+def _run(root: Catalogue, edit: Edit) -> None:
     for _ in edit_steps(root, edit):
         pass
 
 
-def _finished(root: DataRoot, episode_id: str) -> Path:
+def _finished(root: Catalogue, episode_id: str) -> Path:
     """The bag of a finished episode, or a clear error why there is none."""
     bag = root.episodes_dir / check_episode_id(episode_id)
     if bag.is_dir():
@@ -185,7 +183,7 @@ def _finished(root: DataRoot, episode_id: str) -> Path:
     raise UnknownEpisodeError(f'no episode {episode_id!r} in {root.episodes_dir}{where}')
 
 
-def _label_steps(root: DataRoot, edit: Edit) -> Iterator[str]:
+def _label_steps(root: Catalogue, edit: Edit) -> Iterator[str]:
     bag = root.episodes_dir / edit.episode
     if not bag.is_dir():
         LOG.error('%s: episode %s is gone; its label edit is dropped', root.root, edit.episode)
@@ -203,7 +201,7 @@ def _label_steps(root: DataRoot, edit: Edit) -> Iterator[str]:
     yield 'index: the new labels'
 
 
-def _delete_steps(root: DataRoot, episode_id: str) -> Iterator[str]:
+def _delete_steps(root: Catalogue, episode_id: str) -> Iterator[str]:
     source, target = root.episodes_dir / episode_id, root.trash_dir / episode_id
     root.index.remove(episode_id)
     yield 'index: without the episode'
@@ -212,7 +210,7 @@ def _delete_steps(root: DataRoot, episode_id: str) -> Iterator[str]:
     yield 'bag: into the trash'
 
 
-def _restore_steps(root: DataRoot, episode_id: str) -> Iterator[str]:
+def _restore_steps(root: Catalogue, episode_id: str) -> Iterator[str]:
     source, target = root.trash_dir / episode_id, root.episodes_dir / episode_id
     if source.is_dir() and not target.exists():
         _move(source, target)

@@ -24,9 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from robopocket_ros.config_meta import setting
-from robopocket_ros.dataset.manifest import ManifestCache
+from robopocket_ros.dataset.catalogue.root import Catalogue
 from robopocket_ros.dataset.meta import DatasetError, check_episode_id
-from robopocket_ros.dataset.store import DataRoot
+from robopocket_ros.dataset.remote.manifest import ManifestCache
 
 LOG = logging.getLogger(__name__)
 
@@ -63,7 +63,7 @@ class ServeSettings:
 class EpisodeServer:
     """Serves ``root``'s finished episodes on ``host:port`` from a background thread."""
 
-    def __init__(self, root: DataRoot, host: str, port: int) -> None:
+    def __init__(self, root: Catalogue, host: str, port: int) -> None:
         self.root = root
         self.manifests = ManifestCache()
         self.slots = threading.BoundedSemaphore(MAX_TRANSFERS)

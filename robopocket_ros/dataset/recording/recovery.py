@@ -1,8 +1,8 @@
 """Start-up recovery: what a crash left in ``.incoming/`` is finalised or quarantined.
 
 A bag that was closed but not moved is committed as it is; a bag cut off mid-write is
-rewritten from its readable messages (:mod:`~robopocket_ros.dataset.salvage`) and committed
-as ``incomplete``; what cannot be read goes to ``quarantine/<episode_id>/`` with
+rewritten from its readable messages (:mod:`~robopocket_ros.dataset.recording.salvage`) and
+committed as ``incomplete``; what cannot be read goes to ``quarantine/<episode_id>/`` with
 ``REASON.txt``.
 """
 
@@ -14,19 +14,16 @@ import os
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from rosbags.rosbag2.metadata import parse_qos
 
 from robopocket_ros.atomic import fsync_path
-from robopocket_ros.dataset.index import EpisodeRecord, read_bag_meta
+from robopocket_ros.dataset.catalogue.index import EpisodeRecord, read_bag_meta
+from robopocket_ros.dataset.catalogue.root import Catalogue
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
-from robopocket_ros.dataset.salvage import salvage_mcap
-from robopocket_ros.dataset.tf import DERIVED_TOPICS
-from robopocket_ros.dataset.writer import EpisodeWriter
-
-if TYPE_CHECKING:
-    from robopocket_ros.dataset.store import DataRoot
+from robopocket_ros.dataset.recording.salvage import salvage_mcap
+from robopocket_ros.dataset.recording.tf import DERIVED_TOPICS
+from robopocket_ros.dataset.recording.writer import EpisodeWriter
 
 LOG = logging.getLogger(__name__)
 
@@ -47,7 +44,7 @@ class RecoveryReport:
         return not self.recovered and not self.quarantined
 
 
-def recover(root: DataRoot) -> RecoveryReport:
+def recover(root: Catalogue) -> RecoveryReport:
     """Finalise (as ``incomplete``) or quarantine everything a crash left in ``.incoming/``."""
     report = RecoveryReport()
     if root.recovering.exists():
@@ -74,7 +71,7 @@ def recover(root: DataRoot) -> RecoveryReport:
     return report
 
 
-def _recover_one(root: DataRoot, episode_id: str, bag: Path, sidecar: Path,
+def _recover_one(root: Catalogue, episode_id: str, bag: Path, sidecar: Path,
                  ) -> EpisodeRecord | None:
     if (root.episodes_dir / episode_id).is_dir():
         # Committed (or recovered) already; only the leftovers of cleaning up remain.
@@ -124,7 +121,7 @@ def _recover_one(root: DataRoot, episode_id: str, bag: Path, sidecar: Path,
     return record
 
 
-def _quarantine(root: DataRoot, episode_id: str, bag: Path, sidecar: Path, reason: str) -> Path:
+def _quarantine(root: Catalogue, episode_id: str, bag: Path, sidecar: Path, reason: str) -> Path:
     base = root.quarantine / episode_id
     target, n = base, 1
     while target.exists():

@@ -1,8 +1,8 @@
 """Recording one episode: raw CDR messages into an MCAP rosbag2, then the atomic commit.
 
 A bag is recorded under ``.incoming/`` (with a ``.json`` sidecar holding its start metadata,
-which recovery needs after a crash), closed there, and published by :func:`commit_bag`: every
-file fsynced, then one rename into ``episodes/``.
+which recovery needs after a crash), closed there, and published by the catalogue's
+``commit_bag``: every file fsynced, then one rename into ``episodes/``.
 """
 
 from __future__ import annotations
@@ -14,12 +14,13 @@ import shutil
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 
 from robopocket_ros.atomic import fsync_path, write_atomic
+from robopocket_ros.dataset.catalogue.index import EpisodeRecord
+from robopocket_ros.dataset.catalogue.root import Catalogue
 from robopocket_ros.dataset.cdr import (
     TYPESTORE,
     CdrError,
@@ -27,9 +28,8 @@ from robopocket_ros.dataset.cdr import (
     header_stamp_ns,
     verdicts_of_cdr,
 )
-from robopocket_ros.dataset.index import EpisodeRecord
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
-from robopocket_ros.dataset.tf import DERIVED_TOPICS, TF_TYPE, EpisodeTf
+from robopocket_ros.dataset.recording.tf import DERIVED_TOPICS, TF_TYPE, EpisodeTf
 from robopocket_ros.verdict import EpisodeSummary, Verdict
 from robopocket_ros.wire.topics import (
     GRIPPER,
@@ -40,22 +40,7 @@ from robopocket_ros.wire.topics import (
     split_rig_topic,
 )
 
-if TYPE_CHECKING:
-    from robopocket_ros.dataset.store import DataRoot
-
 LOG = logging.getLogger(__name__)
-
-
-def commit_bag(bag: Path, target: Path) -> None:
-    """Move a closed bag to ``target`` durably: fsync its files, rename, fsync both parents."""
-    if target.exists():
-        raise DatasetError(f'episode {target.name} already exists at {target}')
-    for item in bag.iterdir():
-        fsync_path(item)
-    fsync_path(bag)
-    os.rename(bag, target)
-    fsync_path(bag.parent)
-    fsync_path(target.parent)
 
 
 class EpisodeWriter:
@@ -64,10 +49,10 @@ class EpisodeWriter:
     Not thread-safe: one thread (the dataset writer's disk thread) owns it. Connections are
     created on a topic's first message with the publisher QoS profiles given then. ``/tf``
     and ``/tf_static`` are derived from the messages written
-    (:mod:`~robopocket_ros.dataset.tf`) and not counted in ``messages``.
+    (:mod:`~robopocket_ros.dataset.recording.tf`) and not counted in ``messages``.
     """
 
-    def __init__(self, root: DataRoot, meta: EpisodeMeta, scratch: Path | None = None) -> None:
+    def __init__(self, root: Catalogue, meta: EpisodeMeta, scratch: Path | None = None) -> None:
         self.meta = meta
         self._root = root
         self.path = (scratch or root.incoming) / meta.episode_id

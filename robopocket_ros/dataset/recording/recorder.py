@@ -41,19 +41,17 @@ from typing import Any
 
 from rosbags.interfaces import Qos
 
+from robopocket_ros.dataset.catalogue.index import EpisodeRecord
 from robopocket_ros.dataset.cdr import deserialize
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
-from robopocket_ros.dataset.reader import align_frames, replay_trajectory
-from robopocket_ros.dataset.store import DataRoot, EpisodeRecord, EpisodeWriter
-from robopocket_ros.dataset.tf import LATCHED_QOS, STRING, TRANSFORM_STAMPED
+from robopocket_ros.dataset.reading.reader import align_frames, replay_trajectory
+from robopocket_ros.dataset.recording.root import DataRoot
+from robopocket_ros.dataset.recording.tf import LATCHED_QOS, STRING
+from robopocket_ros.dataset.recording.writer import EpisodeWriter
 from robopocket_ros.events import EpisodeEvent
 from robopocket_ros.wire.topics import (
-    CAMERA_EXTRINSIC,
-    CAMERA_INFO,
     JOINT_STATES,
-    RIG_ALIGNMENT,
-    RIG_RIGHT_IN_LEFT,
-    ROBOT_BASE,
+    LATCHED_NAMES,
     ROBOT_DESCRIPTION,
     TCP_POSE,
     VALIDITY,
@@ -63,8 +61,6 @@ from robopocket_ros.wire.topics import (
 
 LOG = logging.getLogger(__name__)
 
-LATCHED_NAMES = frozenset({CAMERA_INFO, CAMERA_EXTRINSIC, ROBOT_BASE})
-"""Per-device topics whose last message is written at the start of every episode."""
 LATE_NAMES = frozenset({VALIDITY, JOINT_STATES})
 """Per-device topics still recorded during the stop grace whatever their publish stamp:
 the validator answers after the frame."""
@@ -78,8 +74,6 @@ DRAIN_LIMIT_NS = 10_000_000_000
 PARTNER_FRESH_NS = 1_000_000_000
 """A rig take starts only if the other arm's newest frame was published at most this long
 before the start."""
-RIG_TYPES: Mapping[str, str] = {RIG_RIGHT_IN_LEFT: TRANSFORM_STAMPED, RIG_ALIGNMENT: STRING}
-"""Per-rig topics (``/rig/<rig>/<name>``) recorded into the rig's takes, with their types."""
 
 
 @dataclass(frozen=True)

@@ -15,7 +15,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field
 
-from robopocket_ros.dataset.recorder import Incoming
+from robopocket_ros.dataset.recording.recorder import Incoming
 
 
 @dataclass

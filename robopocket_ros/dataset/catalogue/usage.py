@@ -5,7 +5,7 @@ from __future__ import annotations
 import shutil
 from typing import Any
 
-from robopocket_ros.dataset.store import DataRoot
+from robopocket_ros.dataset.catalogue.root import Catalogue
 
 WARN_FACTOR = 2
 """Free disk below this many times the writer's start-refusal threshold is a warning."""
@@ -14,7 +14,7 @@ WARN_FACTOR = 2
 class UsageMeter:
     """Measures a data root; each finished bag's size is read once."""
 
-    def __init__(self, root: DataRoot, min_free_bytes: int) -> None:
+    def __init__(self, root: Catalogue, min_free_bytes: int) -> None:
         self.root = root
         self.min_free_bytes = min_free_bytes
         self._sizes: dict[str, int] = {}

@@ -15,9 +15,9 @@ from rosbags.interfaces import ConnectionExtRosbag2, Qos
 from rosbags.rosbag2 import Reader
 from rosbags.rosbag2.errors import ReaderError
 
+from robopocket_ros.dataset.catalogue.root import EpisodeRecord, read_bag_meta
 from robopocket_ros.dataset.cdr import RawMessage, deserialize
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
-from robopocket_ros.dataset.store import EpisodeRecord, read_bag_meta
 from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.verdict import Verdict

@@ -18,21 +18,16 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-import numpy.typing as npt
 
 from robopocket_ros.dataset.cdr import deserialize
 from robopocket_ros.dataset.meta import DatasetError
-from robopocket_ros.dataset.reader import EpisodeReader
+from robopocket_ros.dataset.reading.reader import EpisodeReader
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig.world import frame_in_world
+from robopocket_ros.wire.pairing import RIG_PAIR_SLACK_NS, IntArray, nearest_indices
 from robopocket_ros.wire.topics import RIG_RIGHT_IN_LEFT, device_world_frame, split_rig_topic
-
-IntArray = npt.NDArray[np.int64]
-RIG_PAIR_SLACK_NS = 50_000_000
-"""Two frames farther apart than this in stamp are no pair a bimanual policy trains on
-(the validator's pairing window, docs/validator.md, *Two-arm rigs*)."""
 
 
 @dataclass(frozen=True)
@@ -54,21 +49,10 @@ class FramePairs:
         return [float(v) for v in np.percentile(np.abs(self.offsets_ns) / 1e6, qs)]
 
 
-def nearest_indices(left_ns: npt.ArrayLike, right_ns: npt.ArrayLike) -> IntArray:
-    """For each left stamp, the index of the nearest of the ``right_ns`` (sorted ascending;
-    a tie takes the earlier one)."""
-    left = np.asarray(left_ns, dtype=np.int64)
-    right = np.asarray(right_ns, dtype=np.int64)
-    if not len(right):
-        raise DatasetError('no right frames to pair with')
-    after = np.clip(np.searchsorted(right, left), 0, len(right) - 1)
-    before = np.clip(after - 1, 0, len(right) - 1)
-    nearer = np.abs(right[before] - left) <= np.abs(right[after] - left)
-    return np.where(nearer, before, after)
-
-
 def pair_nearest(left_ns: Sequence[int], right_ns: Sequence[int]) -> FramePairs:
     """Pair each left stamp with the nearest right stamp (a tie takes the earlier one)."""
+    if not len(right_ns):
+        raise DatasetError('no right frames to pair with')
     right = np.sort(np.asarray(right_ns, dtype=np.int64))
     return FramePairs(np.asarray(left_ns, dtype=np.int64),
                       right[nearest_indices(left_ns, right)])

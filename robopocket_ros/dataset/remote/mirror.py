@@ -1,7 +1,7 @@
 """Copy another host's finished episodes into this data root, resumably and exactly once.
 
 A trainer whose data root is not the writer's runs an :class:`EpisodeMirror` against the
-writer's :mod:`~robopocket_ros.dataset.serving` URL. Each episode is downloaded file by file
+writer's :mod:`~robopocket_ros.dataset.remote.serving` URL. Each episode is downloaded file by file
 into ``.mirror/<id>/`` (a partial file is continued with an HTTP Range request after a link
 drop or a restart), every file is checked against the manifest's sha256, and only then is
 the bag committed into ``episodes/`` and the index (the same atomic commit the writer uses).
@@ -22,11 +22,11 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
-from robopocket_ros.dataset.index import read_bag_meta
-from robopocket_ros.dataset.manifest import FileEntry, Manifest, sha256_of
+from robopocket_ros.dataset.catalogue.index import read_bag_meta
+from robopocket_ros.dataset.catalogue.root import Catalogue, EpisodeRecord
 from robopocket_ros.dataset.meta import DatasetError, check_episode_id
-from robopocket_ros.dataset.serving import API
-from robopocket_ros.dataset.store import DataRoot, EpisodeRecord
+from robopocket_ros.dataset.remote.manifest import FileEntry, Manifest, sha256_of
+from robopocket_ros.dataset.remote.serving import API
 
 LOG = logging.getLogger(__name__)
 
@@ -58,7 +58,7 @@ class EpisodeMirror:
     """Mirrors the episodes served at ``url`` (``http://HOST:PORT``) into ``root``, whose
     writer lock the caller holds."""
 
-    def __init__(self, root: DataRoot, url: str,
+    def __init__(self, root: Catalogue, url: str,
                  progress: Callable[[str, int, int], None] | None = None) -> None:
         self.root = root
         self.url = url.rstrip('/')

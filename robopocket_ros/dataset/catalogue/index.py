@@ -5,8 +5,8 @@ reader trusts only while it lists exactly the episodes on disk. A saved episode 
 (one line, fsynced) when it sorts last, as it does unless takes overlap; otherwise the file
 is rewritten. A line cut short by a crash is ignored (the index then reads as stale), and
 so is the whole index while a label edit is pending (``.edit.json``, see
-:mod:`~robopocket_ros.dataset.labels`). Every write holds the index lock (``.index.lock``),
-which edits from other processes take too.
+:mod:`~robopocket_ros.dataset.catalogue.labels`). Every write holds the index lock
+(``.index.lock``), which edits from other processes take too.
 """
 
 from __future__ import annotations
@@ -22,7 +22,7 @@ from typing import Any
 import yaml
 
 from robopocket_ros.atomic import fsync_path, write_atomic
-from robopocket_ros.dataset.lock import IndexLock
+from robopocket_ros.dataset.catalogue.lock import IndexLock
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
 
 LOG = logging.getLogger(__name__)
@@ -67,7 +67,7 @@ class EpisodeIndex:
 
     Reading is open to anyone; :meth:`ensure`, :meth:`rebuild`, :meth:`add` and
     :meth:`remove` write the file and are for the writer-lock holder only (the data root
-    checks that), and for label edits (:mod:`~robopocket_ros.dataset.labels`); each write
+    checks that), and for label edits (:mod:`~robopocket_ros.dataset.catalogue.labels`); each write
     holds :attr:`lock`.
     """
 

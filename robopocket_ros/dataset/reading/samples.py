@@ -2,7 +2,7 @@
 
 A sample is taken at every tick ``t_k = t_0 + k · period`` of an episode (``t_0`` = its first
 frame). The frame of a tick is the latest recorded frame at or before it (zero-order hold,
-5 ms slack: :data:`~robopocket_ros.dataset.reader.HOLD_SLACK_NS`). Its observation is
+5 ms slack: :data:`~robopocket_ros.dataset.reading.reader.HOLD_SLACK_NS`). Its observation is
 :func:`robopocket_ros.observation.build_observation` of that frame, with the episode's robot
 base pose as reference (world when none was recorded or ``use_robot_base`` is False). Its
 action is the ``pred_horizon`` ticks after it, encoded by
@@ -13,11 +13,11 @@ masked-in step) is invalid, when fewer than ``min_valid_steps`` steps are masked
 when the spec needs an image and none has been recorded yet at its tick.
 
 A bimanual spec (``arms``) samples rig episodes only: each left frame is paired with the
-right frame nearest in stamp (:func:`~robopocket_ros.dataset.pairing.paired_rig_frames`),
+right frame nearest in stamp (:func:`~robopocket_ros.dataset.reading.pairing.paired_rig_frames`),
 the ticks run on the left arm's stamps, a pair counts as invalid when either frame is, and
 the action is both arms' (:func:`robopocket_ros.actions.encode_arm_actions`, 20 values).
 When the take recorded the rig's world alignment
-(:func:`~robopocket_ros.dataset.pairing.rig_alignments`), each observation has the right
+(:func:`~robopocket_ros.dataset.reading.pairing.rig_alignments`), each observation has the right
 arm's TCP pose and robot base in the left phone's world, mapped by the alignment in force
 at the tick's right frame (:func:`robopocket_ros.rig.world.rig_in_left_world`, what the
 inference node does live); each arm's actions are relative to its own TCP, in its own
@@ -39,10 +39,15 @@ import torch
 from torch.utils.data import Dataset
 
 from robopocket_ros.actions import ACTION_DIM, encode_arm_actions
+from robopocket_ros.dataset.catalogue.root import EpisodeRecord
 from robopocket_ros.dataset.meta import DatasetError
-from robopocket_ros.dataset.pairing import paired_rig_frames, rig_alignments
-from robopocket_ros.dataset.reader import HOLD_SLACK_NS, EpisodeReader, hold_indices, tick_stamps
-from robopocket_ros.dataset.store import EpisodeRecord
+from robopocket_ros.dataset.reading.pairing import paired_rig_frames, rig_alignments
+from robopocket_ros.dataset.reading.reader import (
+    HOLD_SLACK_NS,
+    EpisodeReader,
+    hold_indices,
+    tick_stamps,
+)
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.observation import (
     ObservationError,

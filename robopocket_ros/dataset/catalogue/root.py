@@ -1,10 +1,12 @@
-"""The data root on disk: episode bags, the index, crash recovery (docs/dataset.md).
+"""The data root on disk as a catalogue: its layout, its finished episodes, the index, the
+writer lock and the commit of a closed bag (docs/dataset.md).
 
-:class:`DataRoot` is the one entry point; the jobs live in their modules: the index
-(:mod:`~robopocket_ros.dataset.index`), the writer lock (:mod:`~robopocket_ros.dataset.lock`),
-recording and commit (:mod:`~robopocket_ros.dataset.writer`), start-up recovery
-(:mod:`~robopocket_ros.dataset.recovery`) and labels, delete and restore
-(:mod:`~robopocket_ros.dataset.labels`).
+:class:`Catalogue` is what reading, serving and label edits need;
+:class:`~robopocket_ros.dataset.recording.root.DataRoot` adds recording (the lock taken,
+crash recovery, episode writers) and is the one entry point callers use. The jobs live in
+their modules: the index (:mod:`~robopocket_ros.dataset.catalogue.index`), the writer lock
+(:mod:`~robopocket_ros.dataset.catalogue.lock`), labels, delete and restore
+(:mod:`~robopocket_ros.dataset.catalogue.labels`).
 
 Layout::
 
@@ -28,32 +30,42 @@ any number of readers may list and read episodes.
 
 from __future__ import annotations
 
-import uuid
+import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from robopocket_ros.atomic import write_atomic
-from robopocket_ros.dataset.index import (
+from robopocket_ros.atomic import fsync_path
+from robopocket_ros.dataset.catalogue.index import (
     INDEX_NAME,
     EpisodeIndex,
     EpisodeRecord,
     read_bag_meta,
 )
-from robopocket_ros.dataset.labels import finish_pending
-from robopocket_ros.dataset.lock import WriterLock
+from robopocket_ros.dataset.catalogue.lock import WriterLock
 from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, check_episode_id
-from robopocket_ros.dataset.recovery import RecoveryReport, recover
-from robopocket_ros.dataset.writer import EpisodeWriter, commit_bag
 
-__all__ = ['DataRoot', 'EpisodeRecord', 'EpisodeWriter', 'RecoveryReport', 'read_bag_meta']
+__all__ = ['Catalogue', 'EpisodeRecord', 'commit_bag', 'read_bag_meta']
 
 ROOT_ID_NAME = 'root_id'
 NO_OUTCOME = 'none'
 """The ``outcome`` filter that matches episodes without an outcome."""
 
 
-class DataRoot:
-    """One dataset directory: list and filter episodes; record them when holding the lock."""
+def commit_bag(bag: Path, target: Path) -> None:
+    """Move a closed bag to ``target`` durably: fsync its files, rename, fsync both parents."""
+    if target.exists():
+        raise DatasetError(f'episode {target.name} already exists at {target}')
+    for item in bag.iterdir():
+        fsync_path(item)
+    fsync_path(bag)
+    os.rename(bag, target)
+    fsync_path(bag.parent)
+    fsync_path(target.parent)
+
+
+class Catalogue:
+    """One dataset directory: list and filter episodes; with the writer lock held, keep the
+    index and commit closed bags."""
 
     def __init__(self, root: Path | str) -> None:
         self.root = Path(root).expanduser()
@@ -140,21 +152,6 @@ class DataRoot:
 
     # -- writing ------------------------------------------------------------------------------
 
-    def acquire(self) -> RecoveryReport:
-        """Take the writer lock (one writer per root), create the layout and recover.
-
-        Raises DatasetError if another process holds the lock.
-        """
-        for path in (self.root, self.episodes_dir, self.incoming, self.quarantine):
-            path.mkdir(parents=True, exist_ok=True)
-        self._lock.acquire()
-        if not self.root_id():
-            write_atomic(self.root / ROOT_ID_NAME, uuid.uuid4().hex + '\n')
-        report = self.recover()
-        finish_pending(self)
-        self.ensure_index()
-        return report
-
     def release(self) -> None:
         """Give the writer lock back."""
         self._lock.release()
@@ -169,19 +166,9 @@ class DataRoot:
         self._lock.require()
         return self._index.rebuild()
 
-    def begin(self, meta: EpisodeMeta) -> EpisodeWriter:
-        """Start recording an episode under ``.incoming/``."""
-        self._lock.require()
-        return EpisodeWriter(self, meta)
-
     def commit(self, bag: Path, meta: EpisodeMeta) -> EpisodeRecord:
         """Move a closed bag into ``episodes/`` (fsync, atomic rename) and index it."""
         target = self.episodes_dir / meta.episode_id
         commit_bag(bag, target)
         self._index.add(meta)
         return EpisodeRecord(meta, target)
-
-    def recover(self) -> RecoveryReport:
-        """Finalise (as ``incomplete``) or quarantine everything a crash left in ``.incoming/``."""
-        self._lock.require()
-        return recover(self)
