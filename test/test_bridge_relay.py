@@ -84,15 +84,21 @@ def test_one_lost_meta_costs_its_own_foresight_only():
         1, 'the path of stamp 4000000000: the foresight of stamp 5000000000 came whole after it')
 
 
-def test_a_newer_half_of_the_same_key_replaces_the_unmatched_one():
+def test_two_queries_of_one_frame_pair_query_by_query_not_crosswise():
     pairer = ForesightPairer()
-    path, meta = _halves(5)
-    newer = replace(meta, query=6)  # re-queried from the same frame
-    assert pairer.add_meta(meta) is None
-    assert pairer.add_meta(newer) is None
-    assert pairer.add_path(path) == (path, newer)
-    assert (pairer.dropped, pairer.last_dropped) == (
-        1, 'the meta of query 5 of stamp 5000000000: query 6 has its stamp')
+    path5, meta5 = _halves(5)
+    poses6 = np.stack([matrix_from_pose7([6, 0.01 * i, 0, 0, 0, 0, 1]) for i in range(4)])
+    path6 = ForesightPath(path5.stamp_ns, poses6, path5.stamps_ns)  # re-queried, same frame
+    meta6 = replace(meta5, query=6, widths=[0.006] * 4)
+    assert pairer.add_meta(meta5) is None
+    assert pairer.add_meta(meta6) is None
+    assert pairer.add_path(path5) == (path5, meta5)
+    assert pairer.add_path(path6) == (path6, meta6)
+    assert pairer.add_path(path5) is None   # and paths first: the oldest query's meta
+    assert pairer.add_path(path6) is None
+    assert pairer.add_meta(meta5) == (path5, meta5)
+    assert pairer.add_meta(meta6) == (path6, meta6)
+    assert pairer.dropped == 0
 
 
 def test_pairer_keeps_at_most_capacity_unmatched_keys():

@@ -5,6 +5,7 @@ from __future__ import annotations
 import threading
 from collections import OrderedDict
 from collections.abc import Mapping
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -158,58 +159,93 @@ class FeedbackThrottle:
         return True
 
 
+@dataclass
+class _Halves:
+    """The halves of one key still waiting for their other half, each kind oldest first."""
+
+    paths: list[ForesightPath] = field(default_factory=list)
+    metas: list[ForesightMeta] = field(default_factory=list)
+
+    @property
+    def empty(self) -> bool:
+        return not self.paths and not self.metas
+
+
 class ForesightPairer:
     """Joins the two halves of each foresight (``foresight/path``, ``foresight/meta``) by
-    their key, the stamp of the frame the query was predicted from, in either order.
+    their key, the stamp of the frame the query was predicted from, and within one key by
+    query, in either order.
 
-    Each topic arrives in order and a device's keys never decrease, so when a key comes
+    The path carries no query id; the meta does. Each topic arrives in publish order and
+    the inference node publishes each query's meta and path together, so the halves of one
+    key pair oldest query first: two queries of one frame (an intervene re-query) pair
+    query by query, never crosswise. A device's keys never decrease, so when a key comes
     whole, a half still waiting with an older key has lost its other half: it is dropped.
-    A half also replaces a waiting half of the same kind and key (a newer query from the
-    same frame), and at most ``capacity`` keys wait (the oldest goes first). ``dropped``
-    counts the halves dropped unmatched, ``last_dropped`` says which was last. A lost half
-    thus costs its own foresight only.
+    At most ``capacity`` keys wait, and ``capacity`` halves of one kind per key (the oldest
+    go first). ``dropped`` counts the halves dropped unmatched, ``last_dropped`` says which
+    was last. A lost half thus costs its own foresight only.
     """
 
     def __init__(self, capacity: int = 16) -> None:
         if capacity < 1:
             raise BridgeError(f'capacity must be ≥ 1, got {capacity}')
         self._capacity = capacity
-        self._waiting: OrderedDict[int, tuple[ForesightPath | None, ForesightMeta | None]] = (
-            OrderedDict())
+        self._waiting: OrderedDict[int, _Halves] = OrderedDict()
         self.dropped = 0
         self.last_dropped = ''
 
     def add_path(self, path: ForesightPath) -> tuple[ForesightPath, ForesightMeta] | None:
-        """Take a path; the pair when the meta of its key is already here."""
-        old, meta = self._waiting.pop(path.stamp_ns, (None, None))
-        if old is not None:
-            self._drop(f'the path of stamp {path.stamp_ns}: a newer path has its stamp')
-        return self._pair(path.stamp_ns, path, meta)
+        """Take a path; the pair when a meta of its key waits (the oldest query's)."""
+        halves = self._halves(path.stamp_ns)
+        if halves.metas:
+            return self._pair(path.stamp_ns, path, halves.metas.pop(0))
+        halves.paths.append(path)
+        if len(halves.paths) > self._capacity:
+            halves.paths.pop(0)
+            self._drop(f'the path of stamp {path.stamp_ns}: more than {self._capacity} '
+                       'paths of its stamp wait')
+        self._bound()
+        return None
 
     def add_meta(self, meta: ForesightMeta) -> tuple[ForesightPath, ForesightMeta] | None:
-        """Take a meta; the pair when the path of its key is already here."""
-        path, old = self._waiting.pop(meta.stamp_ns, (None, None))
-        if old is not None:
-            self._drop(f'the meta of query {old.query} of stamp {meta.stamp_ns}: query '
-                       f'{meta.query} has its stamp')
-        return self._pair(meta.stamp_ns, path, meta)
+        """Take a meta; the pair when a path of its key waits (the oldest)."""
+        halves = self._halves(meta.stamp_ns)
+        if halves.paths:
+            return self._pair(meta.stamp_ns, halves.paths.pop(0), meta)
+        halves.metas.append(meta)
+        halves.metas.sort(key=lambda m: m.query)
+        if len(halves.metas) > self._capacity:
+            old = halves.metas.pop(0)
+            self._drop(f'the meta of query {old.query} of stamp {meta.stamp_ns}: more than '
+                       f'{self._capacity} metas of its stamp wait')
+        self._bound()
+        return None
 
-    def _pair(self, key: int, path: ForesightPath | None, meta: ForesightMeta | None
-              ) -> tuple[ForesightPath, ForesightMeta] | None:
-        if path is not None and meta is not None:
-            for stale in [k for k in self._waiting if k < key]:
-                self._drop_waiting(stale, f'the foresight of stamp {key} came whole after it')
-            return path, meta
-        self._waiting[key] = path, meta
+    def _halves(self, key: int) -> _Halves:
+        halves = self._waiting.get(key)
+        if halves is None:
+            halves = self._waiting[key] = _Halves()
+        return halves
+
+    def _pair(self, key: int, path: ForesightPath, meta: ForesightMeta
+              ) -> tuple[ForesightPath, ForesightMeta]:
+        if self._waiting[key].empty:
+            del self._waiting[key]
+        for stale in [k for k in self._waiting if k < key]:
+            self._drop_waiting(stale, f'the foresight of stamp {key} came whole after it')
+        return path, meta
+
+    def _bound(self) -> None:
         while len(self._waiting) > self._capacity:
             self._drop_waiting(next(iter(self._waiting)),
                                f'more than {self._capacity} foresights are incomplete')
-        return None
 
     def _drop_waiting(self, key: int, why: str) -> None:
-        _, meta = self._waiting.pop(key)
-        half = 'the path' if meta is None else f'the meta of query {meta.query}'
-        self._drop(f'{half} of stamp {key}: {why}')
+        halves = self._waiting.pop(key)
+        for _ in halves.paths:
+            self._drop(f'the path of stamp {key}: {why}')
+        for meta in halves.metas:
+            self._drop(f'the meta of query {meta.query} of stamp {key}: {why}')
 
     def _drop(self, what: str) -> None:
         self.dropped += 1
