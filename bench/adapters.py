@@ -16,8 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.msg_adapters.image import compressed_to_msg, image_from_msg, image_to_msg
-from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.wire.decode import jpeg_of
 
 WIDTH, HEIGHT = 640, 480

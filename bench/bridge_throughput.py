@@ -61,7 +61,7 @@ def make_jpeg() -> bytes:
 
 async def _phones(url: str, token: str, n: int, seconds: float, settle: float,
                   echo: bool) -> dict[str, Any]:
-    from robopocket_ros.camera import CameraModel
+    from robopocket_ros.domain.camera import CameraModel
     from robopocket_ros.phone import PhoneClient
     from robopocket_ros.protocol import Frame, encode
 

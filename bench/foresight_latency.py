@@ -54,10 +54,10 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from robopocket_ros.camera import CameraModel  # noqa: E402
 from robopocket_ros.demo.plan import DemoPlan  # noqa: E402
 from robopocket_ros.demo.system import SystemSettings  # noqa: E402
-from robopocket_ros.observation import (  # noqa: E402
+from robopocket_ros.domain.camera import CameraModel  # noqa: E402
+from robopocket_ros.domain.observation import (  # noqa: E402
     Observation,
     TimedFrame,
     build_observation,
@@ -501,7 +501,7 @@ def load_run(plan: DemoPlan, tmp: Path, listener: MetaListener, samples: int,
 
     from robopocket_ros.demo.system import DemoSystem, node_env
     from robopocket_ros.inference.timing import predict_times_ms, probe_observation
-    from robopocket_ros.launcher import Supervisor, default_spec
+    from robopocket_ros.util.launcher import Supervisor, default_spec
 
     data_root = tmp / 'data'
     demo_data(plan, data_root)

@@ -35,7 +35,6 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from robopocket_ros.actions import decode_actions  # noqa: E402
 from robopocket_ros.dataset import DataRoot, EpisodeRecord  # noqa: E402
 from robopocket_ros.demo.phases import (  # noqa: E402
     TASK,
@@ -45,9 +44,11 @@ from robopocket_ros.demo.phases import (  # noqa: E402
     train_base,
 )
 from robopocket_ros.demo.plan import DemoPlan  # noqa: E402
+from robopocket_ros.domain.actions import decode_actions  # noqa: E402
+from robopocket_ros.domain.observation import Observation  # noqa: E402
+from robopocket_ros.domain.trajectory import Trajectory  # noqa: E402
 from robopocket_ros.foresight.uncertainty import PlanSpread, plan_spread  # noqa: E402
 from robopocket_ros.inference.server import query_seeds  # noqa: E402
-from robopocket_ros.observation import Observation  # noqa: E402
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy  # noqa: E402
 from robopocket_ros.sim import SimConfig, World, collect_corrections  # noqa: E402
 from robopocket_ros.sim.executor import MAX_STEPS, observe  # noqa: E402
@@ -55,7 +56,6 @@ from robopocket_ros.sim.expert import plan as expert_plan  # noqa: E402
 from robopocket_ros.sim.intervention import InterventionRule, compare_plans  # noqa: E402
 from robopocket_ros.sim.recording import record_segments  # noqa: E402
 from robopocket_ros.sim.world import CONTROL_DT  # noqa: E402
-from robopocket_ros.trajectory import Trajectory  # noqa: E402
 
 SAMPLE_COUNTS = (2, 4, 8)
 SEED = 0

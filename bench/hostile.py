@@ -63,10 +63,10 @@ import websockets  # noqa: E402
 from bridge_throughput import make_jpeg  # noqa: E402  (the same test image)
 from websockets.asyncio.client import connect  # noqa: E402
 
-from robopocket_ros.camera import CameraModel  # noqa: E402
-from robopocket_ros.launcher import Supervisor, default_spec  # noqa: E402
+from robopocket_ros.domain.camera import CameraModel  # noqa: E402
 from robopocket_ros.phone import PhoneClient, PhoneClientError, connect_retrying  # noqa: E402
 from robopocket_ros.protocol import Error, ProtocolError  # noqa: E402
+from robopocket_ros.util.launcher import Supervisor, default_spec  # noqa: E402
 
 TOKEN = os.environ.setdefault('BENCH_HOSTILE_TOKEN', 'bench-hostile-' + secrets.token_hex(8))
 """The pairing token (the attack processes inherit it)."""

@@ -34,13 +34,13 @@ sys.path.insert(0, str(ROOT))
 
 from robopocket_ros.dataset import DataRoot  # noqa: E402
 from robopocket_ros.dataset.reading.samples import SampleDataset  # noqa: E402
-from robopocket_ros.launcher import Supervisor, default_spec  # noqa: E402
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig  # noqa: E402
 from robopocket_ros.policy.checkpoint import Checkpoint  # noqa: E402
 from robopocket_ros.sim import Renderer, SimConfig, expert_demo  # noqa: E402
 from robopocket_ros.sim.phone import SimPhone, SimPhoneConfig  # noqa: E402
 from robopocket_ros.sim.recording import record_segments  # noqa: E402
 from robopocket_ros.training.online import MixedBatches, OnlineConfig, finetuning_trainer  # noqa: E402
+from robopocket_ros.util.launcher import Supervisor, default_spec  # noqa: E402
 
 TOKEN = 'bench-instant-loop'
 BASE = 'bench-base'

@@ -57,7 +57,7 @@ import torch
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from robopocket_ros.observation import Observation  # noqa: E402
+from robopocket_ros.domain.observation import Observation  # noqa: E402
 from robopocket_ros.policy import DiffusionModel, DiffusionPolicy, Normalizer, PolicyConfig  # noqa: E402
 from robopocket_ros.policy.model import Denoiser, Encoder  # noqa: E402
 

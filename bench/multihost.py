@@ -78,7 +78,8 @@ def role_mirror(root: str, url: str) -> None:
     """The trainer side: mirror ``url`` into ``root``, retrying after failures like the
     trainer's MirrorWorker (every second); says when a fifth has arrived, then the result."""
     from robopocket_ros.dataset import DataRoot
-    from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorError
+    from robopocket_ros.dataset.errors import MirrorError
+    from robopocket_ros.dataset.remote.mirror import EpisodeMirror
 
     told = False
 

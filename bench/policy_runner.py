@@ -39,13 +39,13 @@ from rclpy.node import Node  # noqa: E402
 from robot_helpers import constant_checkpoint  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
 
-from robopocket_ros.launcher import Supervisor, default_spec  # noqa: E402
 from robopocket_ros.msg_adapters.robot import events_from_array  # noqa: E402
 from robopocket_ros.nodes.kit.qos import EVENTS  # noqa: E402
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy  # noqa: E402
 from robopocket_ros.robot.evaluation import ros_environment  # noqa: E402
 from robopocket_ros.robot.runner import RunnerEvent  # noqa: E402
 from robopocket_ros.sim import SIM_STATE_SPEC, Renderer, SimConfig, World, observe  # noqa: E402
+from robopocket_ros.util.launcher import Supervisor, default_spec  # noqa: E402
 
 
 def percentile(values: list[float], q: float) -> float:

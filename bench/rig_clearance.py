@@ -21,9 +21,9 @@ import numpy as np
 from validator import HOME, hand_path, percentile_us
 
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
-from robopocket_ros.paths import config_file
-from robopocket_ros.two_arm import ARMS_TOO_CLOSE, RigCheckConfig, RigPairing
-from robopocket_ros.validation import DeviceValidator
+from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.device import DeviceValidator
+from robopocket_ros.validator.two_arm import ARMS_TOO_CLOSE, RigCheckConfig, RigPairing
 
 DT_NS = 16_666_667
 

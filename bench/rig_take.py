@@ -38,7 +38,7 @@ from hostile import CAMERA, TOKEN, System, free_port, make_jpeg, start_take  # n
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader  # noqa: E402
 from robopocket_ros.dataset.reading.pairing import rig_frame_pairs  # noqa: E402
-from robopocket_ros.events import Arm  # noqa: E402
+from robopocket_ros.domain.events import Arm  # noqa: E402
 from robopocket_ros.phone import PhoneClient, connect_retrying  # noqa: E402
 
 RIG = 'bench'

@@ -15,7 +15,7 @@ import time
 import cv2
 import numpy as np
 
-from robopocket_ros.observation import encode_jpeg
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.sim import (
     SIM_STATE_SPEC,
     ExpertPolicy,

@@ -21,8 +21,8 @@ import numpy as np
 import pinocchio as pin
 
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
-from robopocket_ros.paths import config_file
-from robopocket_ros.validation import DeviceValidator
+from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.device import DeviceValidator
 
 HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
 DT_NS = 16_666_667

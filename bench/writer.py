@@ -45,7 +45,7 @@ from rosbags.rosbag2 import StoragePlugin, Writer  # noqa: E402
 from robopocket_ros.dataset import DataRoot, EpisodeMeta  # noqa: E402
 from robopocket_ros.dataset.cdr import TYPESTORE  # noqa: E402
 from robopocket_ros.dataset.recording.recorder import Incoming, Recorder  # noqa: E402
-from robopocket_ros.events import EpisodeEvent  # noqa: E402
+from robopocket_ros.domain.events import EpisodeEvent  # noqa: E402
 from robopocket_ros.geometry import matrix_from_pose7  # noqa: E402
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg  # noqa: E402
 from robopocket_ros.msg_adapters.image import compressed_to_msg  # noqa: E402

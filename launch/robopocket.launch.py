@@ -3,7 +3,7 @@
     ros2 launch robopocket_ros robopocket.launch.py [data_root:=/srv/robopocket] \\
         [log_level:=info]
 
-The same set of nodes as ``robopocket up`` (robopocket_ros.launcher.ALL_NODES).
+The same set of nodes as ``robopocket up`` (robopocket_ros.util.launcher.ALL_NODES).
 """
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ from launch.actions import DeclareLaunchArgument, OpaqueFunction
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from robopocket_ros.launcher import ALL_NODES, DATA_ROOT_NODES
+from robopocket_ros.util.launcher import ALL_NODES, DATA_ROOT_NODES
 
 PACKAGE = 'robopocket_ros'
 

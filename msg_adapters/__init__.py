@@ -8,9 +8,3 @@ of a phone frame (pose, gripper, joints, extras, JPEG, camera info, tracking, ve
 decoded by the frame contract's ``*_of`` functions (:mod:`robopocket_ros.wire.decode`),
 which the nodes and the dataset reader share; there is no second name for them here.
 """
-
-from robopocket_ros.wire.errors import WireError
-
-
-class AdapterError(WireError):
-    """A value or message that cannot be converted: says which field is wrong and why."""

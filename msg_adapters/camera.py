@@ -11,7 +11,7 @@ import numpy as np
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import Header
 
-from robopocket_ros.camera import CameraKind, CameraModel
+from robopocket_ros.domain.camera import CameraKind, CameraModel
 from robopocket_ros.msg_adapters.time import to_time_msg
 
 _TO_ROS: dict[CameraKind, str] = {'fisheye': 'equidistant', 'pinhole': 'plumb_bob'}

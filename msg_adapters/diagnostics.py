@@ -15,9 +15,9 @@ from collections.abc import Iterable
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Header
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.verdict import Level, Verdict
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.time import to_time_msg
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.decode import (
     FEATURES_KEY,
     METRIC_PREFIX,

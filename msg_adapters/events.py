@@ -7,8 +7,8 @@ from typing import Any
 
 from std_msgs.msg import String
 
-from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.msg_adapters.errors import AdapterError
 
 
 def event_to_msg(event: EpisodeEvent) -> String:

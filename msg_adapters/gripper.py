@@ -10,7 +10,7 @@ import numpy.typing as npt
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Header
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.time import to_time_msg
 from robopocket_ros.wire.topics import GRIPPER_JOINT
 

@@ -13,7 +13,7 @@ import numpy.typing as npt
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.time import to_time_msg
 from robopocket_ros.wire.decode import JPEG_MAGIC
 

@@ -10,7 +10,7 @@ import array
 
 from std_msgs.msg import UInt8MultiArray
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 
 
 def checkpoint_to_msg(data: bytes) -> UInt8MultiArray:

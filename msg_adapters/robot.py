@@ -23,11 +23,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from std_msgs.msg import Header
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.verdict import Level
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
 from robopocket_ros.robot import JointTrajectoryCommand, RobotError
 from robopocket_ros.robot.runner import EventKind, RunnerEvent
-from robopocket_ros.verdict import Level
 
 STATUS_NAME = 'policy_runner'
 _LEVELS: dict[str, Level] = {'sent': Level.OK, 'hold': Level.WARN, 'stop': Level.WARN,

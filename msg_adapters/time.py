@@ -6,7 +6,7 @@ import operator
 
 from builtin_interfaces.msg import Time
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.wire.decode import time_ns
 
 _NS = 1_000_000_000

@@ -16,10 +16,10 @@ from nav_msgs.msg import Path
 from std_msgs.msg import ColorRGBA, Header, String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.trajectory import ForesightMeta, ForesightPath, Trajectory
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
-from robopocket_ros.trajectory import ForesightMeta, ForesightPath, Trajectory
 from robopocket_ros.wire.decode import pose_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M

@@ -27,7 +27,6 @@ from rclpy.qos import QoSProfile
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
-from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import EpisodeMeta, EpisodeReader
 from robopocket_ros.dataset.reading.replay import (
     DEFAULT_EXCLUDE,
@@ -39,11 +38,13 @@ from robopocket_ros.dataset.reading.replay import (
     schedule,
 )
 from robopocket_ros.dataset.recording.tf import DERIVED_TOPICS
-from robopocket_ros.events import Arm
+from robopocket_ros.domain.events import Arm
+from robopocket_ros.nodes.kit.errors import ParameterError
 from robopocket_ros.nodes.kit.graph import message_class
-from robopocket_ros.nodes.kit.parameters import ParameterError, declare_config
+from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_PUB, mirror, qos_from_rosbags
 from robopocket_ros.nodes.kit.runner import run_node
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.session import SessionMeta
 

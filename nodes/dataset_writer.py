@@ -31,7 +31,6 @@ from rclpy.serialization import deserialize_message
 from rclpy.subscription import Subscription
 from std_msgs.msg import String
 
-from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.catalogue.index import EpisodeRecord
 from robopocket_ros.dataset.catalogue.usage import UsageMeter
@@ -40,12 +39,13 @@ from robopocket_ros.dataset.recording.queues import DeviceQueues, Forget, Item
 from robopocket_ros.dataset.recording.recorder import Ack, Incoming, Outcome, Recorder, Saved
 from robopocket_ros.dataset.recording.tf import LATCHED_QOS
 from robopocket_ros.dataset.remote.serving import EpisodeServer, ServeSettings
-from robopocket_ros.events import EventError
+from robopocket_ros.domain.errors import EventError
 from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
 from robopocket_ros.nodes.kit.graph import message_class
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, RECORD_BACKLOG, mirror, qos_to_rosbags
 from robopocket_ros.nodes.kit.runner import run_node
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 
 NODE_NAME = 'dataset_writer'

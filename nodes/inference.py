@@ -40,10 +40,11 @@ from sensor_msgs.msg import CameraInfo, CompressedImage
 from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import Arm
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.events import Arm
+from robopocket_ros.domain.observation import TimedFrame
+from robopocket_ros.domain.trajectory import ForesightMeta
 from robopocket_ros.foresight import camera_optical_pose, render_overlay
 from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.geometry.poses import FloatArray
@@ -76,10 +77,9 @@ from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.kit.runner import run_node
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import PolicyConfig, resolve_backend, resolve_device
 from robopocket_ros.policy.host import PolicyHost
-from robopocket_ros.trajectory import ForesightMeta
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import camera_of, pose_of
 from robopocket_ros.wire.errors import WireError

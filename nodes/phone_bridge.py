@@ -34,8 +34,9 @@ from robopocket_ros.bridge.relay import (
     replay_message,
 )
 from robopocket_ros.dashboard import FleetBoard
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.geometry import matrix_from_pose7, optical_in_tcp
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
@@ -54,7 +55,6 @@ from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.kit.runner import run_node
 from robopocket_ros.protocol import Foresight, Model, Pose7
-from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import verdicts_of
 from robopocket_ros.wire.errors import WireError

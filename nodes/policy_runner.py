@@ -3,7 +3,7 @@
 Inputs: the wrist camera (CompressedImage), ``/joint_states`` (the arm joints and, by
 default, the gripper joint) and the extras streams the policy observes. The TCP comes from
 the FK of the measured joints with the validator's robot description; the observation from
-the one observation builder (``robopocket_ros.observation``). Each query's
+the one observation builder (``robopocket_ros.domain.observation``). Each query's
 ``exec_horizon`` steps are solved (IK per waypoint, seeded from the measured joints),
 checked (``robopocket_ros.robot.plan_chunk``) and sent as a JointTrajectory to the arm's
 joint_trajectory_controller, the widths as a JointTrajectory of the gripper joint. Nothing
@@ -39,8 +39,9 @@ from std_msgs.msg import Bool, UInt8MultiArray
 from trajectory_msgs.msg import JointTrajectory
 from visualization_msgs.msg import MarkerArray
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.observation import TimedFrame
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.inference import InferenceServer, ModelEvent, QueryRequest, QueryResult
 from robopocket_ros.msg_adapters.model import checkpoint_from_msg
 from robopocket_ros.msg_adapters.robot import (
@@ -53,7 +54,6 @@ from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
 from robopocket_ros.nodes.kit.robot_description import robot_description
 from robopocket_ros.nodes.kit.runner import run_node
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.policy import Checkpoint, resolve_device
 from robopocket_ros.robot import (
     BAD_PREDICTION,
@@ -70,7 +70,7 @@ from robopocket_ros.robot import (
 from robopocket_ros.robot.gripper import GripperMapping
 from robopocket_ros.robot.runner import QueryClock, RunnerEvent, StampBuffer
 from robopocket_ros.robot.topics import RobotTopics
-from robopocket_ros.trajectory import Trajectory
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics as wire
 from robopocket_ros.wire.decode import extras_of, joints_of, jpeg_of
 from robopocket_ros.wire.errors import WireError

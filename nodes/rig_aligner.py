@@ -24,9 +24,9 @@ from rclpy.node import Node
 from sensor_msgs.msg import CameraInfo
 from std_msgs.msg import String
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.msg_adapters.transform import (
     transform_stamped_from_msg,
@@ -35,8 +35,8 @@ from robopocket_ros.msg_adapters.transform import (
 from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import LATCHED
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig import DetectionLimits, MarkerSpec, RigAligner, RigError, WorldAlignment
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import camera_of
 from robopocket_ros.wire.errors import WireError

@@ -34,9 +34,8 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Bool, String
 from trajectory_msgs.msg import JointTrajectory
 
-from robopocket_ros.atomic import write_atomic
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.events import json_to_msg
 from robopocket_ros.msg_adapters.extras import extras_to_msg
@@ -48,7 +47,6 @@ from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.kit.robot_description import robot_description
 from robopocket_ros.nodes.kit.runner import run_node
-from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.robot import SimArm
 from robopocket_ros.robot.follower import TrajectoryFollower
 from robopocket_ros.robot.topics import RobotTopics
@@ -65,6 +63,8 @@ from robopocket_ros.sim import (
     SimError,
     SimSensors,
 )
+from robopocket_ros.util.atomic import write_atomic
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire.topics import GRIPPER_JOINT
 
 NODE_NAME = 'sim_robot'

@@ -23,10 +23,9 @@ from pathlib import Path
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
-from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorWorker
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.events import json_from_msg, json_to_msg
 from robopocket_ros.msg_adapters.model import checkpoint_to_msg
 from robopocket_ros.nodes.kit.parameters import declare_config
@@ -40,6 +39,7 @@ from robopocket_ros.training.online import (
     OnlineStatus,
 )
 from robopocket_ros.training.yielding import InferenceGate
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 
 NODE_NAME = 'trainer'

@@ -13,7 +13,7 @@ and ``/<device>/robot/joint_states`` (the IK solution). The robot's URDF is latc
 Devices whose episode events name a ``rig`` and an arm (``left`` / ``right``) are paired:
 once the rig's world alignment (``/rig/<rig>/right_world_in_left``) has arrived, each
 frame of one arm is also checked against the other arm's latest frame
-(``robopocket_ros.two_arm``); the rig's two-arm URDF and joint states are published on
+(``robopocket_ros.validator.two_arm``); the rig's two-arm URDF and joint states are published on
 ``/rig/<rig>/robot_description`` and ``/rig/<rig>/joint_states``.
 """
 
@@ -34,9 +34,10 @@ from rclpy.subscription import Subscription
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import Arm
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.events import Arm
+from robopocket_ros.domain.observation import TimedFrame
+from robopocket_ros.domain.verdict import Verdict, add_check
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.kinematics.rig_urdf import rig_urdf
@@ -48,16 +49,14 @@ from robopocket_ros.nodes.kit.graph import watch_devices
 from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
-from robopocket_ros.observation import TimedFrame
-from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import TrackingConfig
-from robopocket_ros.two_arm import ARM_PREFIXES, RigCheckConfig, RigPairing, other_arm
-from robopocket_ros.validation import BAD_POSE, DeviceValidator
-from robopocket_ros.verdict import Verdict, add_check
+from robopocket_ros.util.config_meta import setting
+from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.device import BAD_POSE, DeviceValidator
+from robopocket_ros.validator.two_arm import ARM_PREFIXES, RigCheckConfig, RigPairing, other_arm
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import pose_of
-from robopocket_ros.wire.errors import WireError
-from robopocket_ros.wire.intake import PartError
+from robopocket_ros.wire.errors import PartError, WireError
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 

@@ -14,7 +14,7 @@ from rclpy.executors import Executor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.nodes.kit.qos import LATCHED, RECORD_SUB
 from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
 from robopocket_ros.phone import PhoneClient

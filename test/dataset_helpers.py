@@ -10,14 +10,14 @@ import numpy.typing as npt
 from rclpy.serialization import serialize_message
 
 from robopocket_ros.dataset import DataRoot, EpisodeMeta, EpisodeRecord
+from robopocket_ros.domain.observation import encode_jpeg
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
 from robopocket_ros.msg_adapters.extras import extras_to_msg
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg
 from robopocket_ros.msg_adapters.image import compressed_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
-from robopocket_ros.observation import encode_jpeg
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.topics import (
     GRIPPER,
     IMAGE,

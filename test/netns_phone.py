@@ -34,7 +34,7 @@ from typing import Any
 
 from netns import Host
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.phone import PhoneClient, PhoneClientError, connect_retrying
 from robopocket_ros.protocol import Foresight, Model
 

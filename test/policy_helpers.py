@@ -9,7 +9,7 @@ import numpy.typing as npt
 import torch
 from torch.utils.data import Dataset
 
-from robopocket_ros.observation import Observation, ObservationSpec
+from robopocket_ros.domain.observation import Observation, ObservationSpec
 from robopocket_ros.policy import Checkpoint, DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.config import EncoderConfig
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M

@@ -9,8 +9,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from robopocket_ros.actions import encode_actions
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.domain.actions import encode_actions
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.policy import Checkpoint, DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.config import EncoderConfig
 from robopocket_ros.sim import (

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import CameraInfo
 from strategies import stamps
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.wire.decode import camera_of

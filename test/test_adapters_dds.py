@@ -24,8 +24,11 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, Image, JointState
 from std_msgs.msg import String
 from visualization_msgs.msg import Marker, MarkerArray
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.observation import encode_jpeg
+from robopocket_ros.domain.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_to_array
@@ -47,9 +50,6 @@ from robopocket_ros.msg_adapters.trajectory import (
     trajectory_to_path,
 )
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
-from robopocket_ros.observation import encode_jpeg
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.decode import (
     camera_of,
     extras_of,

@@ -8,14 +8,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from strategies import stamps
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.msg_adapters.diagnostics import (
     tracking_to_status,
     verdict_to_status,
     verdicts_to_array,
 )
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.time import from_time_msg
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.decode import tracking_of, verdict_of, verdicts_of
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import TRACKING_STATES

@@ -11,8 +11,9 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 
-from robopocket_ros.events import ACTIONS, KINDS, EpisodeEvent, EventError
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.errors import EventError
+from robopocket_ros.domain.events import ACTIONS, KINDS, EpisodeEvent
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.events import (
     event_from_msg,
     event_to_msg,

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from sensor_msgs.msg import JointState
 from strategies import stamps
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.gripper import GRIPPER_JOINT, gripper_to_msg, joints_to_msg
 from robopocket_ros.wire.decode import gripper_of, joints_of
 from robopocket_ros.wire.errors import WireError

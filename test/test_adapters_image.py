@@ -11,7 +11,8 @@ from hypothesis.extra import numpy as hnp
 from sensor_msgs.msg import CompressedImage, Image
 from strategies import stamps
 
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.domain.observation import encode_jpeg
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.image import (
     ENCODINGS,
     compressed_to_msg,
@@ -19,7 +20,6 @@ from robopocket_ros.msg_adapters.image import (
     image_to_msg,
 )
 from robopocket_ros.msg_adapters.time import from_time_msg, to_time_msg
-from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.wire.decode import jpeg_of
 from robopocket_ros.wire.errors import WireError
 

@@ -11,8 +11,9 @@ from std_msgs.msg import String
 from strategies import pose_batches
 from visualization_msgs.msg import Marker
 
+from robopocket_ros.domain.trajectory import ForesightMeta, Trajectory
 from robopocket_ros.geometry import GeometryError
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.msg_adapters.trajectory import (
     COIN_DIAMETER,
@@ -23,7 +24,6 @@ from robopocket_ros.msg_adapters.trajectory import (
     trajectory_to_markers,
     trajectory_to_path,
 )
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
 
 SETTINGS = settings(deadline=None, max_examples=40)
 widths = st.floats(min_value=0.0, max_value=0.085)

@@ -25,15 +25,15 @@ from dataset_helpers import (
 )
 from policy_helpers import IDENTITY_R6D, random_observations, tiny_pose_checkpoint
 
-from robopocket_ros.actions import decode_arm_actions
 from robopocket_ros.cli import main
 from robopocket_ros.dataset import DataRoot, EpisodeReader, EpisodeRecord
 from robopocket_ros.dataset.reading.pairing import paired_rig_frames
 from robopocket_ros.dataset.reading.samples import SampleDataset
+from robopocket_ros.domain.actions import decode_arm_actions
+from robopocket_ros.domain.observation import ObservationSpec, build_observation
 from robopocket_ros.geometry import pose9_from_matrix
-from robopocket_ros.observation import ObservationSpec, build_observation
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy, PolicyConfig
-from robopocket_ros.policy.config import PolicyConfigError
+from robopocket_ros.policy.errors import PolicyConfigError
 from robopocket_ros.training.online import EpisodePool
 
 LEFT, RIGHT = 'pocket_left', 'pocket_right'

@@ -16,9 +16,9 @@ from robopocket_ros.bridge.relay import (
     foresight_message,
     replay_message,
 )
+from robopocket_ros.domain.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.geometry.frames import world_to_arkit
-from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 
 S = 1_000_000_000
 PATH = ForesightPath(0, np.stack([matrix_from_pose7([0.1 * i, 0, 0, 0, 0, 0, 1])

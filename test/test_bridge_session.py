@@ -15,8 +15,8 @@ from robopocket_ros.bridge.session import (
     STARTS_PER_S,
     HeldFrame,
 )
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import EpisodeEvent
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import (
     Episode,

@@ -11,7 +11,7 @@ import pytest
 from robopocket_ros.cli import main
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.meta import EpisodeStatus
-from robopocket_ros.events import EpisodeKind
+from robopocket_ros.domain.events import EpisodeKind
 from robopocket_ros.policy import Device
 
 

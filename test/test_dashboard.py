@@ -21,15 +21,15 @@ from std_msgs.msg import String
 from writer_rig import writer_node
 
 from robopocket_ros.bridge.session import SessionInfo, SessionStats, SessionView
-from robopocket_ros.camera import CameraModel
 from robopocket_ros.dashboard import FleetBoard
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.trajectory import ForesightMeta
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
 from robopocket_ros.msg_adapters.events import json_to_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.protocol import errors as codes
-from robopocket_ros.trajectory import ForesightMeta
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire import topics
 
 S = 1_000_000_000

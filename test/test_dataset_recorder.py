@@ -13,7 +13,7 @@ from std_msgs.msg import String
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.recording.queues import DeviceQueues
 from robopocket_ros.dataset.recording.recorder import NO_FRAMES, Ack, Incoming, Recorder, Saved
-from robopocket_ros.events import EpisodeAction, EpisodeEvent
+from robopocket_ros.domain.events import EpisodeAction, EpisodeEvent
 from robopocket_ros.wire.topics import split_device_topic
 
 DEV = 'pocket_left'

@@ -20,8 +20,8 @@ from dataset_helpers import (
 
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.reading.samples import SampleDataset
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.geometry import pose9_from_matrix
-from robopocket_ros.observation import ObservationSpec
 
 DEV = 'pocket_left'
 T0 = 1_700_000_000_000_000_000

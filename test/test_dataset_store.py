@@ -29,8 +29,8 @@ from rosbags.rosbag2 import Reader
 
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeReader, replay_trajectory
 from robopocket_ros.dataset.cdr import verdicts_of_cdr
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.decode import verdicts_of
 from robopocket_ros.wire.topics import TCP_POSE, device_topic
 

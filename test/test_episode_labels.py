@@ -33,13 +33,14 @@ from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.catalogue.index import parse_index, read_bag_meta
 from robopocket_ros.dataset.catalogue.labels import Edit, edit_steps, finish_pending
 from robopocket_ros.dataset.reading.samples import SampleDataset
-from robopocket_ros.events import EpisodeEvent, EventError
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.domain.errors import EventError
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.protocol import errors as codes
+from robopocket_ros.training.errors import TrainingError
 from robopocket_ros.training.online import OnlineConfig, OnlineFinetuner
-from robopocket_ros.training.trainer import TrainingError
 from robopocket_ros.wire import topics
 
 DEV = 'pocket_left'

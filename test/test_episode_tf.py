@@ -46,7 +46,7 @@ from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.cdr import TYPESTORE, deserialize
 from robopocket_ros.dataset.recording.recorder import Incoming, Recorder, Saved
 from robopocket_ros.dataset.recording.tf import EpisodeTf, pose_tf_bytes
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.events import EpisodeEvent
 from robopocket_ros.foresight.project import camera_optical_pose
 from robopocket_ros.geometry import (
     arkit_to_world,
@@ -65,9 +65,9 @@ from robopocket_ros.nodes.dataset_writer import is_recorded
 from robopocket_ros.nodes.kit.live_tf import live_tf
 from robopocket_ros.nodes.kit.qos import LATCHED
 from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
-from robopocket_ros.paths import config_file
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import Pose7
+from robopocket_ros.util.paths import config_file
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import recorded_verdicts, verdicts_of
 

@@ -13,8 +13,9 @@ import pytest
 from dataset_helpers import line_episode, make_meta, write_episode
 
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
+from robopocket_ros.dataset.errors import MirrorError
 from robopocket_ros.dataset.remote.manifest import Manifest, sha256_of
-from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorError
+from robopocket_ros.dataset.remote.mirror import EpisodeMirror
 from robopocket_ros.dataset.remote.serving import API, EpisodeServer
 
 DEV = 'pocket_left'

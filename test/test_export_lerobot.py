@@ -32,11 +32,12 @@ from writer_rig import writer_node
 
 from robopocket_ros.cli import main
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
+from robopocket_ros.domain.observation import decode_jpeg, encode_jpeg
+from robopocket_ros.export.errors import ExportError
 from robopocket_ros.export.lerobot import LeRobotOptions, export_lerobot
 from robopocket_ros.export.lerobot_verify import verify_lerobot
-from robopocket_ros.export.source import STATE_NAMES, ExportError, load_episode, require
+from robopocket_ros.export.source import STATE_NAMES, load_episode, require
 from robopocket_ros.geometry import matrix_from_pose7
-from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.wire import topics
 
 DEV = 'pocket_left'

@@ -18,7 +18,7 @@ from writer_rig import writer_node
 
 from robopocket_ros.cli import main
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
-from robopocket_ros.events import Outcome
+from robopocket_ros.domain.events import Outcome
 from robopocket_ros.export.umi import LOW_DIM, META_ATTR, UmiOptions, verify_umi
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.wire import topics

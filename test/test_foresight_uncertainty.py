@@ -18,6 +18,8 @@ from policy_helpers import (
     tiny_model,
 )
 
+from robopocket_ros.domain.observation import TimedFrame, build_observation, encode_jpeg
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.foresight import GRIP_CLOSED_M, plan_spread
 from robopocket_ros.geometry import GeometryError
 from robopocket_ros.inference import (
@@ -28,16 +30,14 @@ from robopocket_ros.inference import (
     foresight_trajectory,
     query_seeds,
 )
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.trajectory import (
     COIN_DIAMETER,
     COIN_MAX_DIAMETER,
     trajectory_to_markers,
 )
-from robopocket_ros.observation import TimedFrame, build_observation, encode_jpeg
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy, Normalizer, PolicyConfig
 from robopocket_ros.policy.errors import PolicyError
-from robopocket_ros.trajectory import Trajectory
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 S = 1_000_000_000

@@ -9,9 +9,16 @@ import pytest
 from conftest import wait_until
 from policy_helpers import goal_config, tiny_image_config, tiny_image_normalizer, tiny_model
 
-from robopocket_ros.actions import decode_actions
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.actions import decode_actions
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.observation import (
+    TimedFrame,
+    build_observation,
+    decode_jpeg,
+    encode_jpeg,
+)
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.foresight import (
     camera_optical_pose,
     draw_foresight,
@@ -33,9 +40,7 @@ from robopocket_ros.inference import (
     QueryRules,
     foresight_trajectory,
 )
-from robopocket_ros.observation import TimedFrame, build_observation, decode_jpeg, encode_jpeg
 from robopocket_ros.policy import Checkpoint, Normalizer
-from robopocket_ros.trajectory import Trajectory
 
 S = 1_000_000_000
 

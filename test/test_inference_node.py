@@ -32,8 +32,10 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Header, String, UInt8MultiArray
 from visualization_msgs.msg import MarkerArray
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.observation import decode_jpeg, encode_jpeg
+from robopocket_ros.domain.trajectory import ForesightMeta
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.events import event_to_msg
@@ -46,9 +48,7 @@ from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.msg_adapters.trajectory import foresight_meta_from_msg
 from robopocket_ros.nodes.inference import InferenceNode
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB, STREAM_SUB
-from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.policy import Checkpoint
-from robopocket_ros.trajectory import ForesightMeta
 from robopocket_ros.wire.decode import jpeg_of, pose_of
 
 DEVICE = 'pocket_left'

@@ -27,10 +27,18 @@ from rclpy.parameter import Parameter
 from std_msgs.msg import String
 from writer_rig import AlignmentPublisher, writer_node
 
-from robopocket_ros.actions import decode_actions
 from robopocket_ros.dataset import EpisodeReader
 from robopocket_ros.dataset.reading.pairing import paired_rig_frames, rig_alignments
-from robopocket_ros.events import Arm
+from robopocket_ros.domain.actions import decode_actions
+from robopocket_ros.domain.events import Arm
+from robopocket_ros.domain.observation import (
+    Observation,
+    ObservationSpec,
+    TimedFrame,
+    build_observation,
+    encode_jpeg,
+)
+from robopocket_ros.domain.trajectory import ForesightMeta
 from robopocket_ros.geometry import matrix_from_pose7, world_to_arkit
 from robopocket_ros.inference import QueryResult, RigPairing
 from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
@@ -38,18 +46,10 @@ from robopocket_ros.nodes.bag_replay import BagReplayNode
 from robopocket_ros.nodes.inference import InferenceNode
 from robopocket_ros.nodes.kit.qos import LATCHED
 from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
-from robopocket_ros.observation import (
-    Observation,
-    ObservationSpec,
-    TimedFrame,
-    build_observation,
-    encode_jpeg,
-)
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.policy import Checkpoint, Normalizer
 from robopocket_ros.protocol import Foresight, Frame, Pose7
 from robopocket_ros.rig.world import frame_in_world, rig_in_left_world
-from robopocket_ros.trajectory import ForesightMeta
 from robopocket_ros.wire import topics
 
 LEFT, RIGHT, RIG = 'pocket_left', 'pocket_right', 'bench'

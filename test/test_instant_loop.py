@@ -25,16 +25,16 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.launcher import Supervisor, default_spec
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.msg_adapters.events import json_from_msg
 from robopocket_ros.msg_adapters.model import checkpoint_from_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
-from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.phone import PhoneClient, connect_retrying
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.protocol import Foresight
+from robopocket_ros.util.launcher import Supervisor, default_spec
 from robopocket_ros.wire import topics
 
 TOKEN = 'loop-token-7c1d'

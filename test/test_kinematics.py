@@ -22,7 +22,7 @@ from robopocket_ros.kinematics import (
     condition_number,
     solve_ik,
 )
-from robopocket_ros.paths import config_file
+from robopocket_ros.util.paths import config_file
 
 HOME = np.array([0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0])
 DT_NS = 16_666_667  # 60 Hz

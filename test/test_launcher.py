@@ -15,7 +15,7 @@ import pytest
 LAUNCHER = textwrap.dedent('''
     import sys, time
     from pathlib import Path
-    from robopocket_ros.launcher import Supervisor, default_spec
+    from robopocket_ros.util.launcher import Supervisor, default_spec
     supervisor = Supervisor([default_spec('validator')], log_dir=Path(sys.argv[1]))
     supervisor.start()
     print(supervisor.processes['validator'].pid, flush=True)

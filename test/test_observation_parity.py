@@ -29,10 +29,10 @@ from rclpy.parameter import Parameter
 from writer_rig import writer_node
 
 from robopocket_ros.dataset import EpisodeReader
+from robopocket_ros.domain.observation import Observation, ObservationSpec, build_observation
 from robopocket_ros.inference import QueryResult
 from robopocket_ros.nodes.bag_replay import BagReplayNode
 from robopocket_ros.nodes.inference import InferenceNode
-from robopocket_ros.observation import Observation, ObservationSpec, build_observation
 from robopocket_ros.policy import Checkpoint, Normalizer
 from robopocket_ros.sim import SIM_STATE_DIM, SIM_STATE_EXTRA, ExpertConfig
 from robopocket_ros.sim.phone import SimPhone, SimPhoneConfig

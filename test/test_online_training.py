@@ -12,7 +12,7 @@ from dataset_helpers import line_episode, make_meta, write_episode
 
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.reading.samples import SampleDataset
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.policy import DiffusionModel, Normalizer, PolicyConfig
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import OnlineConfig, OnlineFinetuner

@@ -27,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from robopocket_ros.cli import SUBCOMMANDS
-from robopocket_ros.launcher import ALL_NODES
+from robopocket_ros.util.launcher import ALL_NODES
 
 ROOT = Path(__file__).resolve().parent.parent
 VENV = Path(sys.prefix)
@@ -122,7 +122,7 @@ def test_installed_python_packages_are_the_ones_imported(workspace: Workspace) -
     code = ('import importlib.util, robopocket_ros\n'
             'from robopocket_ros import msg_adapters, nodes\n'
             'from robopocket_ros.nodes import validator\n'
-            'from robopocket_ros.paths import share_dir\n'
+            'from robopocket_ros.util.paths import share_dir\n'
             'for m in (msg_adapters, nodes, validator, robopocket_ros): print(m.__file__)\n'
             'print([n for n in ("nodes", "msg_adapters") if importlib.util.find_spec(n)])\n'
             'print(share_dir())')
@@ -210,7 +210,7 @@ def test_launch_file_compiles_and_starts_every_node(tmp_path: Path) -> None:
     functions = {n.name for n in tree.body if isinstance(n, ast.FunctionDef)}
     assert 'generate_launch_description' in functions
     imported = {alias.name for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)
-                and n.module == 'robopocket_ros.launcher' for alias in n.names}
+                and n.module == 'robopocket_ros.util.launcher' for alias in n.names}
     assert 'ALL_NODES' in imported
     assert set(ALL_NODES) <= set(console_scripts())
 

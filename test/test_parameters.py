@@ -28,15 +28,9 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 import robopocket_ros.nodes
-from robopocket_ros.config_meta import DESCRIPTION, setting
-from robopocket_ros.nodes.kit.parameters import (
-    ParameterError,
-    UnknownParameterError,
-    config_defaults,
-    declare_config,
-    flatten,
-    leaves,
-)
+from robopocket_ros.nodes.kit.errors import ParameterError, UnknownParameterError
+from robopocket_ros.nodes.kit.parameters import config_defaults, declare_config, flatten, leaves
+from robopocket_ros.util.config_meta import DESCRIPTION, setting
 
 ROOT = Path(__file__).resolve().parent.parent
 def _positive(value: float, name: str) -> None:
@@ -340,7 +334,7 @@ def test_validator_thresholds_apply_to_the_next_frames(
 
     from robopocket_ros.kinematics import RobotModel
     from robopocket_ros.nodes.validator import ValidatorNode
-    from robopocket_ros.paths import config_file
+    from robopocket_ros.util.paths import config_file
 
     model = RobotModel(config_file('rizon4_robotiq.urdf'))
     validator = ValidatorNode(context=ros_context, parameter_overrides=[

@@ -19,7 +19,9 @@ from nav_msgs.msg import Path
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Header, String
 
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.trajectory import ForesightMeta, Trajectory
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.geometry import (
     arkit_to_world,
     matrix_from_pose7,
@@ -34,8 +36,6 @@ from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.phone import PhoneClientError
 from robopocket_ros.protocol import Foresight, Frame, Hello, Pong, encode, parse_server
 from robopocket_ros.protocol import errors as codes
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.decode import pose_of
 
 CAMERA_POSE = (0.3, 1.2, -0.4, 0.1, 0.2, -0.3, float(np.sqrt(1 - 0.14)))

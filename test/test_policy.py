@@ -18,7 +18,7 @@ from policy_helpers import (
     tiny_model,
 )
 
-from robopocket_ros.observation import Observation
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy import (
     Checkpoint,
     CheckpointError,

@@ -25,9 +25,9 @@ from policy_helpers import (
 from rclpy.context import Context
 from rclpy.parameter import Parameter
 
+from robopocket_ros.domain.observation import TimedFrame, encode_jpeg
 from robopocket_ros.inference import InferenceServer, ModelEvent, QueryRequest, QueryResult
 from robopocket_ros.nodes.inference import InferenceNode
-from robopocket_ros.observation import TimedFrame, encode_jpeg
 from robopocket_ros.policy import (
     BackendError,
     Checkpoint,

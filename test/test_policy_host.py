@@ -13,8 +13,8 @@ from policy_helpers import tiny_image_config, tiny_image_normalizer, tiny_model
 
 from robopocket_ros.inference.timing import probe_observation
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy
-from robopocket_ros.policy.checkpoint import CheckpointError
-from robopocket_ros.policy.host import ModelHostError, PolicyHost
+from robopocket_ros.policy.errors import CheckpointError, ModelHostError
+from robopocket_ros.policy.host import PolicyHost
 
 
 @pytest.fixture(scope='module')

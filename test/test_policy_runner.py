@@ -25,6 +25,7 @@ from sensor_msgs.msg import CompressedImage, JointState
 from std_msgs.msg import Bool, UInt8MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.kinematics import RobotModel
 from robopocket_ros.msg_adapters.extras import extras_to_msg
 from robopocket_ros.msg_adapters.gripper import joints_to_msg
@@ -34,7 +35,6 @@ from robopocket_ros.msg_adapters.robot import events_from_array, joint_trajector
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.kit.robot_description import robot_description, validator_config
 from robopocket_ros.nodes.policy_runner import PolicyRunnerNode
-from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.robot import (
     CAMERA_STALE,
     ENABLE_STALE,

@@ -26,8 +26,9 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import String
 
-from robopocket_ros.camera import CameraModel
 from robopocket_ros.cli import main
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.geometry import invert, matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.geometry.rotations import rotation_angle, rotation_exp
@@ -42,7 +43,6 @@ from robopocket_ros.msg_adapters.transform import (
 )
 from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_PUB
 from robopocket_ros.nodes.rig_aligner import RigAlignerNode
-from robopocket_ros.observation import decode_jpeg, encode_jpeg
 from robopocket_ros.rig import (
     MarkerDetector,
     MarkerSpec,

@@ -33,7 +33,8 @@ from robopocket_ros.dataset.reading.pairing import (
 from robopocket_ros.dataset.reading.reader import HOLD_SLACK_NS, hold_indices
 from robopocket_ros.dataset.reading.samples import SampleDataset, episode_samples
 from robopocket_ros.dataset.recording.recorder import Incoming, Recorder, Saved
-from robopocket_ros.events import EpisodeAction, EpisodeEvent
+from robopocket_ros.domain.events import EpisodeAction, EpisodeEvent
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.geometry import (
     invert,
     matrix_from_pose7,
@@ -45,7 +46,6 @@ from robopocket_ros.geometry import (
 )
 from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
 from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
-from robopocket_ros.observation import ObservationSpec
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import EpisodeAck, Pose7
 from robopocket_ros.rig import WorldAlignment

@@ -18,7 +18,8 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import String
 from test_validator_node import FakeBridge
 
-from robopocket_ros.events import Arm, EpisodeEvent
+from robopocket_ros.domain.events import Arm, EpisodeEvent
+from robopocket_ros.domain.verdict import Level, Verdict, add_check
 from robopocket_ros.geometry import matrix_to_pose7
 from robopocket_ros.kinematics import FeasibilityConfig, KinematicsError, RobotModel
 from robopocket_ros.kinematics.capsules import ArmCapsules, segment_distances
@@ -29,8 +30,9 @@ from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
 from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
-from robopocket_ros.paths import config_file
-from robopocket_ros.two_arm import (
+from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.device import DeviceValidator
+from robopocket_ros.validator.two_arm import (
     ARM_DISTANCE,
     ARMS_TOO_CLOSE,
     RIZON4_CAPSULES,
@@ -39,8 +41,6 @@ from robopocket_ros.two_arm import (
     RigPairing,
     clearance,
 )
-from robopocket_ros.validation import DeviceValidator
-from robopocket_ros.verdict import Level, Verdict, add_check
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import pose_of
 

@@ -7,9 +7,9 @@ import numpy as np
 import numpy.typing as npt
 import pytest
 
-from robopocket_ros.actions import encode_arm_actions
+from robopocket_ros.domain.actions import encode_arm_actions
+from robopocket_ros.domain.observation import Observation, ObservationSpec
 from robopocket_ros.geometry import pose9_to_matrix
-from robopocket_ros.observation import Observation, ObservationSpec
 from robopocket_ros.sim.bimanual import (
     BIMANUAL_STATE_DIM,
     BIMANUAL_STATE_EXTRA,
@@ -19,7 +19,7 @@ from robopocket_ros.sim.bimanual import (
 )
 from robopocket_ros.sim.bimanual_executor import evaluate_bimanual, observe_rig
 from robopocket_ros.sim.bimanual_expert import plan_bimanual
-from robopocket_ros.sim.world import SimError
+from robopocket_ros.sim.errors import SimError
 
 SPEC = ObservationSpec(image_size=None, tcp_pose=True, gripper=True,
                        extras=(BIMANUAL_STATE_EXTRA,), arms=('left', 'right'))

@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from robopocket_ros.cli import main
-from robopocket_ros.observation import Observation
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy import (
     Checkpoint,
     DiffusionModel,

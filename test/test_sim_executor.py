@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from robopocket_ros.observation import Observation, ObservationSpec
+from robopocket_ros.domain.observation import Observation, ObservationSpec
 from robopocket_ros.sim import (
     SIM_STATE_SPEC,
     ExpertPolicy,

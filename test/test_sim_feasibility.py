@@ -5,9 +5,9 @@ from __future__ import annotations
 import itertools
 
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
-from robopocket_ros.paths import config_file
 from robopocket_ros.sim import SimConfig, expert_demo, interpolate_scene
-from robopocket_ros.validation import DeviceValidator
+from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.device import DeviceValidator
 
 HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
 """The cold IK seed of config/validator.yaml (the Rizon 4 home pose)."""

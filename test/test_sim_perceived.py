@@ -12,8 +12,9 @@ from test_sim_phone import FAST, TOKEN, ScriptedServer, bridge
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.reading.samples import SampleDataset
-from robopocket_ros.demo.plan import DemoError, DemoPlan
-from robopocket_ros.observation import Observation
+from robopocket_ros.demo.errors import DemoError
+from robopocket_ros.demo.plan import DemoPlan
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.sim import (
     DEFAULT_DETECTOR,
     PERCEIVED_STATE_DIM,

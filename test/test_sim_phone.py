@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 from conftest import free_port
 
-from robopocket_ros.actions import decode_actions
 from robopocket_ros.bridge.relay import foresight_message
 from robopocket_ros.bridge.server import (
     BridgeSettings,
@@ -26,10 +25,17 @@ from robopocket_ros.bridge.server import (
     SessionInfo,
     WorldFrame,
 )
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.actions import decode_actions
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.observation import (
+    Observation,
+    TimedFrame,
+    build_observation,
+    decode_jpeg,
+)
+from robopocket_ros.domain.trajectory import ForesightMeta, ForesightPath
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
-from robopocket_ros.observation import Observation, TimedFrame, build_observation, decode_jpeg
 from robopocket_ros.protocol import EpisodeAck
 from robopocket_ros.sim import (
     SIM_STATE_SPEC,
@@ -40,7 +46,6 @@ from robopocket_ros.sim import (
     encode_sim_state,
 )
 from robopocket_ros.sim.phone import SimPhone, SimPhoneConfig
-from robopocket_ros.trajectory import ForesightMeta, ForesightPath
 
 TOKEN = 'sim-phone-token'
 FAST = ExpertConfig(speed=0.8, gripper_steps=2)

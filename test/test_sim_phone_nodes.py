@@ -16,7 +16,7 @@ from rosbags.rosbag2 import Reader
 from writer_rig import writer_node
 
 from robopocket_ros.dataset import EpisodeReader
-from robopocket_ros.observation import decode_jpeg
+from robopocket_ros.domain.observation import decode_jpeg
 from robopocket_ros.sim import ExpertConfig, SimConfig, encode_sim_state
 from robopocket_ros.sim.phone import DemoResult, SimPhone, SimPhoneConfig
 from robopocket_ros.wire import topics

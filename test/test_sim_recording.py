@@ -6,9 +6,9 @@ from pathlib import Path
 
 import numpy as np
 
-from robopocket_ros.actions import encode_actions
 from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.dataset.reading.samples import SampleDataset
+from robopocket_ros.domain.actions import encode_actions
 from robopocket_ros.sim import SIM_STATE_EXTRA, SIM_STATE_SPEC, SimConfig, expert_demo
 from robopocket_ros.sim.extras import encode_sim_state
 from robopocket_ros.sim.recording import record_segments

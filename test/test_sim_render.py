@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
+from robopocket_ros.domain.observation import decode_jpeg
 from robopocket_ros.geometry import tcp_from_arkit_camera
-from robopocket_ros.observation import decode_jpeg
 from robopocket_ros.sim import (
     DEFAULT_CAMERA,
     CameraMount,

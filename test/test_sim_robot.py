@@ -21,8 +21,9 @@ from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import Bool, String
 from trajectory_msgs.msg import JointTrajectory
 
+from robopocket_ros.domain.observation import decode_jpeg
 from robopocket_ros.geometry import relative
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.robot import (
     joint_trajectory_from_msg,
     joint_trajectory_to_msg,
@@ -32,7 +33,6 @@ from robopocket_ros.msg_adapters.time import from_time_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
 from robopocket_ros.nodes.kit.robot_description import robot_description
 from robopocket_ros.nodes.sim_robot import SimRobotNode
-from robopocket_ros.observation import decode_jpeg
 from robopocket_ros.robot import JointTrajectoryCommand, RobotError, SimArm, TrajectoryFollower
 from robopocket_ros.sim import DEFAULT_CAMERA, SIM_STATE_DIM, World
 from robopocket_ros.wire.decode import camera_of, extras_of, joints_of, jpeg_of

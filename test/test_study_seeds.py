@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from robopocket_ros.demo.plan import EVAL_SEED, TRAIN_SEED, DemoError, DemoPlan
+from robopocket_ros.demo.errors import DemoError
+from robopocket_ros.demo.plan import EVAL_SEED, TRAIN_SEED, DemoPlan
 from robopocket_ros.study import StudyError, StudyPlan
 from robopocket_ros.study.plan import EVAL_BLOCK
 

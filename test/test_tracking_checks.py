@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from robopocket_ros.domain.verdict import Level
 from robopocket_ros.tracking import (
     ACCELERATION_SPIKE,
     ANGULAR_JUMP,
@@ -22,7 +23,6 @@ from robopocket_ros.tracking import (
     TrackingError,
     rotation_vector,
 )
-from robopocket_ros.verdict import Level
 
 DT_NS = 16_666_667  # 60 Hz
 

@@ -13,8 +13,9 @@ from robopocket_ros.policy.normalizer import Normalizer
 from robopocket_ros.sim import GRIP_THRESHOLD
 from robopocket_ros.sim.scoring import EpisodeScore, block_stages
 from robopocket_ros.training import train
+from robopocket_ros.training.errors import TrainingError
 from robopocket_ros.training.offline import stalled
-from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
+from robopocket_ros.training.trainer import TrainConfig, Trainer
 from robopocket_ros.training.validation import HeldOut, action_error, flattened_at, validation_loss
 
 

@@ -7,13 +7,13 @@ import math
 import numpy as np
 import pytest
 
+from robopocket_ros.domain.verdict import EpisodeSummary, Level, Verdict
 from robopocket_ros.geometry import GeometryError
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
-from robopocket_ros.paths import config_file
 from robopocket_ros.tracking import POSITION_JUMP
-from robopocket_ros.validation import BAD_POSE, GRIPPER_RANGE, DeviceValidator
-from robopocket_ros.verdict import EpisodeSummary, Level, Verdict
+from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.device import BAD_POSE, GRIPPER_RANGE, DeviceValidator
 from robopocket_ros.wire.decode import verdicts_of
 
 HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)

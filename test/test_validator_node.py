@@ -17,14 +17,14 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from sensor_msgs.msg import JointState
 
+from robopocket_ros.domain.verdict import Verdict
 from robopocket_ros.kinematics import RobotModel
 from robopocket_ros.msg_adapters.diagnostics import tracking_to_status
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
-from robopocket_ros.paths import config_file
-from robopocket_ros.verdict import Verdict
+from robopocket_ros.util.paths import config_file
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import joints_of, verdicts_of
 

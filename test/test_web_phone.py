@@ -38,6 +38,7 @@ from web_browser import (
 from writer_rig import writer_node
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.domain.trajectory import ForesightMeta, Trajectory
 from robopocket_ros.geometry import arkit_to_world, matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.geometry.frames import tcp_from_arkit_camera
 from robopocket_ros.msg_adapters.time import from_time_msg
@@ -60,7 +61,6 @@ from robopocket_ros.protocol import (
     to_wire,
     unpack,
 )
-from robopocket_ros.trajectory import ForesightMeta, Trajectory
 from robopocket_ros.wire.decode import pose_of
 
 pytestmark = needs_chromium

@@ -13,7 +13,8 @@ from robopocket_ros.msg_adapters.extras import extras_to_msg
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg
 from robopocket_ros.msg_adapters.image import compressed_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
-from robopocket_ros.wire.intake import PartError, add_part, decode_part
+from robopocket_ros.wire.errors import PartError
+from robopocket_ros.wire.intake import add_part, decode_part
 from robopocket_ros.wire.join import FrameJoin
 
 

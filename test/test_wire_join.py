@@ -16,7 +16,7 @@ from rclpy.serialization import deserialize_message
 from sensor_msgs.msg import CompressedImage, JointState
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
-from robopocket_ros.observation import TimedFrame
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import extras_of, gripper_of, pose_of
 from robopocket_ros.wire.decode import jpeg_of as decode_jpeg

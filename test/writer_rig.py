@@ -16,8 +16,9 @@ from rclpy.parameter import Parameter
 from sensor_msgs.msg import CameraInfo, CompressedImage, JointState
 from std_msgs.msg import String
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import EpisodeAction, EpisodeEvent
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import EpisodeAction, EpisodeEvent
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.msg_adapters.camera import camera_info_to_msg
 from robopocket_ros.msg_adapters.diagnostics import tracking_to_status, verdicts_to_array
@@ -30,7 +31,6 @@ from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
 from robopocket_ros.nodes.dataset_writer import DatasetWriterNode
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
 from robopocket_ros.rig import WorldAlignment
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire import topics
 
 CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))

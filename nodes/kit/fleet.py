@@ -16,7 +16,7 @@ from std_msgs.msg import String
 
 from robopocket_ros.bridge.session import SessionView
 from robopocket_ros.dashboard import FleetBoard
-from robopocket_ros.msg_adapters import AdapterError
+from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.events import json_from_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.wire import topics

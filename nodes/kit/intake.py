@@ -20,10 +20,11 @@ from rclpy.node import Node
 from rclpy.subscription import Subscription
 from sensor_msgs.msg import CompressedImage, JointState
 
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.nodes.kit.qos import STREAM_SUB
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.wire import topics
-from robopocket_ros.wire.intake import PartError, PartKind, add_part, decode_part
+from robopocket_ros.wire.errors import PartError
+from robopocket_ros.wire.intake import PartKind, add_part, decode_part
 from robopocket_ros.wire.join import FrameJoin
 
 _TOPICS: dict[PartKind, tuple[str, type]] = {

@@ -1,7 +1,7 @@
 """Typed node configuration: one dataclass per node, declared as ROS parameters.
 
 A node's config dataclass lists its own fields with
-:func:`robopocket_ros.config_meta.setting` (default, description, range) and may embed the
+:func:`robopocket_ros.util.config_meta.setting` (default, description, range) and may embed the
 core's config dataclasses (``TrackingConfig``, ``OnlineConfig``...) as fields; those are
 declared recursively under dotted names (``tracking.min_features``,
 ``feasibility.ik.damping``), with the descriptions and ranges of the core's field
@@ -43,8 +43,8 @@ from rcl_interfaces.msg import (
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from robopocket_ros.config_meta import DESCRIPTION, RANGE
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.nodes.kit.errors import ParameterError, UnknownParameterError
+from robopocket_ros.util.config_meta import DESCRIPTION, RANGE
 
 T = TypeVar('T')
 
@@ -54,14 +54,6 @@ _ELEMENT_TYPES: dict[Any, Parameter.Type] = {
     int: Parameter.Type.INTEGER_ARRAY,
     bool: Parameter.Type.BOOL_ARRAY,
 }
-
-
-class ParameterError(RobopocketError):
-    """A parameter value of the wrong type, or a config field that cannot be a parameter."""
-
-
-class UnknownParameterError(ParameterError):
-    """An override of a parameter the node does not declare."""
 
 
 ROS_OWN_PREFIXES = ('qos_overrides.',)
@@ -172,7 +164,7 @@ def descriptor_for(leaf: Leaf, read_only: bool) -> ParameterDescriptor:
     description = leaf.field.metadata.get(DESCRIPTION, '')
     if not description:
         raise ParameterError(f'{leaf.name} has no description: declare the field with '
-                             'robopocket_ros.config_meta.setting')
+                             'robopocket_ros.util.config_meta.setting')
     descriptor = ParameterDescriptor(name=leaf.name, description=description,
                                      read_only=read_only)
     bounds = leaf.field.metadata.get(RANGE)

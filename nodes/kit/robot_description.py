@@ -14,10 +14,11 @@ from typing import Any
 import yaml
 
 from robopocket_ros.kinematics import RobotModel
-from robopocket_ros.nodes.kit.parameters import ParameterError, build, convert, flatten, leaves
+from robopocket_ros.nodes.kit.errors import ParameterError
+from robopocket_ros.nodes.kit.parameters import build, convert, flatten, leaves
 from robopocket_ros.nodes.validator import NODE_NAME as VALIDATOR
 from robopocket_ros.nodes.validator import ValidatorConfig, load_model
-from robopocket_ros.paths import config_file
+from robopocket_ros.util.paths import config_file
 
 
 def validator_config(path: str) -> ValidatorConfig:

@@ -10,8 +10,8 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.utilities import try_shutdown
 
+from robopocket_ros.nodes.kit.errors import UnknownParameterError
 from robopocket_ros.nodes.kit.logs import core_logs_to
-from robopocket_ros.nodes.kit.parameters import UnknownParameterError
 
 
 def run_node(factory: Callable[[], Node], args: list[str] | None = None) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
 
 
 class BridgeError(RobopocketError):

@@ -11,6 +11,8 @@ from typing import Any
 import numpy as np
 
 from robopocket_ros.bridge.errors import BridgeError, RelayError
+from robopocket_ros.domain.trajectory import ForesightMeta, ForesightPath
+from robopocket_ros.domain.verdict import Verdict
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7, world_to_arkit
 from robopocket_ros.protocol import (
     EpisodeAck,
@@ -23,8 +25,6 @@ from robopocket_ros.protocol import (
     poses_to_wire,
     to_wire,
 )
-from robopocket_ros.trajectory import ForesightMeta, ForesightPath
-from robopocket_ros.verdict import Verdict
 
 
 def foresight_message(path: ForesightPath, meta: ForesightMeta, frame_seq: int) -> Foresight:

@@ -46,7 +46,6 @@ from robopocket_ros.bridge.session import (
     SessionView,
     WorldFrame,
 )
-from robopocket_ros.config_meta import setting
 from robopocket_ros.protocol import (
     PATH,
     PRE_AUTH_LIMITS,
@@ -63,6 +62,7 @@ from robopocket_ros.protocol import (
 )
 from robopocket_ros.protocol import errors as codes
 from robopocket_ros.protocol.errors import clip
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.web import PAGE_PATHS, WebSite
 from robopocket_ros.web.site import SECURITY_HEADERS
 

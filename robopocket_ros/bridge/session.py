@@ -16,8 +16,8 @@ from typing import Protocol
 
 from robopocket_ros.bridge.devices import DeviceState
 from robopocket_ros.bridge.poses import tcp_from_arkit_camera7
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import Arm, EpisodeAction, EpisodeEvent
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import Arm, EpisodeAction, EpisodeEvent
 from robopocket_ros.geometry import arkit_to_world
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.protocol import (

@@ -18,17 +18,13 @@ from collections.abc import Sequence
 from types import ModuleType
 from typing import get_args, overload
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.cli.errors import UsageError
+from robopocket_ros.domain.errors import RobopocketError
 
 SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'study', 'train', 'phone', 'pair', 'cert',
                                 'eval', 'episodes', 'export', 'rig')
 BAD_INPUT = 2
 FAILURE = 1
-
-
-class UsageError(RobopocketError):
-    """Input a command cannot use: an argument, a missing or unusable file, a bad checkpoint
-    or config (the command exits 2)."""
 
 
 class LiteralChoices(Sequence[str]):

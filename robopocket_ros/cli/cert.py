@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from robopocket_ros.cli import UsageError
+from robopocket_ros.cli.errors import UsageError
 
 HELP = 'write a self-signed certificate for the bridge on the lab network (https for phones)'
 

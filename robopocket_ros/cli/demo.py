@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from robopocket_ros.cli import LiteralChoices, UsageError
+from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli.errors import UsageError
 
 
 def add_pacing(parser: argparse.ArgumentParser) -> None:

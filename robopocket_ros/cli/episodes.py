@@ -7,7 +7,8 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
-from robopocket_ros.cli import LiteralChoices, UsageError
+from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli.errors import UsageError
 
 if TYPE_CHECKING:
     from robopocket_ros.dataset import DataRoot, EpisodeRecord
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the episode id (label, delete, restore)')
     parser.add_argument('--data-root', default='~/robopocket_data', help='dataset directory')
     parser.add_argument('--kind', metavar='KIND',
-                        choices=LiteralChoices('robopocket_ros.events', 'EpisodeKind'),
+                        choices=LiteralChoices('robopocket_ros.domain.events', 'EpisodeKind'),
                         help='only this kind: %(choices)s')
     parser.add_argument('--task', help='only this task')
     parser.add_argument('--device', help='only episodes of this device')
@@ -91,7 +92,8 @@ def run(args: argparse.Namespace) -> int:
 def _edit(root: DataRoot, args: argparse.Namespace) -> int:
     """label, delete or restore one episode; an unknown id or a bad tag is bad input."""
     from robopocket_ros.dataset.catalogue import labels
-    from robopocket_ros.events import EventError
+    from robopocket_ros.dataset.errors import UnknownEpisodeError
+    from robopocket_ros.domain.errors import EventError
 
     if not args.episode:
         raise UsageError(f'episodes {args.action} needs an episode ID')
@@ -107,7 +109,7 @@ def _edit(root: DataRoot, args: argparse.Namespace) -> int:
             print(f'moved {args.episode} to {labels.delete(root, args.episode)}')
         else:
             print(f'restored {labels.restore(root, args.episode).path}')
-    except (labels.UnknownEpisodeError, EventError) as exc:
+    except (UnknownEpisodeError, EventError) as exc:
         raise UsageError(str(exc)) from exc
     return 0
 

@@ -7,7 +7,8 @@ import json
 import logging
 from pathlib import Path
 
-from robopocket_ros.cli import LiteralChoices, UsageError
+from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli.errors import UsageError
 
 HELP = 'score a policy checkpoint in simulated block-sorting episodes (paper scoring)'
 HELD_OUT_SEED = 1_000_000
@@ -47,7 +48,8 @@ def run(args: argparse.Namespace) -> int:
     import numpy.typing as npt
     import torch
 
-    from robopocket_ros.observation import Observation, ObservationError
+    from robopocket_ros.domain.errors import ObservationError
+    from robopocket_ros.domain.observation import Observation
     from robopocket_ros.policy import Checkpoint, DiffusionPolicy, PolicyError
     from robopocket_ros.sim import (
         BLOCK_NAMES,

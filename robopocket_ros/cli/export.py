@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from robopocket_ros.cli import LiteralChoices, UsageError
+from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli.errors import UsageError
 
 HELP = 'export recorded episodes as a LeRobot v3.0 dataset or a UMI replay buffer'
 
@@ -18,12 +19,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('data_root', help='the dataset directory to read')
     parser.add_argument('out', help='where to write (must not exist unless --force)')
     parser.add_argument('--kind', default='all', metavar='KIND',
-                        choices=('all', *LiteralChoices('robopocket_ros.events',
+                        choices=('all', *LiteralChoices('robopocket_ros.domain.events',
                                                         'EpisodeKind')),
                         help='only this kind of episode: %(choices)s (default all)')
     parser.add_argument('--task', help='only episodes of this task')
     parser.add_argument('--outcome', metavar='OUTCOME',
-                        choices=LiteralChoices('robopocket_ros.events', 'Outcome'),
+                        choices=LiteralChoices('robopocket_ros.domain.events', 'Outcome'),
                         help='only episodes labelled with this outcome: %(choices)s')
     parser.add_argument('--tag', action='append', default=[], metavar='TAG',
                         help='only episodes carrying this tag (repeat: all of them)')

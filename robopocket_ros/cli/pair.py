@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from robopocket_ros.cli import UsageError
+from robopocket_ros.cli.errors import UsageError
 
 HELP = "print the web phone's link for a bridge, with its QR code for a phone's camera"
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from robopocket_ros.cli import UsageError
+from robopocket_ros.cli.errors import UsageError
 
 HELP = 'play a phone: stream a recorded episode to a phone bridge over protocol v1'
 

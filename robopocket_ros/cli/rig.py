@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from robopocket_ros.cli import LiteralChoices, UsageError
+from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli.errors import UsageError
 
 HELP = 'two-phone rigs: write the printable ArUco marker that aligns their AR worlds'
 
@@ -28,9 +29,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Write the page and say how to print it and which parameters to give the aligner."""
-    from robopocket_ros.atomic import write_atomic
     from robopocket_ros.rig import MarkerSpec, RigError
     from robopocket_ros.rig.printable import printable_marker
+    from robopocket_ros.util.atomic import write_atomic
 
     if args.out.exists() and not args.force:
         raise UsageError(f'{args.out} exists (use --force to replace it)')

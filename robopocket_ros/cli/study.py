@@ -6,8 +6,8 @@ from __future__ import annotations
 import argparse
 import logging
 
-from robopocket_ros.cli import UsageError
 from robopocket_ros.cli.demo import add_pacing, pace_rate
+from robopocket_ros.cli.errors import UsageError
 
 HELP = ('the data-efficiency study: instant PI through the real nodes against extra demos '
         'at 1/2/4× the effort, finetune only and offline PI, over seeds with bootstrap '

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from robopocket_ros.cli import LiteralChoices, UsageError
+from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli.errors import UsageError
 
 HELP = 'train a diffusion policy on the episodes under DATA_ROOT (offline IL)'
 
@@ -26,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='torch device: %(choices)s (default %(default)s)')
     parser.add_argument('--task', default=None, help='only episodes of this task')
     parser.add_argument('--kind', default=None, metavar='KIND',
-                        choices=LiteralChoices('robopocket_ros.events', 'EpisodeKind'),
+                        choices=LiteralChoices('robopocket_ros.domain.events', 'EpisodeKind'),
                         help='only this kind: %(choices)s')
     parser.add_argument('--outcome', choices=('success', 'failure', 'none'),
                         help='only episodes labelled with this outcome (none: unlabelled)')

@@ -10,7 +10,7 @@ HELP = 'start every robopocket node as its own process (Ctrl-C stops them all)'
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``robopocket up``."""
-    from robopocket_ros.launcher import ALL_NODES
+    from robopocket_ros.util.launcher import ALL_NODES
 
     parser.add_argument('--nodes', nargs='+', default=list(ALL_NODES), choices=ALL_NODES,
                         help='which nodes to start (default: all)')
@@ -20,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Start the nodes and supervise them until Ctrl-C or one of them exits."""
-    from robopocket_ros.launcher import DATA_ROOT_NODES, Supervisor, default_spec
+    from robopocket_ros.util.launcher import DATA_ROOT_NODES, Supervisor, default_spec
 
     logging.basicConfig(level=logging.INFO, format='[robopocket up] %(message)s')
     specs = []

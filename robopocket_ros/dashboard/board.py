@@ -16,8 +16,8 @@ from robopocket_ros.bridge.session import SessionView
 from robopocket_ros.dashboard.devices import DeviceRow
 from robopocket_ros.dashboard.episodes import EpisodeTally
 from robopocket_ros.dashboard.models import InferenceStats, ModelTrack
-from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.trajectory import ForesightMeta
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.trajectory import ForesightMeta
 
 __all__ = ['FleetBoard', 'SessionView']
 

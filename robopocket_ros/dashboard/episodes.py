@@ -6,7 +6,7 @@ from collections import OrderedDict, deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.events import EpisodeEvent
 
 HOUR_NS = 3600 * 10**9
 HOURS_KEPT = 48

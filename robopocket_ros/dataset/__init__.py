@@ -10,7 +10,8 @@ Training samples live in :mod:`robopocket_ros.dataset.reading.samples` (it impor
 
 from robopocket_ros.dataset.catalogue.root import EpisodeRecord, read_bag_meta
 from robopocket_ros.dataset.cdr import RawMessage
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta, make_episode_id
 from robopocket_ros.dataset.reading.reader import EpisodeReader, align_frames, replay_trajectory
 from robopocket_ros.dataset.recording.recovery import RecoveryReport
 from robopocket_ros.dataset.recording.root import DataRoot

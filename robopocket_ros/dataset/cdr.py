@@ -12,8 +12,8 @@ from typing import Any
 
 from rosbags.typesys import Stores, get_typestore
 
-from robopocket_ros.dataset.meta import DatasetError
-from robopocket_ros.verdict import Verdict
+from robopocket_ros.dataset.errors import CdrError
+from robopocket_ros.domain.verdict import Verdict
 from robopocket_ros.wire.decode import recorded_verdicts
 
 TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
@@ -32,10 +32,6 @@ class RawMessage:
     msgtype: str
     log_ns: int
     data: bytes
-
-
-class CdrError(DatasetError):
-    """Recorded bytes that are not the message they claim to be."""
 
 
 def deserialize(data: bytes | memoryview, msgtype: str) -> Any:

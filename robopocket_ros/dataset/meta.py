@@ -10,8 +10,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal, get_args, get_origin, get_type_hints
 
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import ARMS, KINDS, OUTCOMES, Arm, EpisodeKind, Outcome
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.domain.events import ARMS, KINDS, OUTCOMES, Arm, EpisodeKind, Outcome
 
 EpisodeStatus = Literal['complete', 'incomplete']
 STATUSES: tuple[EpisodeStatus, ...] = get_args(EpisodeStatus)
@@ -24,10 +24,6 @@ FORMAT_VERSION = 1
 
 _PREFIX = 'robopocket.'
 _ID_PATTERN = re.compile(r'[A-Za-z0-9][A-Za-z0-9_.-]*')
-
-
-class DatasetError(RobopocketError):
-    """A dataset operation failed: a bad episode, a bad data root, a bag that cannot be read."""
 
 
 def check_episode_id(episode_id: str) -> str:

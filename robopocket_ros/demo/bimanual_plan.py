@@ -13,8 +13,9 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
-from robopocket_ros.demo.plan import DemoError, DemoPlan
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.demo.errors import DemoError
+from robopocket_ros.demo.plan import DemoPlan
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.policy import PolicyConfig
 from robopocket_ros.sim.bimanual import ARM_NAMES, BIMANUAL_STATE_DIM, BIMANUAL_STATE_EXTRA
 

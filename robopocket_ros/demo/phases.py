@@ -15,9 +15,10 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
-from robopocket_ros.demo.plan import DemoError, DemoPlan
+from robopocket_ros.demo.errors import DemoError
+from robopocket_ros.demo.plan import DemoPlan
 from robopocket_ros.demo.system import SystemSettings
-from robopocket_ros.observation import Observation
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy
 from robopocket_ros.sim import (
     EpisodeScore,
@@ -164,7 +165,7 @@ class PhoneRound:
 
 
 async def _connect(phone: object, deadline: float, check: Callable[[], None]) -> None:
-    from robopocket_ros.phone.client import PhoneClientError
+    from robopocket_ros.phone.errors import PhoneClientError
     from robopocket_ros.sim.phone import SimPhone
 
     assert isinstance(phone, SimPhone)

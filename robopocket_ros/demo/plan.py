@@ -16,8 +16,8 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from typing import Any, Literal, get_args
 
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.demo.errors import DemoError
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.policy import PolicyConfig
 from robopocket_ros.sim import (
     OBJECT_MAP_DIM,
@@ -49,10 +49,6 @@ PACE_RATE = 10.0
 PACED_TIMEOUT_S = 3600.0
 """The PI round's time limit in paced mode (the world waits for the trainer)."""
 IMAGE_SPEC = ObservationSpec(image_size=96, tcp_pose=True, gripper=True, extras=())
-
-
-class DemoError(RobopocketError):
-    """The demo cannot start or a phase failed; the message says what to do."""
 
 
 @dataclass(frozen=True)

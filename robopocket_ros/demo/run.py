@@ -12,13 +12,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TypeVar
 
-from robopocket_ros.atomic import write_atomic
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
 from robopocket_ros.demo import phases, report
-from robopocket_ros.demo.plan import DemoError, DemoPlan
+from robopocket_ros.demo.errors import DemoError
+from robopocket_ros.demo.plan import DemoPlan
 from robopocket_ros.demo.system import DemoSystem, SystemSettings, node_env
 from robopocket_ros.policy import Checkpoint
 from robopocket_ros.sim import MAX_POINTS, EvalResult
+from robopocket_ros.util.atomic import write_atomic
 
 LOG = logging.getLogger(__name__)
 T = TypeVar('T')

@@ -15,9 +15,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robopocket_ros.demo.plan import DemoError
-from robopocket_ros.launcher import ALL_NODES, Supervisor, default_spec
+from robopocket_ros.demo.errors import DemoError
 from robopocket_ros.training.online import LATEST_CHECKPOINT, STATE_FILE
+from robopocket_ros.util.launcher import ALL_NODES, Supervisor, default_spec
 
 LOG = logging.getLogger(__name__)
 

@@ -23,6 +23,7 @@ import numpy.typing as npt
 
 from robopocket_ros.dataset import EpisodeRecord
 from robopocket_ros.export import lerobot_format as fmt
+from robopocket_ros.export.errors import ExportError
 from robopocket_ros.export.lerobot_stats import (
     Stats,
     aggregate,
@@ -34,7 +35,6 @@ from robopocket_ros.export.lerobot_stats import (
 from robopocket_ros.export.lerobot_verify import verify_lerobot
 from robopocket_ros.export.source import (
     ExportEpisode,
-    ExportError,
     ExportSummary,
     load_episode,
     require,

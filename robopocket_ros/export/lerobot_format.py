@@ -16,7 +16,8 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.dataset import EpisodeRecord
-from robopocket_ros.export.source import STATE_NAMES, ExportError, recorded_extras, require
+from robopocket_ros.export.errors import ExportError
+from robopocket_ros.export.source import STATE_NAMES, recorded_extras, require
 
 CODEBASE_VERSION = 'v3.0'
 CHUNKS_SIZE = 1000                 # files per chunk folder

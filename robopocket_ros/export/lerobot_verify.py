@@ -2,7 +2,7 @@
 
 :func:`verify_lerobot` reads the data parquet files (pyarrow) and the videos (PyAV) in order,
 re-reads each episode's bag at the dataset's rate, and raises an
-:class:`~robopocket_ros.export.source.ExportError` at the first difference: state, action,
+:class:`~robopocket_ros.export.errors.ExportError` at the first difference: state, action,
 extras and validity must equal the source as float32 / bool, the index columns must count
 up, each decoded video frame must sit at its timestamp (within LeRobot's 1e-4 s) and match
 the source image to within :data:`IMAGE_TOLERANCE`, and no file may hold a row or a frame
@@ -20,10 +20,11 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.dataset import EpisodeRecord
+from robopocket_ros.domain.observation import decode_jpeg
 from robopocket_ros.export import lerobot_format as fmt
-from robopocket_ros.export.source import ExportEpisode, ExportError, load_episode, require
+from robopocket_ros.export.errors import ExportError
+from robopocket_ros.export.source import ExportEpisode, load_episode, require
 from robopocket_ros.export.video import decode_frames
-from robopocket_ros.observation import decode_jpeg
 
 IMAGE_TOLERANCE = 8.0
 """Largest mean absolute difference (0..255 levels) of a frame from its source image."""

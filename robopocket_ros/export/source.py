@@ -21,14 +21,14 @@ from types import ModuleType
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.atomic import fsync_path
 from robopocket_ros.dataset import DataRoot, EpisodeReader, EpisodeRecord
 from robopocket_ros.dataset.meta import EpisodeMeta
 from robopocket_ros.dataset.reading.reader import HOLD_SLACK_NS, hold_indices, tick_stamps
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import EpisodeKind, Outcome
+from robopocket_ros.domain.events import EpisodeKind, Outcome
+from robopocket_ros.domain.observation import TimedFrame, decode_jpeg
+from robopocket_ros.export.errors import ExportError
 from robopocket_ros.geometry import invert, rotation_log
-from robopocket_ros.observation import TimedFrame, decode_jpeg
+from robopocket_ros.util.atomic import fsync_path
 from robopocket_ros.wire.topics import EXTRAS_PREFIX, device_topic
 
 STATE_NAMES: tuple[str, ...] = ('tcp_x', 'tcp_y', 'tcp_z', 'tcp_rx', 'tcp_ry', 'tcp_rz',
@@ -36,10 +36,6 @@ STATE_NAMES: tuple[str, ...] = ('tcp_x', 'tcp_y', 'tcp_z', 'tcp_rx', 'tcp_ry', '
 """The named values of a state and of an action, in order."""
 EXTRA = 'robopocket_ros[export]'
 """The optional dependency set the exports need."""
-
-
-class ExportError(RobopocketError):
-    """An export cannot be made: a missing dependency, an existing output, bad episodes."""
 
 
 def require(module: str) -> ModuleType:

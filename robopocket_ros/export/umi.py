@@ -21,15 +21,15 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.dataset import EpisodeRecord
+from robopocket_ros.domain.observation import resize_square
+from robopocket_ros.export.errors import ExportError
 from robopocket_ros.export.source import (
     ExportEpisode,
-    ExportError,
     ExportSummary,
     load_episode,
     require,
     staged_output,
 )
-from robopocket_ros.observation import resize_square
 
 EEF_POS = 'robot0_eef_pos'
 EEF_ROT = 'robot0_eef_rot_axis_angle'

@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.export.source import ExportError, require
+from robopocket_ros.export.errors import ExportError
+from robopocket_ros.export.source import require
 
 CODECS: tuple[tuple[str, dict[str, str]], ...] = (
     ('libsvtav1', {'g': '2', 'crf': '30', 'preset': '12'}),

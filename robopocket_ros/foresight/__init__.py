@@ -3,8 +3,8 @@ distortion model (OpenCV fisheye for ``fisheye``, plumb_bob for ``pinhole``), as
 distortion-aware rendering does on the phone; and the spread of K sampled plans, which shows
 where the policy is unsure."""
 
+from robopocket_ros.foresight.errors import ProjectionError
 from robopocket_ros.foresight.project import (
-    ProjectionError,
     camera_optical_pose,
     draw_foresight,
     project_points,

@@ -6,19 +6,15 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.observation import decode_jpeg, encode_jpeg
+from robopocket_ros.domain.trajectory import Trajectory
+from robopocket_ros.foresight.errors import ProjectionError
 from robopocket_ros.geometry import invert, optical_in_tcp
-from robopocket_ros.observation import decode_jpeg, encode_jpeg
-from robopocket_ros.trajectory import Trajectory
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 MIN_DEPTH_M = 1e-3
 """Points closer than this in front of the camera (or behind it) are not drawn."""
-
-
-class ProjectionError(RobopocketError):
-    """Points or poses that cannot be projected."""
 
 
 def camera_optical_pose(tcp_world: npt.ArrayLike, tcp_in_camera: npt.ArrayLike

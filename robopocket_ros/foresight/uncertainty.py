@@ -15,8 +15,8 @@ from typing import Final
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.geometry import GeometryError
-from robopocket_ros.trajectory import Trajectory
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 GRIP_CLOSED_M: Final = GRIPPER_STROKE_M / 2

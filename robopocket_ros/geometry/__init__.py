@@ -4,6 +4,7 @@ Poses are 4×4 homogeneous matrices (``float64``) inside the core; at boundaries
 ``[x, y, z, qx, qy, qz, qw]``. Batched functions take ``(..., 4, 4)`` arrays.
 """
 
+from robopocket_ros.geometry.errors import GeometryError
 from robopocket_ros.geometry.frames import (
     ARKIT_CAMERA_TO_OPTICAL,
     ARKIT_TO_WORLD,
@@ -14,7 +15,6 @@ from robopocket_ros.geometry.frames import (
     world_to_arkit,
 )
 from robopocket_ros.geometry.poses import (
-    GeometryError,
     check_matrix,
     invert,
     matrix_from_pose7,

@@ -7,15 +7,11 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.geometry.errors import GeometryError
 
 FloatArray = npt.NDArray[np.float64]
 
 QUATERNION_MIN_NORM = 1e-6
-
-
-class GeometryError(RobopocketError):
-    """A pose or rotation that cannot be used: NaN, infinite, zero-norm or wrong shape."""
 
 
 def normalize_quaternion(q: npt.ArrayLike) -> FloatArray:

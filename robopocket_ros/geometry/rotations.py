@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.geometry.poses import FloatArray, GeometryError
+from robopocket_ros.geometry.errors import GeometryError
+from robopocket_ros.geometry.poses import FloatArray
 
 
 def rot6d_from_matrix(rot: npt.ArrayLike) -> FloatArray:

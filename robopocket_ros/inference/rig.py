@@ -21,12 +21,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from robopocket_ros.domain.observation import TimedFrame
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.foresight.uncertainty import PlanSpread, plan_spread
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.inference.session import Trigger
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig.world import rig_in_left_world
-from robopocket_ros.trajectory import Trajectory
 from robopocket_ros.wire.pairing import RIG_PAIR_SLACK_NS, nearest_indices
 
 RIGHT_HISTORY = 64

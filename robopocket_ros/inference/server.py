@@ -32,20 +32,20 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.actions import ACTION_DIM, decode_actions
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.actions import ACTION_DIM, decode_actions
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.observation import Observation, TimedFrame, build_observation
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.foresight.uncertainty import PlanSpread
+from robopocket_ros.inference.errors import InferenceError
 from robopocket_ros.inference.rig import RigInput, arm_spreads
-from robopocket_ros.inference.session import InferenceError
 from robopocket_ros.inference.timing import probe_observation
-from robopocket_ros.observation import Observation, TimedFrame, build_observation
 from robopocket_ros.policy.backends import resolve_backend
-from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
+from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.policy.config import PolicyConfig
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.errors import CheckpointError, PolicyError
 from robopocket_ros.policy.host import HostedPolicy, PolicyHost
 from robopocket_ros.policy.policy import DiffusionPolicy
-from robopocket_ros.trajectory import Trajectory
 
 LOG = logging.getLogger(__name__)
 ServingPolicy = DiffusionPolicy | HostedPolicy

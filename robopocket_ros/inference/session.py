@@ -24,17 +24,12 @@ from typing import Literal, get_args
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import EpisodeEvent
-from robopocket_ros.observation import TimedFrame
-from robopocket_ros.trajectory import Trajectory
+from robopocket_ros.domain.events import EpisodeEvent
+from robopocket_ros.domain.observation import TimedFrame
+from robopocket_ros.domain.trajectory import Trajectory
+from robopocket_ros.inference.errors import InferenceError
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire.join import FrameJoin
-
-
-class InferenceError(RobopocketError):
-    """The inference package's error: query rules that cannot work."""
-
 
 QueryPolicy = Literal['time', 'pose', 'either']
 QUERY_POLICIES: tuple[QueryPolicy, ...] = get_args(QueryPolicy)

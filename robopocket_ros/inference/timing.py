@@ -7,7 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from robopocket_ros.observation import Observation
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy.config import PolicyConfig
 from robopocket_ros.policy.policy import DiffusionPolicy
 

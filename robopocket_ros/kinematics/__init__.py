@@ -1,5 +1,6 @@
 """Robot kinematics from a URDF (pinocchio): FK, DLS IK and per-frame feasibility checks."""
 
+from robopocket_ros.kinematics.errors import KinematicsError
 from robopocket_ros.kinematics.feasibility import (
     JOINT_LIMIT,
     JOINT_VELOCITY,
@@ -14,7 +15,7 @@ from robopocket_ros.kinematics.feasibility import (
     condition_number,
 )
 from robopocket_ros.kinematics.ik import IkConfig, IkResult, pose_error, solve_ik
-from robopocket_ros.kinematics.model import VALIDATOR_TIP, KinematicsError, RobotModel
+from robopocket_ros.kinematics.model import VALIDATOR_TIP, RobotModel
 
 __all__ = [
     'JOINT_LIMIT',

@@ -13,12 +13,8 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from robopocket_ros.kinematics.model import (
-    VALIDATOR_TIP,
-    FloatArray,
-    KinematicsError,
-    RobotModel,
-)
+from robopocket_ros.kinematics.errors import KinematicsError
+from robopocket_ros.kinematics.model import VALIDATOR_TIP, FloatArray, RobotModel
 
 _TINY = 1e-12
 """Squared lengths (m²) below this are points; smaller denominators are replaced by it."""

@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.config_meta import setting
+from robopocket_ros.domain.verdict import CheckResult, Level
+from robopocket_ros.kinematics.errors import KinematicsError
 from robopocket_ros.kinematics.ik import IkConfig, IkResult, solve_ik
-from robopocket_ros.kinematics.model import FloatArray, KinematicsError, RobotModel
-from robopocket_ros.verdict import CheckResult, Level
+from robopocket_ros.kinematics.model import FloatArray, RobotModel
+from robopocket_ros.util.config_meta import setting
 
 OUT_OF_WORKSPACE = 'out_of_workspace'
 UNREACHABLE = 'unreachable'

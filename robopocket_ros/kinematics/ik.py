@@ -9,8 +9,9 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.kinematics.model import FloatArray, KinematicsError, RobotModel
+from robopocket_ros.kinematics.errors import KinematicsError
+from robopocket_ros.kinematics.model import FloatArray, RobotModel
+from robopocket_ros.util.config_meta import setting
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,8 @@ from collections.abc import Iterable
 import numpy as np
 import pinocchio as pin
 
-from robopocket_ros.kinematics.model import FloatArray, KinematicsError
+from robopocket_ros.kinematics.errors import KinematicsError
+from robopocket_ros.kinematics.model import FloatArray
 
 LinkPair = tuple[str, str]
 """``(parent link, child link)``."""

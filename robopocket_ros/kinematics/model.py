@@ -8,16 +8,12 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.kinematics.errors import KinematicsError
 
 FloatArray = npt.NDArray[np.float64]
 
 VALIDATOR_TIP = 'robopocket_tip'
 """The name of the frame the model adds at ``tip_frame · tip_offset``."""
-
-
-class KinematicsError(RobopocketError):
-    """A robot description or frame choice the kinematics cannot use."""
 
 
 class RobotModel:

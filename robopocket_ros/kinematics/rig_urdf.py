@@ -15,7 +15,8 @@ from collections.abc import Mapping
 import numpy as np
 import pinocchio as pin
 
-from robopocket_ros.kinematics.model import FloatArray, KinematicsError
+from robopocket_ros.kinematics.errors import KinematicsError
+from robopocket_ros.kinematics.model import FloatArray
 
 WORLD_LINK = 'world'
 """The root link of a rig description (the frame the arms' mounts are poses in)."""

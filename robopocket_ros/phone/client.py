@@ -21,9 +21,9 @@ from typing import Any
 import websockets
 from websockets.asyncio.client import ClientConnection, connect
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import Arm, EpisodeKind, Outcome
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import Arm, EpisodeKind, Outcome
+from robopocket_ros.phone.errors import PhoneClientError
 from robopocket_ros.protocol import (
     PROTOCOL_VERSION,
     Episode,
@@ -58,14 +58,6 @@ START_TRIES = 5
 START_ACK_WAIT_S = 5.0
 """How long one try waits for the writer's ack or the bridge's ``not_ready`` (the bridge
 answers within its ``start_ack_timeout_s``, 2 s by default)."""
-
-
-class PhoneClientError(RobopocketError):
-    """The server refused or closed the session; ``code`` is the WebSocket close code."""
-
-    def __init__(self, message: str, code: int | None = None) -> None:
-        super().__init__(message)
-        self.code = code
 
 
 class PhoneClient:

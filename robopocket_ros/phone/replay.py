@@ -16,9 +16,9 @@ from pathlib import Path
 
 import numpy as np
 
-from robopocket_ros.camera import CameraModel
 from robopocket_ros.dataset import DatasetError, EpisodeMeta, EpisodeReader
 from robopocket_ros.dataset.cdr import deserialize
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.geometry import invert, matrix_to_pose7, world_to_arkit
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.phone.client import PhoneClient

@@ -18,7 +18,7 @@ from typing import Any, Literal, get_args
 import torch
 from torch import nn
 
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.errors import BackendError
 from robopocket_ros.policy.model import Denoiser, DiffusionModel, Encoder
 
 Backend = Literal['auto', 'eager', 'openvino']
@@ -26,10 +26,6 @@ BACKENDS: tuple[Backend, ...] = get_args(Backend)
 PARITY_TOLERANCE = 1e-4
 """Largest difference (absolute, and relative to the output) a compiled part may show
 against its torch module on the build's check inputs (where torch's output is finite)."""
-
-
-class BackendError(PolicyError):
-    """A backend that cannot run on the device, or cannot be built for a model."""
 
 
 def resolve_backend(backend: str, device: torch.device) -> Literal['eager', 'openvino']:

@@ -25,11 +25,15 @@ from typing import Any
 
 import torch
 
-from robopocket_ros.atomic import write_atomic
-from robopocket_ros.policy.config import PolicyConfig, PolicyConfigError
-from robopocket_ros.policy.encoder import EncoderError
-from robopocket_ros.policy.errors import PolicyError
-from robopocket_ros.policy.normalizer import Normalizer, NormalizerError
+from robopocket_ros.policy.config import PolicyConfig
+from robopocket_ros.policy.errors import (
+    CheckpointError,
+    EncoderError,
+    NormalizerError,
+    PolicyConfigError,
+)
+from robopocket_ros.policy.normalizer import Normalizer
+from robopocket_ros.util.atomic import write_atomic
 
 MAGIC = b'RPCKPT1\n'
 FORMAT = 'robopocket-policy'
@@ -37,10 +41,6 @@ FORMAT_VERSION = 1
 HEADER_KEYS = ('format', 'format_version', 'version', 'created_ns', 'config', 'normalizer',
                'payload_bytes', 'sha256')
 MAX_HEADER_BYTES = 16 * 1024 * 1024
-
-
-class CheckpointError(PolicyError):
-    """A checkpoint that cannot be used; the message says what is wrong and what to do."""
 
 
 def _canonical(header: dict[str, Any]) -> bytes:

@@ -10,9 +10,10 @@ from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Literal, get_args
 
-from robopocket_ros.actions import ACTION_DIM
-from robopocket_ros.observation import ObservationError, ObservationSpec
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.domain.actions import ACTION_DIM
+from robopocket_ros.domain.errors import ObservationError
+from robopocket_ros.domain.observation import ObservationSpec
+from robopocket_ros.policy.errors import PolicyConfigError
 
 PredictionType = Literal['epsilon', 'sample']
 EncoderKind = Literal['resnet', 'timm', 'open_clip']
@@ -20,10 +21,6 @@ BetaSchedule = Literal['squaredcos_cap_v2', 'linear']
 PREDICTION_TYPES: tuple[PredictionType, ...] = get_args(PredictionType)
 ENCODER_KINDS: tuple[EncoderKind, ...] = get_args(EncoderKind)
 BETA_SCHEDULES: tuple[BetaSchedule, ...] = get_args(BetaSchedule)
-
-
-class PolicyConfigError(PolicyError):
-    """A policy configuration that cannot build a model."""
 
 
 @dataclass(frozen=True)

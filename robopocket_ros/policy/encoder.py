@@ -14,16 +14,12 @@ import torch
 from torch import nn
 
 from robopocket_ros.policy.config import EncoderConfig
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.errors import EncoderError
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
 CLIP_MEAN = (0.48145466, 0.4578275, 0.40821073)
 CLIP_STD = (0.26862954, 0.26130258, 0.27577711)
-
-
-class EncoderError(PolicyError):
-    """An encoder that cannot be built or whose pretrained weights cannot be loaded."""
 
 
 class BasicBlock(nn.Module):

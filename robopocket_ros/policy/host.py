@@ -35,19 +35,14 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.observation import Observation
-from robopocket_ros.policy.checkpoint import CheckpointError
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy.config import PolicyConfig
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.errors import CheckpointError, ModelHostError, PolicyError
 
 LOG = logging.getLogger(__name__)
 START_TIMEOUT_S = 120.0
 """How long the child may take to import torch and answer its first call."""
 _ERRORS: dict[str, type[PolicyError]] = {'checkpoint': CheckpointError, 'policy': PolicyError}
-
-
-class ModelHostError(PolicyError):
-    """The model process failed: it could not start, or it died during a call."""
 
 
 @dataclass(frozen=True)

@@ -10,16 +10,12 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.errors import NormalizerError
 
 RANGE_EPS = 1e-4
 """A dimension whose range (or std) is below this is constant: it maps to 0, not to noise."""
 
 FloatArray = npt.NDArray[np.float32]
-
-
-class NormalizerError(PolicyError):
-    """Statistics that cannot normalise (wrong shapes, non-finite values)."""
 
 
 class StatsLike(Protocol):

@@ -9,11 +9,11 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.observation import Observation
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy.backends import compile_openvino, resolve_backend
-from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
+from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.policy.config import PolicyConfig
-from robopocket_ros.policy.errors import PolicyError
+from robopocket_ros.policy.errors import CheckpointError, PolicyError
 from robopocket_ros.policy.model import Denoiser, DiffusionModel, Encoder
 from robopocket_ros.policy.normalizer import Normalizer
 

@@ -12,7 +12,8 @@ import math
 
 import torch
 
-from robopocket_ros.policy.config import PREDICTION_TYPES, PolicyConfigError
+from robopocket_ros.policy.config import PREDICTION_TYPES
+from robopocket_ros.policy.errors import PolicyConfigError
 
 
 def make_betas(schedule: str, steps: int) -> torch.Tensor:

@@ -18,13 +18,13 @@ from typing import Any, Final, TypeVar, get_args
 
 import msgpack
 
-from robopocket_ros.camera import CameraKind, CameraModel, CameraModelError
-from robopocket_ros.events import (
+from robopocket_ros.domain.camera import CameraKind, CameraModel
+from robopocket_ros.domain.errors import CameraModelError, EventError
+from robopocket_ros.domain.events import (
     ACTIONS,
     ARMS,
     KINDS,
     PHONE_ACTIONS,
-    EventError,
     check_outcome,
     check_tags,
 )

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
 
 # Recoverable errors: the bridge answers with an ``error`` message and the session lives on.
 BAD_IMAGE = 'bad_image'          # frame image is not JPEG (or empty)

@@ -2,7 +2,7 @@
 
 Every message is a frozen dataclass with a literal ``type``; its fields are already checked
 (:mod:`robopocket_ros.protocol.codec` packs and unpacks them). The value sets of the choice
-fields are Literals (the episode vocabulary comes from :mod:`robopocket_ros.events`); the
+fields are Literals (the episode vocabulary comes from :mod:`robopocket_ros.domain.events`); the
 tuples the codec checks against are derived from them.
 """
 
@@ -15,8 +15,8 @@ from typing import Final, Literal, TypeAlias, get_args
 
 import numpy as np
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import Arm, EpisodeAction, EpisodeKind, Outcome, PhoneAction
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import Arm, EpisodeAction, EpisodeKind, Outcome, PhoneAction
 from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
 from robopocket_ros.geometry.poses import FloatArray
 

@@ -24,7 +24,9 @@ from typing import Any, Literal
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.errors import ObservationError
+from robopocket_ros.domain.observation import decode_jpeg
 from robopocket_ros.geometry import (
     GeometryError,
     check_matrix,
@@ -36,7 +38,6 @@ from robopocket_ros.geometry import (
 )
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.geometry.rotations import rotation_angle
-from robopocket_ros.observation import ObservationError, decode_jpeg
 from robopocket_ros.rig.errors import RigError
 from robopocket_ros.rig.marker import Detection, DetectionLimits, MarkerDetector, MarkerSpec
 

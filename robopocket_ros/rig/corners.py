@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.geometry.poses import FloatArray
 
 MIN_CONTRAST = 20.0

@@ -25,13 +25,13 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.config_meta import setting
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.foresight.project import project_points
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.geometry.rotations import rotation_angle
 from robopocket_ros.rig.corners import refine_corners, undistort_pixels
 from robopocket_ros.rig.errors import RigError
+from robopocket_ros.util.config_meta import setting
 
 ArucoDictionary = Literal[
     'DICT_4X4_50', 'DICT_4X4_100', 'DICT_4X4_250', 'DICT_5X5_50', 'DICT_5X5_100',

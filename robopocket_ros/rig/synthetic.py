@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.rig.corners import undistort_pixels
 from robopocket_ros.rig.errors import RigError

@@ -14,8 +14,8 @@ import dataclasses
 
 import numpy as np
 
+from robopocket_ros.domain.observation import RigFrames, RigReferences, TimedFrame
 from robopocket_ros.geometry.poses import FloatArray
-from robopocket_ros.observation import RigFrames, RigReferences, TimedFrame
 
 
 def frame_in_world(frame: TimedFrame, world_pose: FloatArray) -> TimedFrame:

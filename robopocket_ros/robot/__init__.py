@@ -4,6 +4,7 @@
 these to topics (docs/robot.md).
 """
 
+from robopocket_ros.robot.errors import RobotError
 from robopocket_ros.robot.follower import JointTrajectoryCommand, TrajectoryFollower
 from robopocket_ros.robot.gripper import GripperMapping
 from robopocket_ros.robot.planner import ChunkPlan, Refusal, plan_chunk
@@ -23,7 +24,6 @@ from robopocket_ros.robot.safety import (
     TCP_SPEED,
     WORKSPACE,
     Deadman,
-    RobotError,
     SafetyConfig,
     WorkspaceConfig,
     stale_inputs,

@@ -17,9 +17,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
-from robopocket_ros.launcher import NodeSpec, Supervisor, default_spec
-from robopocket_ros.robot.safety import RobotError
+from robopocket_ros.robot.errors import RobotError
 from robopocket_ros.sim import SIM_STATE_EXTRA, DifficultyName, EpisodeScore, EvalResult
+from robopocket_ros.util.launcher import NodeSpec, Supervisor, default_spec
 
 RUNNER_DIAGNOSTICS = '/policy_runner/diagnostics'
 """After a refused chunk (seen there) the simulated arm holds for one step at once..."""

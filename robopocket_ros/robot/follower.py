@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.robot.safety import RobotError
+from robopocket_ros.robot.errors import RobotError
 
 FloatArray = npt.NDArray[np.float64]
 

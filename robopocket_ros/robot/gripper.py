@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.robot.safety import RobotError
+from robopocket_ros.robot.errors import RobotError
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire.topics import GRIPPER_JOINT, GRIPPER_STROKE_M
 
 

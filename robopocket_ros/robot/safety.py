@@ -12,8 +12,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.robot.errors import RobotError
+from robopocket_ros.util.config_meta import setting
 
 # Holds: the runner does not query or stops the chunk being executed.
 NOT_ENABLED = 'not_enabled'
@@ -34,10 +34,6 @@ BAD_PREDICTION = 'bad_prediction'
 
 WorkspaceShape = Literal['box', 'sphere']
 WORKSPACE_SHAPES: tuple[WorkspaceShape, ...] = get_args(WorkspaceShape)
-
-
-class RobotError(RobopocketError):
-    """The robot package's error: safety settings, trajectories or a sim arm it cannot use."""
 
 
 @dataclass(frozen=True)

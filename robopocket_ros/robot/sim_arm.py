@@ -16,8 +16,8 @@ import numpy.typing as npt
 
 from robopocket_ros.geometry import relative
 from robopocket_ros.kinematics import IkConfig, RobotModel, solve_ik
+from robopocket_ros.robot.errors import RobotError
 from robopocket_ros.robot.follower import TrajectoryFollower
-from robopocket_ros.robot.safety import RobotError
 from robopocket_ros.sim import EpisodeScore, SceneState, SimConfig, World, score_episode
 from robopocket_ros.wire.topics import GRIPPER_JOINT, GRIPPER_STROKE_M
 

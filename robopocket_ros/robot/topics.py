@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from robopocket_ros.config_meta import setting
+from robopocket_ros.util.config_meta import setting
 
 
 @dataclass(frozen=True)

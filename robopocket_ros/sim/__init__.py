@@ -12,6 +12,7 @@ from robopocket_ros.sim.corrections import (
     expert_demo,
     expert_rollout,
 )
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.executor import (
     EXEC_HORIZON,
     MAX_STEPS,
@@ -85,7 +86,6 @@ from robopocket_ros.sim.world import (
     Layout,
     SceneState,
     SimConfig,
-    SimError,
     TaskGeometry,
     World,
     interpolate_scene,

@@ -21,11 +21,11 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.geometry import check_matrix
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.world import (
     GRIP_THRESHOLD,
     Difficulty,
     FloatArray,
-    SimError,
     TaskGeometry,
     approach_tilt,
     reached_tcp,

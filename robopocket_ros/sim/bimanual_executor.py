@@ -3,7 +3,7 @@
 Like :func:`~robopocket_ros.sim.executor.evaluate`: each replanning step makes ONE
 ``predict`` call for all running episodes, then both arms execute the first
 ``exec_horizon`` steps of their halves of the 20-value actions. The rig observation comes
-from :func:`~robopocket_ros.observation.build_observation` with both arms' frames (TCP pose,
+from :func:`~robopocket_ros.domain.observation.build_observation` with both arms' frames (TCP pose,
 measured width, the ``bimanual_state`` extra; no images) and both robot bases, as training
 and the inference node build it.
 """
@@ -12,9 +12,14 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from robopocket_ros.actions import ACTION_DIM, decode_arm_actions
+from robopocket_ros.domain.actions import ACTION_DIM, decode_arm_actions
+from robopocket_ros.domain.observation import (
+    Observation,
+    ObservationSpec,
+    TimedFrame,
+    build_observation,
+)
 from robopocket_ros.geometry import GeometryError
-from robopocket_ros.observation import Observation, ObservationSpec, TimedFrame, build_observation
 from robopocket_ros.sim.bimanual import (
     ARM_NAMES,
     BIMANUAL_STATE_EXTRA,
@@ -24,8 +29,9 @@ from robopocket_ros.sim.bimanual import (
     encode_bimanual_state,
 )
 from robopocket_ros.sim.bimanual_scoring import BimanualScore, score_bimanual
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.executor import EXEC_HORIZON, EvalResult, PredictFn, check_actions
-from robopocket_ros.sim.world import CONTROL_DT, SimError
+from robopocket_ros.sim.world import CONTROL_DT
 
 BIMANUAL_MAX_STEPS = 120
 """Control steps per bimanual evaluation episode (12 s; the expert needs about 30)."""

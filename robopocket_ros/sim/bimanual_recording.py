@@ -14,12 +14,12 @@ import heapq
 from collections.abc import Iterator, Sequence
 
 from robopocket_ros.dataset import DataRoot, EpisodeMeta, EpisodeRecord
-from robopocket_ros.observation import TimedFrame
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.sim.bimanual import BimanualConfig
 from robopocket_ros.sim.bimanual_executor import arm_frame
 from robopocket_ros.sim.bimanual_expert import BimanualSegment
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.recording import STEP_NS, Message, frame_messages, write_episode
-from robopocket_ros.sim.world import SimError
 
 
 def arm_frames(segment: BimanualSegment, arm: int) -> Iterator[TimedFrame]:

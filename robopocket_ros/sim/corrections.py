@@ -15,10 +15,12 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.actions import decode_actions
+from robopocket_ros.domain.actions import decode_actions
+from robopocket_ros.domain.observation import ObservationSpec
+from robopocket_ros.domain.trajectory import Trajectory
 from robopocket_ros.foresight.uncertainty import plan_spread
 from robopocket_ros.geometry.poses import FloatArray
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.executor import (
     EXEC_HORIZON,
     MAX_STEPS,
@@ -36,8 +38,7 @@ from robopocket_ros.sim.intervention import (
 )
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
-from robopocket_ros.sim.world import CONTROL_DT, SceneState, SimConfig, SimError, World
-from robopocket_ros.trajectory import Trajectory
+from robopocket_ros.sim.world import CONTROL_DT, SceneState, SimConfig, World
 
 
 @dataclass(frozen=True, eq=False)

@@ -3,7 +3,7 @@
 Each replanning step makes ONE ``predict`` call for all running episodes (a batch), then
 executes the first ``exec_horizon`` (8) of the predicted steps (16) kinematically, as the
 robot would: the TCP goes to each predicted pose in turn and the gripper takes each width.
-Observations are built by the same :func:`~robopocket_ros.observation.build_observation`
+Observations are built by the same :func:`~robopocket_ros.domain.observation.build_observation`
 that training and live inference use, from the frame the simulated phone would send.
 """
 
@@ -16,21 +16,22 @@ from typing import Generic, Protocol, TypeVar
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.actions import ACTION_DIM, decode_actions
-from robopocket_ros.geometry import GeometryError
-from robopocket_ros.observation import (
+from robopocket_ros.domain.actions import ACTION_DIM, decode_actions
+from robopocket_ros.domain.observation import (
     Observation,
     ObservationSpec,
     TimedFrame,
     build_observation,
     encode_jpeg,
 )
+from robopocket_ros.geometry import GeometryError
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA, encode_sim_state
 from robopocket_ros.sim.object_map import OBJECT_MAP_EXTRA, ObjectMap
 from robopocket_ros.sim.perceived import DEFAULT_DETECTOR, PERCEIVED_STATE_EXTRA, Detector
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
-from robopocket_ros.sim.world import CONTROL_DT, SceneState, SimConfig, SimError, World
+from robopocket_ros.sim.world import CONTROL_DT, SceneState, SimConfig, World
 
 PredictFn = Callable[[list[Observation]], npt.ArrayLike]
 """A policy: observations of B episodes -> (B, pred_horizon, 10) actions."""

@@ -16,9 +16,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.actions import ACTION_DIM, encode_actions
+from robopocket_ros.domain.actions import ACTION_DIM, encode_actions
+from robopocket_ros.domain.observation import Observation, ObservationSpec
 from robopocket_ros.geometry import pose9_to_matrix, rotation_angle
-from robopocket_ros.observation import Observation, ObservationSpec
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.extras import SIM_STATE_DIM, SIM_STATE_EXTRA, decode_sim_state
 from robopocket_ros.sim.world import (
     CONTROL_DT,
@@ -26,7 +27,6 @@ from robopocket_ros.sim.world import (
     TOP_DOWN,
     FloatArray,
     SceneState,
-    SimError,
     TaskGeometry,
     interpolate_pose,
 )

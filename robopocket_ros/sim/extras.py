@@ -14,9 +14,10 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.geometry import invert
-from robopocket_ros.observation import ObservationSpec
-from robopocket_ros.sim.world import BLOCK_NAMES, N_BLOCKS, FloatArray, SceneState, SimError
+from robopocket_ros.sim.errors import SimError
+from robopocket_ros.sim.world import BLOCK_NAMES, N_BLOCKS, FloatArray, SceneState
 
 SIM_STATE_EXTRA = 'sim_state'
 """Name of the extras stream (``/<device>/extras/sim_state`` on the bridge)."""

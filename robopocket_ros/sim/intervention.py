@@ -21,7 +21,8 @@ from typing import Literal, get_args
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.sim.world import GRIP_THRESHOLD, SimError
+from robopocket_ros.sim.errors import SimError
+from robopocket_ros.sim.world import GRIP_THRESHOLD
 
 Trigger = Literal['expert', 'spread']
 TRIGGERS: tuple[Trigger, ...] = get_args(Trigger)

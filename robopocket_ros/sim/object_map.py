@@ -26,9 +26,9 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.domain.observation import ObservationSpec
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.perceived import OBJECT_NAMES
-from robopocket_ros.sim.world import SimError
 
 OBJECT_MAP_EXTRA = 'object_map'
 """Name of the extras stream (``/<device>/extras/object_map`` on the bridge)."""

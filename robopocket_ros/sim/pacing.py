@@ -22,7 +22,7 @@ import logging
 import time
 from dataclasses import dataclass, field
 
-from robopocket_ros.sim.world import SimError
+from robopocket_ros.sim.errors import SimError
 
 LOG = logging.getLogger(__name__)
 TRAINING_STATES = ('training', 'yielding')

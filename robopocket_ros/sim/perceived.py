@@ -21,11 +21,12 @@ from dataclasses import dataclass, field
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.geometry import invert
-from robopocket_ros.observation import ObservationSpec
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.render import DEFAULT_CAMERA, CameraMount, project_points
-from robopocket_ros.sim.world import BLOCK_NAMES, N_BLOCKS, SceneState, SimError
+from robopocket_ros.sim.world import BLOCK_NAMES, N_BLOCKS, SceneState
 
 PERCEIVED_STATE_EXTRA = 'perceived_state'
 """Name of the extras stream (``/<device>/extras/perceived_state`` on the bridge)."""

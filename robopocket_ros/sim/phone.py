@@ -27,18 +27,19 @@ from types import TracebackType
 
 import numpy as np
 
-from robopocket_ros.camera import CameraModel
-from robopocket_ros.events import Arm, EpisodeKind
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.events import Arm, EpisodeKind
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.geometry import (
     arkit_to_world,
     matrix_from_pose7,
     matrix_to_pose7,
     world_to_arkit,
 )
-from robopocket_ros.observation import encode_jpeg
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import EpisodeAck, Foresight, Pose7, Welcome
 from robopocket_ros.sim.bimanual_scoring import BimanualScore
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.executor import MAX_STEPS, SIM_EXTRAS, SimSensors
 from robopocket_ros.sim.expert import ExpertConfig, plan
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA
@@ -57,7 +58,6 @@ from robopocket_ros.sim.world import (
     FloatArray,
     SceneState,
     SimConfig,
-    SimError,
     World,
     interpolate_scene,
 )

@@ -19,8 +19,8 @@ import numpy.typing as npt
 
 from robopocket_ros.dataset import DataRoot, EpisodeMeta, EpisodeRecord
 from robopocket_ros.dataset.cdr import TYPESTORE
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.geometry import matrix_to_pose7
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.sim.corrections import Segment
 from robopocket_ros.sim.executor import SimSensors, sim_frame
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA

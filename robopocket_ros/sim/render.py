@@ -1,7 +1,7 @@
 """Camera images of the simulated scene, seen from the gripper-mounted camera.
 
 The camera is rigidly mounted on the gripper (:class:`CameraMount`), as on the handheld rig,
-and uses the same :class:`~robopocket_ros.camera.CameraModel` the simulated phone announces
+and uses the same :class:`~robopocket_ros.domain.camera.CameraModel` the simulated phone announces
 in ``hello`` (and the bridge publishes as CameraInfo): ``fisheye`` is OpenCV's equidistant
 model. Objects are convex polygons (table, box floors and walls, block faces, fingers),
 clipped at a near plane, their edges subdivided so that fisheye curvature shows, projected
@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel
+from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.geometry import ARKIT_CAMERA_TO_OPTICAL, invert, world_to_arkit
 from robopocket_ros.sim.world import N_BLOCKS, FloatArray, SceneState, TaskGeometry
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from robopocket_ros.events import EpisodeKind
+from robopocket_ros.domain.events import EpisodeKind
 from robopocket_ros.protocol import EpisodeAck, Foresight
 from robopocket_ros.sim.bimanual import (
     BIMANUAL_STATE_EXTRA,
@@ -37,6 +37,7 @@ from robopocket_ros.sim.bimanual import (
 from robopocket_ros.sim.bimanual_executor import BIMANUAL_MAX_STEPS
 from robopocket_ros.sim.bimanual_expert import plan_bimanual
 from robopocket_ros.sim.bimanual_scoring import BimanualScore, score_bimanual
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.expert import ExpertConfig
 from robopocket_ros.sim.intervention import (
     Decision,
@@ -53,7 +54,7 @@ from robopocket_ros.sim.phone import (
     SimPhoneConfig,
     _pose7,
 )
-from robopocket_ros.sim.world import CONTROL_DT, FloatArray, SimError, interpolate_pose
+from robopocket_ros.sim.world import CONTROL_DT, FloatArray, interpolate_pose
 
 TASK = 'bimanual_bagging'
 

@@ -13,7 +13,8 @@ import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from robopocket_ros.sim.world import N_BLOCKS, EpisodeRecord, SceneState, SimError
+from robopocket_ros.sim.errors import SimError
+from robopocket_ros.sim.world import N_BLOCKS, EpisodeRecord, SceneState
 
 MAX_POINTS = 3 * N_BLOCKS
 

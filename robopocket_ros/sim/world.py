@@ -18,8 +18,8 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.errors import RobopocketError
 from robopocket_ros.geometry import GeometryError, check_matrix, rotation_exp, rotation_log
+from robopocket_ros.sim.errors import SimError
 from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 FloatArray = npt.NDArray[np.float64]
@@ -37,10 +37,6 @@ TOP_DOWN: FloatArray = np.diag([-1.0, 1.0, -1.0])
 """TCP rotation of a top-down grasp at yaw 0: z (approach) down, y along world y, x along
 -x. It is the TCP orientation of the default robot (Rizon 4, base facing +x) at its home
 pose, which keeps the wrist joint far from its limits over the whole table."""
-
-
-class SimError(RobopocketError):
-    """A simulation input that cannot be used (bad pose, impossible layout, bad config)."""
 
 
 @dataclass(frozen=True)

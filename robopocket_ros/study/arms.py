@@ -25,7 +25,7 @@ from robopocket_ros.dataset.catalogue.root import ROOT_ID_NAME
 from robopocket_ros.demo import phases
 from robopocket_ros.demo.report import latency
 from robopocket_ros.demo.run import Timer, run_pi_arm
-from robopocket_ros.observation import Observation
+from robopocket_ros.domain.observation import Observation
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy
 from robopocket_ros.sim import Renderer, SimConfig
 from robopocket_ros.sim.corrections import Segment, collect_corrections

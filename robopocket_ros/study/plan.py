@@ -14,7 +14,8 @@ from dataclasses import asdict, dataclass, field, replace
 from typing import Any, cast, get_args
 
 from robopocket_ros.demo.plan import EVAL_SEED, MAX_SEED, TRAIN_SEED, DemoPlan, ObsKind
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.study.errors import StudyError
 from robopocket_ros.training.online import OnlineConfig
 
 EVAL_BLOCK = 10_000
@@ -22,10 +23,6 @@ EVAL_BLOCK = 10_000
 PREFERRED_OBS = ('object_map', 'perceived_state', 'state')
 """The default observation kinds, in this order, of those DemoPlan knows."""
 DEVICES = ('cpu', 'cuda')
-
-
-class StudyError(RobopocketError):
-    """The study cannot start or go on; the message says what to do."""
 
 
 @dataclass(frozen=True)

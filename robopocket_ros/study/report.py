@@ -13,13 +13,14 @@ from typing import Any
 
 import numpy as np
 
-from robopocket_ros.atomic import write_atomic
 from robopocket_ros.demo.report import _figure
 from robopocket_ros.sim.scoring import MAX_POINTS
 from robopocket_ros.study.arms import arm_names
-from robopocket_ros.study.plan import StudyError, StudyPlan
+from robopocket_ros.study.errors import StudyError
+from robopocket_ros.study.plan import StudyPlan
 from robopocket_ros.study.stats import bootstrap
 from robopocket_ros.study.units import StudyDir
+from robopocket_ros.util.atomic import write_atomic
 
 DIFFERENCES = {'pi_minus_demos_b': ('instant_pi', 'demos_x1'),
                'pi_minus_demos_2b': ('instant_pi', 'demos_x2')}

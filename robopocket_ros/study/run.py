@@ -14,8 +14,8 @@ from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wai
 from pathlib import Path
 from typing import Any
 
-from robopocket_ros.errors import RobopocketError
 from robopocket_ros.study import arms, report
+from robopocket_ros.study.errors import StudyStopped
 from robopocket_ros.study.plan import StudyPlan
 from robopocket_ros.study.units import StudyDir
 
@@ -23,10 +23,6 @@ LOG = logging.getLogger(__name__)
 SERIAL = ('base', 'instant_pi', 'offline_corrections')
 WORKERS = 2
 """Arm units at once (one process and one torch thread each: the two cores)."""
-
-
-class StudyStopped(RobopocketError):  # noqa: N818 (not an error: the caller asked for it)
-    """The run stopped after the number of units it was asked to finish (``--stop-after``)."""
 
 
 class Progress:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.study.plan import StudyError
+from robopocket_ros.study.errors import StudyError
 
 Scores = Mapping[str, npt.ArrayLike]
 

@@ -18,8 +18,9 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from robopocket_ros.atomic import remove_partial_writes, write_atomic
-from robopocket_ros.study.plan import StudyError, StudyPlan
+from robopocket_ros.study.errors import StudyError
+from robopocket_ros.study.plan import StudyPlan
+from robopocket_ros.util.atomic import remove_partial_writes, write_atomic
 
 PLAN_FILE = 'plan.json'
 

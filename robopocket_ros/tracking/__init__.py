@@ -13,10 +13,9 @@ from robopocket_ros.tracking.checks import (
     Latch,
     TrackingChecker,
     TrackingConfig,
-    TrackingConfigError,
-    TrackingError,
     rotation_vector,
 )
+from robopocket_ros.tracking.errors import TrackingConfigError, TrackingError
 
 __all__ = [
     'ACCELERATION_SPIKE',

@@ -23,9 +23,9 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.verdict import CheckResult, Level
+from robopocket_ros.domain.verdict import CheckResult, Level
+from robopocket_ros.tracking.errors import TrackingConfigError, TrackingError
+from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire.topics import TRACKING_STATES
 
 FloatArray = npt.NDArray[np.float64]
@@ -43,14 +43,6 @@ STAMP_ORDER = 'stamp_not_increasing'
 
 WARN_REASONS = frozenset({STAMP_GAP})
 """Reasons that warn but keep the frame valid; every other tracking reason invalidates it."""
-
-
-class TrackingError(RobopocketError):
-    """The tracking package's error: input the checks cannot judge (an unknown state)."""
-
-
-class TrackingConfigError(TrackingError):
-    """A tracking threshold that cannot work (negative, or clear beyond flag threshold)."""
 
 
 @dataclass(frozen=True)

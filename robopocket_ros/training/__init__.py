@@ -1,5 +1,6 @@
 """Training: the shared optimisation step (:class:`Trainer`) and offline imitation learning."""
 
+from robopocket_ros.training.errors import TrainingError
 from robopocket_ros.training.offline import (
     TrainResult,
     load_config,
@@ -7,7 +8,7 @@ from robopocket_ros.training.offline import (
     train,
     train_data_root,
 )
-from robopocket_ros.training.trainer import EMA, TrainConfig, Trainer, TrainingError
+from robopocket_ros.training.trainer import EMA, TrainConfig, Trainer
 
 __all__ = [
     'EMA',

@@ -23,7 +23,8 @@ from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.policy.config import PolicyConfig
 from robopocket_ros.policy.model import DiffusionModel
 from robopocket_ros.policy.normalizer import Normalizer
-from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
+from robopocket_ros.training.errors import TrainingError
+from robopocket_ros.training.trainer import TrainConfig, Trainer
 from robopocket_ros.training.validation import HeldOut, validation_loss
 
 LOG = logging.getLogger(__name__)

@@ -30,17 +30,19 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from robopocket_ros.atomic import remove_partial_writes, write_atomic
-from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
 from robopocket_ros.dataset.catalogue.root import NO_OUTCOME
 from robopocket_ros.dataset.reading.samples import SampleDataset
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.events import OUTCOMES
-from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
+from robopocket_ros.domain.errors import RobopocketError
+from robopocket_ros.domain.events import OUTCOMES
+from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.policy.errors import CheckpointError
+from robopocket_ros.training.errors import TrainingError
 from robopocket_ros.training.offline import version_name
-from robopocket_ros.training.trainer import TrainConfig, Trainer, TrainingError
+from robopocket_ros.training.trainer import TrainConfig, Trainer
 from robopocket_ros.training.yielding import InferenceGate
+from robopocket_ros.util.atomic import remove_partial_writes, write_atomic
+from robopocket_ros.util.config_meta import setting
 
 LOG = logging.getLogger(__name__)
 

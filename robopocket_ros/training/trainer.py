@@ -17,17 +17,14 @@ from typing import Any, Literal
 import torch
 from torch import nn
 
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.policy.checkpoint import Checkpoint, CheckpointError
+from robopocket_ros.policy.checkpoint import Checkpoint
+from robopocket_ros.policy.errors import CheckpointError
 from robopocket_ros.policy.model import DiffusionModel
 from robopocket_ros.policy.normalizer import Normalizer
 from robopocket_ros.policy.policy import DiffusionPolicy, resolve_device
+from robopocket_ros.training.errors import TrainingError
 
 Schedule = Literal['cosine', 'constant']
-
-
-class TrainingError(RobopocketError):
-    """Training that cannot start or go on (bad config, empty dataset, bad resume file)."""
 
 
 @dataclass(frozen=True)

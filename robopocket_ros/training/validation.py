@@ -17,7 +17,8 @@ import numpy as np
 import torch
 from torch.utils.data import Dataset
 
-from robopocket_ros.training.trainer import Trainer, TrainingError
+from robopocket_ros.training.errors import TrainingError
+from robopocket_ros.training.trainer import Trainer
 
 Batch = Mapping[str, torch.Tensor]
 

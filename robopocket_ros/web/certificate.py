@@ -18,7 +18,7 @@ from cryptography.hazmat.primitives import hashes, serialization
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import NameOID
 
-from robopocket_ros.atomic import write_atomic
+from robopocket_ros.util.atomic import write_atomic
 from robopocket_ros.web.errors import CertificateError
 
 CERT_NAME = 'robopocket-cert.pem'

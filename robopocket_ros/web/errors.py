@@ -1,6 +1,6 @@
 """The web package's errors."""
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
 
 
 class WebError(RobopocketError):

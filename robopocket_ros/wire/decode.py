@@ -12,9 +12,10 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.camera import CameraModel, CameraModelError
+from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.errors import CameraModelError
+from robopocket_ros.domain.verdict import Level, Verdict
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7
-from robopocket_ros.verdict import Level, Verdict
 from robopocket_ros.wire.errors import WireError
 from robopocket_ros.wire.topics import DISTORTION_MODELS, GRIPPER_JOINT, TRACKING_STATES
 

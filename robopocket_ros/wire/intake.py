@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from robopocket_ros.observation import TimedFrame
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.wire.decode import (
     extras_of,
     gripper_of,
@@ -19,7 +19,7 @@ from robopocket_ros.wire.decode import (
     stamp_of,
     tracking_of,
 )
-from robopocket_ros.wire.errors import WireError
+from robopocket_ros.wire.errors import PartError, WireError
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import WORLD_FRAME
 
@@ -35,19 +35,6 @@ class Part:
     stamp_ns: int
     value: Any
     name: str = ''
-
-
-class PartError(WireError):
-    """A frame message that cannot be used: its kind, why, and its stamp (0 where the
-    stamp itself is unusable)."""
-
-    def __init__(self, kind: PartKind, reason: str, stamp_ns: int,
-                 wrong_frame: bool = False) -> None:
-        super().__init__(reason)
-        self.kind = kind
-        self.stamp_ns = stamp_ns
-        self.wrong_frame = wrong_frame
-        """A well-formed tcp_pose in a frame other than ``world``."""
 
 
 def decode_part(kind: PartKind, msg: Any, name: str = '', world_only: bool = False) -> Part:

@@ -29,7 +29,7 @@ from typing import Literal, get_args
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.observation import TimedFrame
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.wire.errors import WireError
 
 JoinRule = Literal['exact', 'hold']

@@ -10,8 +10,8 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass
 
-from robopocket_ros.events import ARMS, Arm
-from robopocket_ros.json_text import parse_object
+from robopocket_ros.domain.events import ARMS, Arm
+from robopocket_ros.util.json_text import parse_object
 from robopocket_ros.wire.errors import WireError
 
 

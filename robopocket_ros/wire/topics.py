@@ -9,7 +9,7 @@ from __future__ import annotations
 import re
 from typing import Final
 
-from robopocket_ros.camera import CameraKind
+from robopocket_ros.domain.camera import CameraKind
 from robopocket_ros.wire.errors import WireError
 
 DEVICE_NAME_PATTERN = re.compile(r'[a-z][a-z0-9_]*')

@@ -21,9 +21,10 @@ from typing import Any
 
 import yaml
 
-from robopocket_ros.atomic import fsync_path, write_atomic
 from robopocket_ros.dataset.catalogue.lock import IndexLock
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta
+from robopocket_ros.util.atomic import fsync_path, write_atomic
 
 LOG = logging.getLogger(__name__)
 

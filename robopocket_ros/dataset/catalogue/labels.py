@@ -28,21 +28,18 @@ from typing import Final, Literal, get_args
 
 import yaml
 
-from robopocket_ros.atomic import fsync_path, write_atomic
 from robopocket_ros.dataset.catalogue.index import EpisodeRecord, index_key, read_bag_meta
 from robopocket_ros.dataset.catalogue.root import Catalogue
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, check_episode_id
-from robopocket_ros.events import Outcome, check_outcome, check_tags
+from robopocket_ros.dataset.errors import DatasetError, UnknownEpisodeError
+from robopocket_ros.dataset.meta import EpisodeMeta, check_episode_id
+from robopocket_ros.domain.events import Outcome, check_outcome, check_tags
+from robopocket_ros.util.atomic import fsync_path, write_atomic
 
 LOG = logging.getLogger(__name__)
 
 EditAction = Literal['label', 'delete', 'restore']
 EDIT_ACTIONS: tuple[EditAction, ...] = get_args(EditAction)
 _PREFIX = 'robopocket.'
-
-
-class UnknownEpisodeError(DatasetError):
-    """No finished (or, to restore, trashed) episode has the id asked for."""
 
 
 class _Keep(enum.Enum):

@@ -10,7 +10,7 @@ import threading
 from pathlib import Path
 from typing import IO
 
-from robopocket_ros.dataset.meta import DatasetError
+from robopocket_ros.dataset.errors import DatasetError
 
 LOCK_NAME = '.writer.lock'
 

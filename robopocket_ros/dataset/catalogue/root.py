@@ -34,7 +34,6 @@ import os
 from collections.abc import Iterable
 from pathlib import Path
 
-from robopocket_ros.atomic import fsync_path
 from robopocket_ros.dataset.catalogue.index import (
     INDEX_NAME,
     EpisodeIndex,
@@ -42,7 +41,9 @@ from robopocket_ros.dataset.catalogue.index import (
     read_bag_meta,
 )
 from robopocket_ros.dataset.catalogue.lock import WriterLock
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, check_episode_id
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta, check_episode_id
+from robopocket_ros.util.atomic import fsync_path
 
 __all__ = ['Catalogue', 'EpisodeRecord', 'commit_bag', 'read_bag_meta']
 

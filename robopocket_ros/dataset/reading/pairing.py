@@ -20,11 +20,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from robopocket_ros.dataset.cdr import deserialize
-from robopocket_ros.dataset.meta import DatasetError
+from robopocket_ros.dataset.errors import DatasetError
 from robopocket_ros.dataset.reading.reader import EpisodeReader
+from robopocket_ros.domain.observation import TimedFrame
 from robopocket_ros.geometry import GeometryError, matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
-from robopocket_ros.observation import TimedFrame
 from robopocket_ros.rig.world import frame_in_world
 from robopocket_ros.wire.pairing import RIG_PAIR_SLACK_NS, IntArray, nearest_indices
 from robopocket_ros.wire.topics import RIG_RIGHT_IN_LEFT, device_world_frame, split_rig_topic

@@ -17,12 +17,14 @@ from rosbags.rosbag2.errors import ReaderError
 
 from robopocket_ros.dataset.catalogue.root import EpisodeRecord, read_bag_meta
 from robopocket_ros.dataset.cdr import RawMessage, deserialize
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta
+from robopocket_ros.domain.observation import TimedFrame
+from robopocket_ros.domain.verdict import Verdict
 from robopocket_ros.geometry import matrix_to_pose7
-from robopocket_ros.observation import TimedFrame
-from robopocket_ros.verdict import Verdict
 from robopocket_ros.wire.decode import pose_matrix_of, recorded_verdicts
-from robopocket_ros.wire.intake import Part, PartError, PartKind, add_part, decode_part
+from robopocket_ros.wire.errors import PartError
+from robopocket_ros.wire.intake import Part, PartKind, add_part, decode_part
 from robopocket_ros.wire.join import FrameJoin
 from robopocket_ros.wire.topics import (
     EXTRAS_PREFIX,

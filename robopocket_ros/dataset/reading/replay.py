@@ -8,7 +8,8 @@ from pathlib import Path
 
 from robopocket_ros.dataset.catalogue.root import Catalogue, read_bag_meta
 from robopocket_ros.dataset.cdr import RawMessage
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta
 from robopocket_ros.dataset.reading.reader import EpisodeReader
 from robopocket_ros.wire.topics import (
     LATCHED_NAMES,

@@ -3,10 +3,10 @@
 A sample is taken at every tick ``t_k = t_0 + k · period`` of an episode (``t_0`` = its first
 frame). The frame of a tick is the latest recorded frame at or before it (zero-order hold,
 5 ms slack: :data:`~robopocket_ros.dataset.reading.reader.HOLD_SLACK_NS`). Its observation is
-:func:`robopocket_ros.observation.build_observation` of that frame, with the episode's robot
+:func:`robopocket_ros.domain.observation.build_observation` of that frame, with the episode's robot
 base pose as reference (world when none was recorded or ``use_robot_base`` is False). Its
 action is the ``pred_horizon`` ticks after it, encoded by
-:func:`robopocket_ros.actions.encode_actions` (pose relative to the current one + width).
+:func:`robopocket_ros.domain.actions.encode_actions` (pose relative to the current one + width).
 Steps past the episode's last tick are masked out (``action_mask`` False, values 0), not
 padded. A window is dropped when any recorded frame it spans (from its tick to its last
 masked-in step) is invalid, when fewer than ``min_valid_steps`` steps are masked in, or
@@ -15,7 +15,7 @@ when the spec needs an image and none has been recorded yet at its tick.
 A bimanual spec (``arms``) samples rig episodes only: each left frame is paired with the
 right frame nearest in stamp (:func:`~robopocket_ros.dataset.reading.pairing.paired_rig_frames`),
 the ticks run on the left arm's stamps, a pair counts as invalid when either frame is, and
-the action is both arms' (:func:`robopocket_ros.actions.encode_arm_actions`, 20 values).
+the action is both arms' (:func:`robopocket_ros.domain.actions.encode_arm_actions`, 20 values).
 When the take recorded the rig's world alignment
 (:func:`~robopocket_ros.dataset.reading.pairing.rig_alignments`), each observation has the right
 arm's TCP pose and robot base in the left phone's world, mapped by the alignment in force
@@ -38,9 +38,8 @@ import numpy.typing as npt
 import torch
 from torch.utils.data import Dataset
 
-from robopocket_ros.actions import ACTION_DIM, encode_arm_actions
 from robopocket_ros.dataset.catalogue.root import EpisodeRecord
-from robopocket_ros.dataset.meta import DatasetError
+from robopocket_ros.dataset.errors import DatasetError
 from robopocket_ros.dataset.reading.pairing import paired_rig_frames, rig_alignments
 from robopocket_ros.dataset.reading.reader import (
     HOLD_SLACK_NS,
@@ -48,15 +47,16 @@ from robopocket_ros.dataset.reading.reader import (
     hold_indices,
     tick_stamps,
 )
-from robopocket_ros.geometry.poses import FloatArray
-from robopocket_ros.observation import (
-    ObservationError,
+from robopocket_ros.domain.actions import ACTION_DIM, encode_arm_actions
+from robopocket_ros.domain.errors import ObservationError
+from robopocket_ros.domain.observation import (
     ObservationSpec,
     RigFrames,
     RigReferences,
     TimedFrame,
     build_observation,
 )
+from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.rig.world import rig_in_left_world
 
 F32 = npt.NDArray[np.float32]

@@ -43,12 +43,13 @@ from rosbags.interfaces import Qos
 
 from robopocket_ros.dataset.catalogue.index import EpisodeRecord
 from robopocket_ros.dataset.cdr import deserialize
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta, make_episode_id
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta, make_episode_id
 from robopocket_ros.dataset.reading.reader import align_frames, replay_trajectory
 from robopocket_ros.dataset.recording.root import DataRoot
 from robopocket_ros.dataset.recording.tf import LATCHED_QOS, STRING
 from robopocket_ros.dataset.recording.writer import EpisodeWriter
-from robopocket_ros.events import EpisodeEvent
+from robopocket_ros.domain.events import EpisodeEvent
 from robopocket_ros.wire.topics import (
     JOINT_STATES,
     LATCHED_NAMES,

@@ -17,13 +17,14 @@ from pathlib import Path
 
 from rosbags.rosbag2.metadata import parse_qos
 
-from robopocket_ros.atomic import fsync_path
 from robopocket_ros.dataset.catalogue.index import EpisodeRecord, read_bag_meta
 from robopocket_ros.dataset.catalogue.root import Catalogue
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta
 from robopocket_ros.dataset.recording.salvage import salvage_mcap
 from robopocket_ros.dataset.recording.tf import DERIVED_TOPICS
 from robopocket_ros.dataset.recording.writer import EpisodeWriter
+from robopocket_ros.util.atomic import fsync_path
 
 LOG = logging.getLogger(__name__)
 

@@ -5,12 +5,12 @@ from __future__ import annotations
 
 import uuid
 
-from robopocket_ros.atomic import write_atomic
 from robopocket_ros.dataset.catalogue.labels import finish_pending
 from robopocket_ros.dataset.catalogue.root import ROOT_ID_NAME, Catalogue
 from robopocket_ros.dataset.meta import EpisodeMeta
 from robopocket_ros.dataset.recording.recovery import RecoveryReport, recover
 from robopocket_ros.dataset.recording.writer import EpisodeWriter
+from robopocket_ros.util.atomic import write_atomic
 
 
 class DataRoot(Catalogue):

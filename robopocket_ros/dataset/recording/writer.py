@@ -18,19 +18,14 @@ from pathlib import Path
 from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from robopocket_ros.atomic import fsync_path, write_atomic
 from robopocket_ros.dataset.catalogue.index import EpisodeRecord
 from robopocket_ros.dataset.catalogue.root import Catalogue
-from robopocket_ros.dataset.cdr import (
-    TYPESTORE,
-    CdrError,
-    RawMessage,
-    header_stamp_ns,
-    verdicts_of_cdr,
-)
-from robopocket_ros.dataset.meta import DatasetError, EpisodeMeta
+from robopocket_ros.dataset.cdr import TYPESTORE, RawMessage, header_stamp_ns, verdicts_of_cdr
+from robopocket_ros.dataset.errors import CdrError, DatasetError
+from robopocket_ros.dataset.meta import EpisodeMeta
 from robopocket_ros.dataset.recording.tf import DERIVED_TOPICS, TF_TYPE, EpisodeTf
-from robopocket_ros.verdict import EpisodeSummary, Verdict
+from robopocket_ros.domain.verdict import EpisodeSummary, Verdict
+from robopocket_ros.util.atomic import fsync_path, write_atomic
 from robopocket_ros.wire.topics import (
     GRIPPER,
     RIG_RIGHT_IN_LEFT,

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from robopocket_ros.dataset.meta import DatasetError, check_episode_id
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import check_episode_id
 
 HASH_CHUNK = 1 << 20
 """Bytes read at a time while hashing (memory stays flat for bags of any size)."""

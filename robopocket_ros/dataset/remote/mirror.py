@@ -24,7 +24,8 @@ from urllib.parse import quote
 
 from robopocket_ros.dataset.catalogue.index import read_bag_meta
 from robopocket_ros.dataset.catalogue.root import Catalogue, EpisodeRecord
-from robopocket_ros.dataset.meta import DatasetError, check_episode_id
+from robopocket_ros.dataset.errors import DatasetError, MirrorError
+from robopocket_ros.dataset.meta import check_episode_id
 from robopocket_ros.dataset.remote.manifest import FileEntry, Manifest, sha256_of
 from robopocket_ros.dataset.remote.serving import API
 
@@ -36,10 +37,6 @@ CHUNK = 1 << 20
 """Bytes written at a time (memory stays flat for episodes of any size)."""
 MAX_LISTING_BYTES = 64 << 20
 """Largest JSON document (listing, manifest) accepted from the server."""
-
-
-class MirrorError(DatasetError):
-    """The source is unreachable or sent something that does not check out (retry later)."""
 
 
 @dataclass

@@ -23,10 +23,11 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from pathlib import Path
 from typing import Any
 
-from robopocket_ros.config_meta import setting
 from robopocket_ros.dataset.catalogue.root import Catalogue
-from robopocket_ros.dataset.meta import DatasetError, check_episode_id
+from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.meta import check_episode_id
 from robopocket_ros.dataset.remote.manifest import ManifestCache
+from robopocket_ros.util.config_meta import setting
 
 LOG = logging.getLogger(__name__)
 

@@ -10,7 +10,7 @@ import numpy as np
 import numpy.typing as npt
 
 from robopocket_ros.geometry import GeometryError, check_matrix
-from robopocket_ros.json_text import parse_object
+from robopocket_ros.util.json_text import parse_object
 from robopocket_ros.wire.errors import WireError
 
 

@@ -9,15 +9,11 @@ from typing import Literal
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import CameraModelError
 
 CameraKind = Literal['fisheye', 'pinhole']
 DISTORTION_LENGTH: dict[str, tuple[int, ...]] = {'fisheye': (4,), 'pinhole': (0, 4, 5, 8)}
 """Allowed distortion vector lengths: OpenCV fisheye k1..k4; pinhole plumb_bob k1,k2,p1,p2[,k3]."""
-
-
-class CameraModelError(RobopocketError):
-    """Camera intrinsics that cannot describe a camera."""
 
 
 @dataclass(frozen=True)

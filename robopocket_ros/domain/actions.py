@@ -12,8 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.domain.errors import ObservationError
 from robopocket_ros.geometry import pose9_from_matrix, pose9_to_matrix, relative
-from robopocket_ros.observation import ObservationError
 
 ACTION_DIM = 10
 """x, y, z, r6d (6), gripper width."""

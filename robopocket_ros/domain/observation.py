@@ -14,13 +14,8 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import ObservationError
 from robopocket_ros.geometry import pose9_from_matrix, relative
-
-
-class ObservationError(RobopocketError):
-    """The observation contract's error: a frame lacks what the observation spec asks for
-    or cannot be decoded, or actions have the wrong shape (robopocket_ros.actions)."""
 
 
 @dataclass(frozen=True)

@@ -19,12 +19,12 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.config_meta import setting
-from robopocket_ros.events import Arm
+from robopocket_ros.domain.events import Arm
+from robopocket_ros.domain.verdict import CheckResult, Level, Verdict
 from robopocket_ros.kinematics import UNREACHABLE, KinematicsError, RobotModel
 from robopocket_ros.kinematics.capsules import ArmCapsules, segment_distances
 from robopocket_ros.kinematics.model import FloatArray
-from robopocket_ros.verdict import CheckResult, Level, Verdict
+from robopocket_ros.util.config_meta import setting
 
 ARMS_TOO_CLOSE = 'arms_too_close'
 ARM_DISTANCE = 'arm_distance'

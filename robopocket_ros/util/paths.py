@@ -14,7 +14,7 @@ def share_dir() -> Path:
     an installed package (colcon, or ``pip install .``) finds its share directory through the
     ament index (``AMENT_PREFIX_PATH``) or under the interpreter's prefix.
     """
-    source_root = Path(__file__).resolve().parent.parent
+    source_root = Path(__file__).resolve().parents[2]
     if (source_root / 'config').is_dir() and (source_root / 'package.xml').is_file():
         return source_root
     try:

@@ -15,7 +15,7 @@ from functools import partial
 from pathlib import Path
 from typing import IO
 
-from robopocket_ros.paths import config_file
+from robopocket_ros.util.paths import config_file
 
 LOG = logging.getLogger(__name__)
 

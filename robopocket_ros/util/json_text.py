@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
-from robopocket_ros.errors import RobopocketError
+from robopocket_ros.domain.errors import RobopocketError
 
 
 def parse_object(text: str, what: str, error: type[RobopocketError]) -> dict[str, Any]:

@@ -10,10 +10,10 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 
+from robopocket_ros.domain.verdict import CheckResult, Level, Verdict, combine_checks
 from robopocket_ros.geometry import check_matrix, invert
 from robopocket_ros.kinematics import FeasibilityChecker, FeasibilityConfig, RobotModel
 from robopocket_ros.tracking import TrackingChecker, TrackingConfig
-from robopocket_ros.verdict import CheckResult, Level, Verdict, combine_checks
 from robopocket_ros.wire.topics import GRIPPER_JOINT, GRIPPER_STROKE_M
 
 BAD_POSE = 'bad_pose'

@@ -13,8 +13,8 @@ import re
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal, get_args
 
-from robopocket_ros.errors import RobopocketError
-from robopocket_ros.json_text import parse_object
+from robopocket_ros.domain.errors import EventError
+from robopocket_ros.util.json_text import parse_object
 
 PhoneAction = Literal['start', 'stop', 'discard']
 """What a phone asks for in a protocol v1 ``episode`` message."""
@@ -35,10 +35,6 @@ TAG_PATTERN = re.compile(r'[A-Za-z0-9][A-Za-z0-9_.:-]{0,63}')
 """A label tag: 1 to 64 letters, digits, ``_ . : -``, starting with a letter or digit."""
 MAX_TAGS = 16
 """Tags one episode may carry."""
-
-
-class EventError(RobopocketError):
-    """An episode event that cannot be parsed (or a label that is not one)."""
 
 
 def check_outcome(outcome: object) -> Outcome | None:
