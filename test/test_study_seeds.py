@@ -28,7 +28,7 @@ def test_the_study_runs_seeds_from_s_and_scores_the_kth_on_layouts_from_e():
         assert max(arm.eval_seeds()) < min(arm.base_seeds())
     default = StudyPlan.default()
     assert default.seed_list() == [0, 1, 2, 3, 4]
-    assert default.obs == ('object_map', 'perceived_state', 'state')
+    assert default.obs == ('object_map', 'state')
     assert default.arm_plan('state', 2).eval_seeds()[0] == EVAL_SEED + 2 * EVAL_BLOCK
     # another seed range or other layouts are another study: resuming refuses it
     assert plan.fingerprint() != StudyPlan.default(seeds=3, seed_start=41, eval_seed=500_000,

@@ -26,7 +26,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='the k-th seed is scored on layouts from E + k·10000 on '
                              '(default 1000000: the layouts of the published table)')
     parser.add_argument('--obs', nargs='+', default=None, metavar='OBS',
-                        help='observation kinds (default: object_map perceived_state state, '
+                        help='observation kinds (default: object_map state, '
                              "of those the demo knows; --quick: state); 'image' needs a GPU")
     parser.add_argument('--device', default='cpu', choices=('cpu', 'cuda'),
                         help='torch device of finetuning and of the inference and trainer '

@@ -20,7 +20,7 @@ from robopocket_ros.training.online import OnlineConfig
 
 EVAL_BLOCK = 10_000
 """Evaluation layouts of the study's k-th seed: [eval_seed + k·EVAL_BLOCK, ... + layouts)."""
-PREFERRED_OBS = ('object_map', 'perceived_state', 'state')
+PREFERRED_OBS = ('object_map', 'state')
 """The default observation kinds, in this order, of those DemoPlan knows."""
 DEVICES = ('cpu', 'cuda')
 
@@ -49,7 +49,7 @@ def known_obs() -> tuple[str, ...]:
 
 
 def default_obs() -> tuple[str, ...]:
-    """object_map, perceived_state and state (the kinds of those DemoPlan knows)."""
+    """object_map and state (the kinds of those DemoPlan knows)."""
     return tuple(o for o in PREFERRED_OBS if o in known_obs()) or ('state',)
 
 
