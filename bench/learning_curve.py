@@ -200,10 +200,12 @@ def summarise(out: Path, cells: list[dict[str, Any]], expert: float) -> None:
     from matplotlib.figure import Figure
 
     kinds = sorted({c['obs'] for c in cells})
-    fig = Figure(figsize=(6 * len(kinds), 4), dpi=100)
+    columns = min(3, len(kinds))
+    rows = -(-len(kinds) // columns)
+    fig = Figure(figsize=(5 * columns, 3.5 * rows), dpi=100)
     FigureCanvasAgg(fig)
     for k, obs in enumerate(kinds):
-        ax = fig.add_subplot(1, len(kinds), k + 1)
+        ax = fig.add_subplot(rows, columns, k + 1)
         for c in sorted((c for c in cells if c['obs'] == obs), key=lambda c: c['demos']):
             ax.plot([p[0] for p in c['validation']], [p[1] for p in c['validation']],
                     'o-', ms=2, label=f"{c['demos']} demos (flat at {c['flattened_at']})")
