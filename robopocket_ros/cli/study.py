@@ -19,7 +19,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument('--quick', action='store_true',
                         help='a CI-sized smoke run (one seed, state, tiny sizes, scores ≈ 0)')
     parser.add_argument('--seeds', type=int, default=None,
-                        help='seeds 0..N-1 (default 5; --quick: 1)')
+                        help='how many seeds, from --seed-start on (default 5; --quick: 1)')
     parser.add_argument('--seed-start', type=int, default=0,
                         help='first seed: the study runs seeds S … S+N-1 (default 0)')
     parser.add_argument('--eval-seed', type=int, default=None,

@@ -101,8 +101,8 @@ class DemoPlan:
             if getattr(self, name) < 1:
                 raise DemoError(f'{name} must be at least 1, got {getattr(self, name)}')
         if not 0.0 <= self.pace_rate <= 1000.0:
-            raise DemoError(f'--paced must be in (0, 1000] training steps per second of '
-                            f'collection, got {self.pace_rate}')
+            raise DemoError(f'--pace-rate must be in 0..1000 training steps per second of '
+                            f'collection (0: real time), got {self.pace_rate}')
         if self.streamed_demos < 0 or self.streamed_demos > self.phones:
             raise DemoError(f'streamed_demos must be in 0..phones ({self.phones}), got '
                             f'{self.streamed_demos}')
