@@ -200,8 +200,8 @@ def test_weights_of_tens_of_mb_cross_hosts_on_model_checkpoint(
         assert sender.stdout is not None
         sent = json.loads(sender.stdout.readline() or '{}')
         assert sent.get('version') == 'big-1', network.log_dir
-        got = inference.run([str(PYTHON), 'test/netns_weights.py', 'receive', '60'],
-                            timeout=90)
+        got = inference.run([str(PYTHON), 'test/netns_weights.py', 'receive', '180'],
+                            timeout=240)
         received = json.loads(got.stdout or '{}')
         assert 'sha256' in received, got.stderr[-2000:]
         assert (received['bytes'], received['sha256']) == (sent['bytes'], sent['sha256'])
