@@ -4,6 +4,7 @@ read back with plain pyarrow and PyAV and compared with the recorded episodes.""
 from __future__ import annotations
 
 import asyncio
+import dataclasses
 import json
 import subprocess
 import sys
@@ -341,7 +342,7 @@ def test_refuses_an_existing_output_unless_forced(tmp_path: Path,
     out = tmp_path / 'out'
     out.mkdir()
     (out / 'keep.txt').write_text('mine')
-    assert _export(str(data), str(out)) == 1
+    assert _export(str(data), str(out)) == 2                # bad input
     assert 'exists' in capsys.readouterr().err
     assert (out / 'keep.txt').read_text() == 'mine'
     assert _export(str(data), str(out), '--force') == 0
@@ -372,8 +373,10 @@ def test_skips_episodes_without_steps_and_checks_extras_and_rate(
     assert (summary.episodes, summary.frames) == (2, 8)
     info = json.loads((tmp_path / 'out2/meta/info.json').read_text())
     assert not [key for key in info['features'] if key.startswith('observation.extras')]
-    assert _export(str(data), str(tmp_path / 'other'), '--fps', '7.5') == 1
-    assert 'whole, positive number of frames per second, got 7.5' in capsys.readouterr().err
+    assert _export(str(data), str(tmp_path / 'other'), '--fps', '7.5') == 2
+    assert "'7.5' is not a whole number" in capsys.readouterr().err
+    with pytest.raises(ExportError, match='whole, positive number of frames per second'):
+        export_lerobot(records[:1], tmp_path / 'out3', dataclasses.replace(options, fps=7.5))
 
 
 def test_a_missing_export_dependency_is_one_line_naming_the_extra(tmp_path: Path) -> None:

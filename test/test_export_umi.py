@@ -140,7 +140,7 @@ def test_existing_output_is_refused_and_force_replaces_it(
     assert _read(out)[1].tolist() == [3, 8]
     before = out.read_bytes()
     capsys.readouterr()
-    assert _export(str(data), str(out), *FPS, '--image-size', '8') == 1
+    assert _export(str(data), str(out), *FPS, '--image-size', '8') == 2      # bad input
     assert 'exists' in capsys.readouterr().err and out.read_bytes() == before
     assert _export(str(data), str(out), *FPS, '--image-size', '8', '--tag', 'easy',
                    '--force') == 0

@@ -3,9 +3,9 @@
 Each subcommand module defines ``HELP`` (one line), ``add_arguments(parser)`` and
 ``run(args) -> int``; heavy imports (torch, rclpy) stay inside ``run`` so ``--help`` is fast
 (option choices come from the core's Literals through :class:`LiteralChoices`, imported only
-when argparse needs them). Errors go to stderr; the exit code is 2 for bad input (argparse's
-own errors and :class:`UsageError`), 1 for any other RobopocketError or OSError (a failure
-while running), 130 on Ctrl-C.
+when argparse needs them). Errors go to stderr in one line; the exit code is 2 for bad input
+(argparse's own errors, :class:`UsageError` and a data root's DamagedFileError), 1 for any
+other RobopocketError or OSError (a failure while running), 130 on Ctrl-C.
 """
 
 from __future__ import annotations
@@ -14,11 +14,12 @@ import argparse
 import functools
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from types import ModuleType
-from typing import get_args, overload
+from typing import NoReturn, get_args, overload
 
 from robopocket_ros.cli.errors import UsageError
+from robopocket_ros.dataset.errors import DamagedFileError
 from robopocket_ros.domain.errors import RobopocketError
 
 SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'study', 'train', 'phone', 'pair', 'cert',
@@ -53,13 +54,37 @@ class LiteralChoices(Sequence[str]):
         return len(self.values)
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose errors are one line on stderr (exit 2), pointing at --help."""
+
+    def error(self, message: str) -> NoReturn:
+        """Print ``PROG: MESSAGE (see PROG --help)`` and exit 2."""
+        self.exit(BAD_INPUT, f'{self.prog}: {message} (see {self.prog} --help)\n')
+
+
+def whole_number(low: int, high: int) -> Callable[[str], int]:
+    """An argparse ``type``: a whole number in ``low … high`` (argparse says which is not)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f'{text!r} is not a whole number') from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f'{value} is outside {low} … {high}')
+        return value
+
+    parse.__name__ = f'whole number {low} … {high}'
+    return parse
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available subcommand."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog='robopocket',
         description='RoboPocket: phone-based data collection and instant policy iteration.',
     )
-    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True)
+    sub = parser.add_subparsers(dest='command', metavar='COMMAND', required=True,
+                                parser_class=OneLineParser)
     for name in SUBCOMMANDS:
         module: ModuleType = importlib.import_module(f'robopocket_ros.cli.{name}')
         sub_parser = sub.add_parser(name, help=module.HELP, description=module.HELP)
@@ -77,5 +102,5 @@ def main(argv: list[str] | None = None) -> None:
         code = 130
     except (RobopocketError, OSError) as exc:
         print(f'robopocket {args.command}: {exc}', file=sys.stderr)
-        code = BAD_INPUT if isinstance(exc, UsageError) else FAILURE
+        code = BAD_INPUT if isinstance(exc, (UsageError, DamagedFileError)) else FAILURE
     sys.exit(code)

@@ -78,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from robopocket_ros.demo.bimanual import run_bimanual_demo
     from robopocket_ros.demo.bimanual_plan import BimanualDemoPlan
     from robopocket_ros.demo.report import summary_line, table
+    from robopocket_ros.demo.run import check_out_dir
 
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt        # SIGTERM stops the nodes like Ctrl-C does
@@ -100,9 +101,10 @@ def run(args: argparse.Namespace) -> int:
             extra['finetune_steps'] = args.finetune_steps
         plan = (kind.quick if args.quick else kind.default)(seed=args.seed, obs=args.obs,
                                                             **extra)
+        out = Path(args.out).expanduser().resolve()
+        check_out_dir(out)
     except DemoError as exc:
         raise UsageError(str(exc)) from exc
-    out = Path(args.out).expanduser().resolve()
     try:
         if isinstance(plan, BimanualDemoPlan):
             doc = run_bimanual_demo(plan, out, progress=not args.no_progress)

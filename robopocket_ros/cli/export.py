@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from robopocket_ros.cli import LiteralChoices
+from robopocket_ros.cli import LiteralChoices, whole_number
 from robopocket_ros.cli.errors import UsageError
 
+MAX_FPS = 30
+"""The phone's camera rate: a faster export would only repeat frames."""
 HELP = 'export recorded episodes as a LeRobot v3.0 dataset or a UMI replay buffer'
 
 
@@ -30,15 +32,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help='only episodes carrying this tag (repeat: all of them)')
     parser.add_argument('--include-incomplete', action='store_true',
                         help='also export episodes saved incomplete')
-    parser.add_argument('--fps', type=float, default=10.0,
-                        help='export rate, steps per second (default 10)')
+    parser.add_argument('--fps', type=whole_number(1, MAX_FPS), default=10,
+                        help=f'export rate, whole steps per second, 1 … {MAX_FPS} (the '
+                             'phone\'s camera rate; default 10, the policy\'s)')
     parser.add_argument('--no-video', action='store_true',
                         help='lerobot: store camera frames as images in the parquet files '
                              'instead of MP4 videos')
     parser.add_argument('--repo-id', default='robopocket/dataset',
                         help='lerobot: the repo_id written into the dataset card')
-    parser.add_argument('--image-size', type=int, default=224,
-                        help='umi: side of the square camera0_rgb frames (default 224)')
+    parser.add_argument('--image-size', type=whole_number(1, 2048), default=224,
+                        help='umi: side of the square camera0_rgb frames, 1 … 2048 '
+                             '(default 224)')
     parser.add_argument('--no-verify', action='store_true',
                         help='skip reading the export back and comparing every frame with '
                              'the episodes before it is moved into place')
@@ -54,15 +58,15 @@ def run(args: argparse.Namespace) -> int:
     root = DataRoot(args.data_root)
     if not root.root.is_dir():
         raise UsageError(f'data root {root.root} does not exist')
-    if not args.fps > 0:
-        raise UsageError(f'--fps must be positive, got {args.fps}')
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        raise UsageError(f'{out} exists: choose another output or pass --force to replace it')
     selection = Selection(kind=None if args.kind == 'all' else args.kind, task=args.task,
                           outcome=args.outcome, tags=tuple(args.tag),
                           include_incomplete=args.include_incomplete)
     records = selection.records(root)
     if not records:
         raise UsageError(f'no episode in {root.root} matches the filters')
-    out = Path(args.out)
     summary: ExportSummary
     if args.format == 'lerobot':
         from robopocket_ros.export.lerobot import LeRobotOptions, export_lerobot

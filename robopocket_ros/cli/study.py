@@ -46,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
 
     from robopocket_ros.study import StudyError, StudyPlan, StudyStopped, run_study
     from robopocket_ros.study.report import summary_line, table
+    from robopocket_ros.study.units import StudyDir
 
     def terminate(signum: int, frame: object) -> None:
         raise KeyboardInterrupt        # SIGTERM stops the nodes like Ctrl-C does
@@ -67,9 +68,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         plan = (StudyPlan.quick if args.quick else StudyPlan.default)(**changes).with_device(
             args.device).with_pace(pace_rate(args))
+        out = Path(args.out).expanduser().resolve()
+        StudyDir(out).check(plan)
     except StudyError as exc:
         raise UsageError(str(exc)) from exc
-    out = Path(args.out).expanduser().resolve()
     try:
         doc = run_study(plan, out, progress=not args.no_progress, stop_after=args.stop_after)
     except StudyStopped:

@@ -13,6 +13,11 @@ class CdrError(DatasetError):
     """Recorded bytes that are not the message they claim to be."""
 
 
+class DamagedFileError(DatasetError):
+    """A data root's file (the index, a bag's metadata) that cannot be read as what it must
+    be; the command line treats it as bad input (exit 2)."""
+
+
 class MirrorError(DatasetError):
     """The source is unreachable or sent something that does not check out (retry later)."""
 

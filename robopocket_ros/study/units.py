@@ -31,9 +31,9 @@ class StudyDir:
     def __init__(self, root: Path) -> None:
         self.root = root
 
-    def claim(self, plan: StudyPlan) -> bool:
-        """Write ``plan.json``, or check that it holds ``plan``; returns whether the study
-        resumes. A different plan raises StudyError naming what differs."""
+    def check(self, plan: StudyPlan) -> bool:
+        """Whether ``plan`` resumes the study here (False: a new one, nothing is written);
+        raises StudyError for a file, a foreign non-empty folder or a different plan."""
         if self.root.exists() and not self.root.is_dir():
             raise StudyError(f'--out {self.root} exists and is not a directory')
         path = self.root / PLAN_FILE
@@ -41,9 +41,6 @@ class StudyDir:
             if self.root.is_dir() and any(self.root.iterdir()):
                 raise StudyError(f'{self.root} is not empty and holds no {PLAN_FILE}: choose a '
                                  'new --out (or delete that directory)')
-            self.root.mkdir(parents=True, exist_ok=True)
-            write_atomic(path, json.dumps({'fingerprint': plan.fingerprint(),
-                                           'plan': plan.to_dict()}, indent=1))
             return False
         try:
             stored = json.loads(path.read_text(encoding='utf8'))
@@ -56,6 +53,16 @@ class StudyDir:
                              f'{changed}): rerun it with the options it was started with, or '
                              'choose a new --out')
         return True
+
+    def claim(self, plan: StudyPlan) -> bool:
+        """:meth:`check`, then write ``plan.json`` for a new study; returns whether the
+        study resumes."""
+        if self.check(plan):
+            return True
+        self.root.mkdir(parents=True, exist_ok=True)
+        write_atomic(self.root / PLAN_FILE, json.dumps({'fingerprint': plan.fingerprint(),
+                                                        'plan': plan.to_dict()}, indent=1))
+        return False
 
     def cell(self, obs: str, seed: int) -> Path:
         """The directory of one (obs, seed)."""

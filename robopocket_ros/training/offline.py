@@ -46,10 +46,17 @@ class TrainResult:
     """Stopped before ``steps`` because the validation loss stopped falling."""
 
 
-def load_config(path: str | Path | None) -> tuple[PolicyConfig, TrainConfig]:
-    """``policy:`` and ``train:`` sections of a YAML file (either may be left out)."""
+DIMS_FROM_DATA = 0
+"""An extras length a config left out: :func:`train_data_root` reads it from the data."""
+
+
+def load_config(path: str | Path | None) -> tuple[PolicyConfig | None, TrainConfig]:
+    """``policy:`` and ``train:`` sections of a YAML file (either may be left out; no
+    ``policy:`` gives None: :func:`train_data_root` then chooses the observation from the
+    data; an extras stream without a length in ``extras_dims`` gets
+    :data:`DIMS_FROM_DATA`)."""
     if path is None:
-        return PolicyConfig(), TrainConfig()
+        return None, TrainConfig()
     import yaml
 
     p = Path(path)
@@ -59,7 +66,19 @@ def load_config(path: str | Path | None) -> tuple[PolicyConfig, TrainConfig]:
         raise TrainingError(f'cannot read training config {p}: {exc}') from exc
     if not isinstance(doc, dict) or set(doc) - {'policy', 'train'}:
         raise TrainingError(f'{p} must be a mapping with sections policy: and train: only')
-    return (PolicyConfig.from_dict(doc.get('policy') or {}),
+    policy = doc.get('policy')
+    if policy is None:
+        return None, TrainConfig.from_dict(doc.get('train') or {})
+    if not isinstance(policy, dict):
+        raise TrainingError(f'{p}: policy: must be a mapping')
+    observation = policy.get('observation') or {}
+    named = observation.get('extras') or [] if isinstance(observation, dict) else []
+    given = policy.get('extras_dims') or {}
+    if not isinstance(given, dict) or not isinstance(named, list):
+        raise TrainingError(f'{p}: policy.extras_dims must be a mapping and '
+                            'policy.observation.extras a list')
+    dims = {**{str(name): DIMS_FROM_DATA for name in named}, **given}
+    return (PolicyConfig.from_dict({**policy, 'extras_dims': dims}),
             TrainConfig.from_dict(doc.get('train') or {}))
 
 
@@ -223,7 +242,7 @@ def train(
 def train_data_root(
     data_root: str | Path,
     out: str | Path,
-    policy_config: PolicyConfig,
+    policy_config: PolicyConfig | None,
     train_config: TrainConfig,
     *,
     resume: bool = False,
@@ -243,11 +262,14 @@ def train_data_root(
     windows); the normaliser is fitted on its statistics; extras lengths come from the data.
     ``validation_root``: held-out episodes (the same filters) whose validation loss is
     scored every ``train_config.validate_every`` steps (see :func:`train`).
+    ``policy_config`` None: the default policy on the observation the episodes carry
+    (:func:`robopocket_ros.training.data_spec.observation_of`, logged in one line).
     """
-    from robopocket_ros.dataset import DataRoot, DatasetError
+    from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
     from robopocket_ros.dataset.reading.samples import SampleDataset
+    from robopocket_ros.training.data_spec import observation_of
 
-    def samples(path: str | Path) -> SampleDataset:
+    def selected(path: str | Path) -> list[EpisodeRecord]:
         root = DataRoot(path)
         if not root.root.is_dir():
             raise TrainingError(f'data root {root.root} does not exist')
@@ -259,14 +281,21 @@ def train_data_root(
                                 + (f' of kind {kind!r}' if kind else '')
                                 + (f' with outcome {outcome!r}' if outcome else '')
                                 + (f' tagged {", ".join(tags)}' if tags else ''))
+        return records
+
+    def samples(records: list[EpisodeRecord]) -> SampleDataset:
         try:
-            return SampleDataset(records, policy_config.observation,
-                                 policy_config.pred_horizon, policy_config.action_dt)
+            return SampleDataset(records, spec, base.pred_horizon, base.action_dt)
         except DatasetError as exc:
             raise TrainingError(f'cannot build training samples: {exc}') from exc
 
-    spec = policy_config.observation
-    dataset = samples(data_root)
+    records = selected(data_root)
+    base = policy_config or PolicyConfig()
+    spec = base.observation
+    if policy_config is None:
+        spec, line = observation_of(records, spec)
+        LOG.info('%s', line)
+    dataset = samples(records)
     try:
         stats = dataset.stats()
     except DatasetError as exc:
@@ -274,11 +303,17 @@ def train_data_root(
     held_out = None
     if validation_root is not None:
         try:
-            held_out = HeldOut.of(samples(validation_root))
+            held_out = HeldOut.of(samples(selected(validation_root)))
         except TrainingError as exc:
             raise TrainingError(f'validation data: {exc}') from exc
     dims = {name: dataset.extras_dims[name] for name in spec.extras}
-    config = policy_config.with_(extras_dims=dims)
+    wrong = {name: (base.extras_dims[name], dim) for name, dim in dims.items()
+             if base.extras_dims.get(name, DIMS_FROM_DATA) not in (DIMS_FROM_DATA, dim)}
+    if wrong:
+        raise TrainingError('extras_dims differ from the data (config, data): '
+                            + ', '.join(f'{n} {a} vs {b}' for n, (a, b) in wrong.items())
+                            + '; leave extras_dims out to read them from the data')
+    config = base.with_(observation=spec, extras_dims=dims)
     LOG.info('%d samples from %d episodes (%d windows dropped as invalid, %d unobservable; '
              '%d episodes skipped, their devices do not fit the policy\'s arms)',
              len(dataset), len(dataset.episode_ids), dataset.dropped_invalid,

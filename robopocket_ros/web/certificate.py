@@ -23,6 +23,8 @@ from robopocket_ros.web.errors import CertificateError
 
 CERT_NAME = 'robopocket-cert.pem'
 KEY_NAME = 'robopocket-key.pem'
+MAX_HOST_NAME = 253
+"""The longest DNS name (RFC 1035); the certificate's common name keeps its first 64."""
 
 
 
@@ -41,7 +43,8 @@ def _subject_alt_names(hosts: list[str]) -> list[x509.GeneralName]:
         try:
             names.append(x509.IPAddress(ipaddress.ip_address(host)))
         except ValueError:
-            if not host or any(c.isspace() or c in '/:@' for c in host):
+            if (not host or len(host) > MAX_HOST_NAME
+                    or any(c.isspace() or c in '/:@' for c in host)):
                 raise CertificateError(f'{host!r} is neither an IP address nor a host '
                                        'name') from None
             names.append(x509.DNSName(host))
@@ -62,8 +65,9 @@ def write_certificate(out: Path, hosts: list[str], days: int = 825,
         for path in (cert_path, key_path):
             if path.exists():
                 raise CertificateError(f'{path} exists: pass --force to replace it')
+    alt_names = x509.SubjectAlternativeName(_subject_alt_names(hosts))
     key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, hosts[0]),
+    name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, hosts[0][:64]),
                       x509.NameAttribute(NameOID.ORGANIZATION_NAME, 'RoboPocket bridge')])
     now = datetime.datetime.now(datetime.UTC)
     cert = (x509.CertificateBuilder()
@@ -72,8 +76,7 @@ def write_certificate(out: Path, hosts: list[str], days: int = 825,
             .serial_number(x509.random_serial_number())
             .not_valid_before(now - datetime.timedelta(minutes=5))
             .not_valid_after(now + datetime.timedelta(days=days))
-            .add_extension(x509.SubjectAlternativeName(_subject_alt_names(hosts)),
-                           critical=False)
+            .add_extension(alt_names, critical=False)
             .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
             .add_extension(x509.KeyUsage(
                 digital_signature=True, key_cert_sign=True, crl_sign=True,
@@ -83,12 +86,16 @@ def write_certificate(out: Path, hosts: list[str], days: int = 825,
             .add_extension(x509.ExtendedKeyUsage([x509.oid.ExtendedKeyUsageOID.SERVER_AUTH]),
                            critical=False)
             .sign(key, hashes.SHA256()))
-    out.mkdir(parents=True, exist_ok=True)
-    write_atomic(key_path, key.private_bytes(
-        serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
-        serialization.NoEncryption()))
-    key_path.chmod(0o600)
-    write_atomic(cert_path, cert.public_bytes(serialization.Encoding.PEM))
-    cert_path.chmod(0o644)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        write_atomic(key_path, key.private_bytes(
+            serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
+            serialization.NoEncryption()))
+        key_path.chmod(0o600)
+        write_atomic(cert_path, cert.public_bytes(serialization.Encoding.PEM))
+        cert_path.chmod(0o644)
+    except OSError as exc:
+        raise CertificateError(f'cannot write the certificate into {out}: '
+                               f'{exc.strerror or exc}') from exc
     fingerprint = cert.fingerprint(hashes.SHA256()).hex(':').upper()
     return CertificateFiles(cert_path, key_path, fingerprint)

@@ -32,19 +32,26 @@ def bridge_address_from_params(path: Path) -> BridgeAddress:
     ``bridge.token``, ``bridge.tls_cert``; the file's first node entry)."""
     try:
         data: Any = yaml.safe_load(path.read_text())
-    except (OSError, yaml.YAMLError) as exc:
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise PairingError(f'cannot read the parameter file {path}: {exc}') from exc
-    try:
-        node = next(iter(data.values()))
-        bridge = node['ros__parameters']['bridge']
-        port, token = int(bridge.get('port', 8765)), str(bridge['token'])
-        tls = bool(bridge.get('tls_cert'))
-    except (AttributeError, KeyError, StopIteration, TypeError, ValueError) as exc:
-        raise PairingError(f'{path} is not a phone_bridge parameter file with '
-                           f'bridge.token: {exc!r}') from exc
+    shape = ('a ROS parameter file looks like `phone_bridge: {ros__parameters: {bridge: '
+             '{token: ..., port: ...}}}`')
+    node = next(iter(data.values()), None) if isinstance(data, dict) and data else None
+    params = node.get('ros__parameters') if isinstance(node, dict) else None
+    if not isinstance(params, dict):
+        raise PairingError(f'{path} is not a ROS parameter file: {shape}')
+    bridge = params.get('bridge') or {}
+    if not isinstance(bridge, dict):
+        raise PairingError(f'{path}: bridge is not a mapping: {shape}')
+    token = bridge.get('token')
     if not token:
         raise PairingError(f'{path} sets no bridge.token: the bridge then makes a random '
                            'one per run (see its log); pass --token')
+    try:
+        port, token, tls = int(bridge.get('port', 8765)), str(token), bool(bridge.get('tls_cert'))
+    except (TypeError, ValueError) as exc:
+        raise PairingError(f'{path}: bridge.port is not a port number: '
+                           f'{bridge.get("port")!r}') from exc
     return BridgeAddress(port, token, tls)
 
 

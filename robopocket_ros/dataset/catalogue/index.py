@@ -22,7 +22,7 @@ from typing import Any
 import yaml
 
 from robopocket_ros.dataset.catalogue.lock import IndexLock
-from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.errors import DamagedFileError, DatasetError
 from robopocket_ros.dataset.meta import EpisodeMeta
 from robopocket_ros.util.atomic import fsync_path, write_atomic
 
@@ -33,15 +33,30 @@ EDIT_NAME = '.edit.json'
 """A label edit in progress (its intent); the index is stale while it exists."""
 
 
-def read_bag_meta(bag: Path) -> EpisodeMeta:
-    """The EpisodeMeta in a finished bag's metadata.yaml ``custom_data``."""
-    meta_path = bag / 'metadata.yaml'
+BAG_INFO_KEY = 'rosbag2_bagfile_information'
+
+
+def read_bag_info(meta_path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
+    """A bag's ``metadata.yaml``: the whole document and its ``rosbag2_bagfile_information``
+    mapping; raises DamagedFileError saying what is wrong with the file."""
     try:
         doc = yaml.safe_load(meta_path.read_text(encoding='utf8'))
-        info = doc['rosbag2_bagfile_information']
-        custom = info.get('custom_data') or {}
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise DatasetError(f'cannot read episode metadata {meta_path}: {exc}') from exc
+    except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
+        raise DamagedFileError(f'cannot read episode metadata {meta_path}: {exc}') from exc
+    info = doc.get(BAG_INFO_KEY) if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise DamagedFileError(f'episode metadata {meta_path} is not rosbag2 metadata: it has '
+                               f'no {BAG_INFO_KEY} mapping at its top')
+    return doc, info
+
+
+def read_bag_meta(bag: Path) -> EpisodeMeta:
+    """The EpisodeMeta in a finished bag's metadata.yaml ``custom_data``."""
+    _, info = read_bag_info(bag / 'metadata.yaml')
+    custom = info.get('custom_data') or {}
+    if not isinstance(custom, dict):
+        raise DamagedFileError(f'episode metadata {bag / "metadata.yaml"}: custom_data is not '
+                               'a mapping')
     for rel in info.get('relative_file_paths') or []:
         if not (bag / rel).is_file():
             raise DatasetError(f'bag {bag} lacks its storage file {rel}')
@@ -83,6 +98,8 @@ class EpisodeIndex:
         self._stamp: tuple[int, int, int] | None = None
         """The file's (inode, size, mtime) after this object's last write: another
         process rewrote it if they differ."""
+        self._skipped: set[tuple[Path, str]] = set()
+        """The unreadable bags already logged (each is logged once, with its reason)."""
 
     def episode_dirs(self) -> list[Path]:
         """The finished bags on disk, sorted by name."""
@@ -98,7 +115,9 @@ class EpisodeIndex:
             try:
                 metas.append(read_bag_meta(bag))
             except DatasetError as exc:
-                LOG.error('skipping unreadable episode %s: %s', bag, exc)
+                if (bag, str(exc)) not in self._skipped:
+                    self._skipped.add((bag, str(exc)))
+                    LOG.error('skipping unreadable episode %s: %s', bag, exc)
         return sorted(metas, key=index_key)
 
     def load(self) -> list[EpisodeMeta]:
@@ -114,9 +133,14 @@ class EpisodeIndex:
         return self.scan_bags()
 
     def ensure(self) -> list[EpisodeMeta]:
-        """Rewrite the index from the bags if it does not list exactly the episodes on disk."""
+        """Rewrite the index from the bags if it does not list exactly the episodes on disk
+        or cannot be read (the bags are the truth; a damaged index is logged)."""
         with self.lock:
-            current = self._current()
+            try:
+                current = self._current()
+            except DamagedFileError as exc:
+                LOG.warning('%s: rewriting it from the bags', str(exc).split('; ')[0])
+                current = None
             return self.rebuild() if current is None else current
 
     def rebuild(self) -> list[EpisodeMeta]:
@@ -208,11 +232,19 @@ def index_key(meta: EpisodeMeta) -> tuple[int, str]:
     return meta.start_ns, meta.episode_id
 
 
+REBUILD_HINT = ('rebuild it from the bags with `robopocket episodes rebuild-index --data-root '
+                'DIR` (DataRoot.rebuild_index() in Python)')
+
+
 def parse_index(path: Path) -> list[EpisodeMeta]:
     """The entries of an index file (a last line cut short by a crash is left out); raises
-    DatasetError naming a bad line."""
+    DamagedFileError naming a bad line."""
     metas = []
-    text = path.read_text(encoding='utf8')
+    try:
+        text = path.read_text(encoding='utf8')
+    except UnicodeDecodeError as exc:
+        raise DamagedFileError(f'{path}: not UTF-8 text ({exc.reason} at byte {exc.start}); '
+                           f'{REBUILD_HINT}') from exc
     lines = text.splitlines()
     if lines and not text.endswith('\n'):
         lines.pop()
@@ -222,6 +254,6 @@ def parse_index(path: Path) -> list[EpisodeMeta]:
         try:
             metas.append(EpisodeMeta.from_dict(json.loads(line)))
         except (json.JSONDecodeError, DatasetError) as exc:
-            raise DatasetError(f'{path}:{number}: bad index line ({exc}); '
-                               'rebuild it with DataRoot.rebuild_index()') from exc
+            raise DamagedFileError(f'{path}:{number}: bad index line ({exc}); '
+                               f'{REBUILD_HINT}') from exc
     return metas

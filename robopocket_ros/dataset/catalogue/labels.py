@@ -28,7 +28,12 @@ from typing import Final, Literal, get_args
 
 import yaml
 
-from robopocket_ros.dataset.catalogue.index import EpisodeRecord, index_key, read_bag_meta
+from robopocket_ros.dataset.catalogue.index import (
+    EpisodeRecord,
+    index_key,
+    read_bag_info,
+    read_bag_meta,
+)
 from robopocket_ros.dataset.catalogue.root import Catalogue
 from robopocket_ros.dataset.errors import DatasetError, UnknownEpisodeError
 from robopocket_ros.dataset.meta import EpisodeMeta, check_episode_id
@@ -229,11 +234,7 @@ def write_labels(bag: Path, meta: EpisodeMeta) -> None:
     """Rewrite a finished bag's ``metadata.yaml`` atomically with ``meta`` as its robopocket
     ``custom_data``; every other rosbag2 field stays as it is."""
     path = bag / 'metadata.yaml'
-    try:
-        doc = yaml.safe_load(path.read_text(encoding='utf8'))
-        info = doc['rosbag2_bagfile_information']
-    except (OSError, yaml.YAMLError, KeyError, TypeError) as exc:
-        raise DatasetError(f'cannot read episode metadata {path}: {exc}') from exc
+    doc, info = read_bag_info(path)
     others = {k: v for k, v in (info.get('custom_data') or {}).items()
               if not k.startswith(_PREFIX)}
     info['custom_data'] = {**others, **meta.to_custom_data()}

@@ -267,6 +267,8 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
         if missing:
             raise DatasetError(f'the policy needs extras {missing} that no episode recorded')
         dim = spec.low_dim_size(self.extras_dims)
+        numbered = [(i, p) for i, p in enumerate(parts) if len(p.stamp_ns)]
+        parts = [p for _, p in numbered]     # an empty part's arrays have no columns
         self.low_dim = np.concatenate([p.low_dim for p in parts]) if parts else np.zeros(
             (0, dim), np.float32)
         self.action = np.concatenate([p.action for p in parts]) if parts else np.zeros(
@@ -276,7 +278,7 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
         self.stamp_ns = np.concatenate([p.stamp_ns for p in parts]) if parts else np.zeros(
             0, np.int64)
         self.episode_index = np.concatenate(
-            [np.full(len(p.stamp_ns), i, np.int32) for i, p in enumerate(parts)]
+            [np.full(len(p.stamp_ns), i, np.int32) for i, p in numbered]
         ) if parts else np.zeros(0, np.int32)
         self.image: npt.NDArray[np.uint8] | None = None
         shape = spec.image_shape
@@ -328,10 +330,26 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
             item['image'] = torch.from_numpy(self.image[index])
         return item
 
+    def empty_reason(self) -> str:
+        """Why the episodes gave no sample, in one line."""
+        read = len(self.episode_ids)
+        if not read:
+            return (f'none of the {len(self.skipped)} episodes fits the policy\'s arms'
+                    if self.skipped else 'no episodes')
+        why = []
+        if self.dropped_unobservable:
+            why.append(f'{self.dropped_unobservable} windows had no camera image (the policy '
+                       'observes images: do these episodes carry any?)')
+        if self.dropped_invalid:
+            why.append(f'{self.dropped_invalid} windows held frames the validator marked '
+                       'invalid')
+        return (f'{read} episode(s) read, ' + ('; '.join(why) if why else
+                                              'each too short for one action step'))
+
     def stats(self) -> SampleStats:
         """Normaliser statistics: low-dim over all samples, actions over masked-in steps."""
         if not len(self):
-            raise DatasetError('no samples: cannot compute statistics of an empty dataset')
+            raise DatasetError(f'no samples: {self.empty_reason()}')
         steps = self.action[self.action_mask].astype(np.float64)
         low = self.low_dim.astype(np.float64)
         return SampleStats(
