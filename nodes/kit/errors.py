@@ -11,3 +11,8 @@ class ParameterError(RobopocketError):
 
 class UnknownParameterError(ParameterError):
     """An override of a parameter the node does not declare."""
+
+
+class GraphQueryError(RobopocketError):
+    """The ROS graph did not answer a command-line query: no such node, or its parameter
+    services timed out."""

@@ -21,15 +21,18 @@ EDITS = ('label', 'delete', 'restore')
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of ``robopocket episodes``."""
     parser.add_argument('action', nargs='?', default='list',
-                        choices=('list', *EDITS, 'trash', 'rebuild-index', 'recover'),
-                        help='list (default); label ID: set its outcome, add or remove tags; '
+                        choices=('list', 'info', *EDITS, 'trash', 'rebuild-index',
+                                 'recover'),
+                        help='list (default); info ID: what the bag holds (what `ros2 bag '
+                             'info` prints, and its robopocket metadata); '
+                             'label ID: set its outcome, add or remove tags; '
                              'delete ID: move it into trash/; restore ID: back from trash/; '
                              'trash: list trash/ (these work while a dataset_writer runs); '
                              'rebuild-index: rewrite index.jsonl from the bags; recover: '
                              'finalise or quarantine what a crash left in .incoming/ (not '
                              'while a dataset_writer runs on the root)')
     parser.add_argument('episode', nargs='?', metavar='ID',
-                        help='the episode id (label, delete, restore)')
+                        help='the episode id (info, label, delete, restore)')
     parser.add_argument('--data-root', default='~/robopocket_data', help='dataset directory')
     parser.add_argument('--kind', metavar='KIND',
                         choices=LiteralChoices('robopocket_ros.domain.events', 'EpisodeKind'),
@@ -61,6 +64,8 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f'data root {root.root} does not exist')
     if args.action in EDITS:
         return _edit(root, args)
+    if args.action == 'info':
+        return _info(root, args)
     if args.action in ('list', 'trash'):
         if args.action == 'list':
             records = root.episodes(kind=args.kind, task=args.task, device=args.device,
@@ -111,6 +116,45 @@ def _edit(root: DataRoot, args: argparse.Namespace) -> int:
             print(f'restored {labels.restore(root, args.episode).path}')
     except (UnknownEpisodeError, EventError) as exc:
         raise UsageError(str(exc)) from exc
+    return 0
+
+
+def _info(root: DataRoot, args: argparse.Namespace) -> int:
+    """Print one bag's rosbag2 summary and its robopocket metadata."""
+    from rosbags.rosbag2 import Reader
+    from rosbags.rosbag2.errors import ReaderError
+
+    from robopocket_ros.dataset.errors import UnknownEpisodeError
+
+    if not args.episode:
+        raise UsageError('episodes info needs an episode ID')
+    try:
+        record = root.episode(args.episode)
+    except UnknownEpisodeError as exc:
+        raise UsageError(str(exc)) from exc
+    try:
+        with Reader(record.path) as reader:
+            files = sorted(p.name for p in record.path.iterdir() if p.is_file())
+            size = sum((record.path / f).stat().st_size for f in files)
+            print(f'Files:        {", ".join(files)}\n'
+                  f'Bag size:     {size / 1e6:.1f} MB\n'
+                  f'Duration:     {reader.duration / 1e9:.3f} s\n'
+                  f'Start:        {reader.start_time} ns\n'
+                  f'End:          {reader.end_time} ns\n'
+                  f'Messages:     {reader.message_count}\n'
+                  'Topics:')
+            for c in sorted(reader.connections, key=lambda c: c.topic):
+                print(f'  {c.topic}  {c.msgtype}  {c.msgcount} msgs')
+    except ReaderError as exc:
+        raise UsageError(f'cannot read the bag of {args.episode}: {exc}') from exc
+    if args.json:
+        print(json.dumps(record.announcement()))
+    else:
+        m = record.meta
+        print(f'Robopocket:   {m.kind}, {m.status}{f" ({m.reason})" if m.reason else ""}, '
+              f'device {m.device}, user {m.user or "-"}, task {m.task or "-"}, '
+              f'{m.frames} frames ({m.invalid_frames} invalid), model {m.model_version or "-"}, '
+              f'outcome {m.outcome or "-"}, tags {",".join(m.tags) or "-"}')
     return 0
 
 

@@ -41,7 +41,7 @@ from robopocket_ros.dataset.catalogue.index import (
     read_bag_meta,
 )
 from robopocket_ros.dataset.catalogue.lock import WriterLock
-from robopocket_ros.dataset.errors import DatasetError
+from robopocket_ros.dataset.errors import DatasetError, UnknownEpisodeError
 from robopocket_ros.dataset.meta import EpisodeMeta, check_episode_id
 from robopocket_ros.util.atomic import fsync_path
 
@@ -148,7 +148,7 @@ class Catalogue:
         """One finished episode by id."""
         bag = self.episodes_dir / check_episode_id(episode_id)
         if not bag.is_dir():
-            raise DatasetError(f'no episode {episode_id!r} in {self.episodes_dir}')
+            raise UnknownEpisodeError(f'no episode {episode_id!r} in {self.episodes_dir}')
         return EpisodeRecord(read_bag_meta(bag), bag)
 
     # -- writing ------------------------------------------------------------------------------
