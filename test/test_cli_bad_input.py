@@ -127,6 +127,9 @@ def test_bad_arguments_and_files_of_each_command(mixed_root: Path, tmp_path: Pat
         (('train', root, '--out', 'x.ckpt', '--kind', 'teleop'), 'invalid choice'),
         (('episodes', '--status', 'done'), 'invalid choice'),
         (('nonsense',), 'invalid choice'),
+        (('up', '--tls-cert', str(a_file)), '--tls-cert and --tls-key go together'),
+        (('up', '--params-file', str(a_file)), 'is not a folder'),
+        (('up', '--nodes', 'everything'), 'invalid choice'),
     ]
     for args, needle in cases:
         err = _assert_bad_input(_run(*args, cwd=tmp_path), needle)

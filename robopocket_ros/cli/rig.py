@@ -47,5 +47,6 @@ def run(args: argparse.Namespace) -> int:
           'bar with a ruler, and fix it flat where both phones see it. Give the aligner the '
           'measured side:\n'
           f'  ros2 run robopocket_ros rig_aligner --ros-args -p marker.size_m:=<measured m> '
-          f'-p marker.dictionary:={spec.dictionary} -p marker.marker_id:={spec.marker_id}')
+          f'-p marker.dictionary:={spec.dictionary} -p marker.marker_id:={spec.marker_id}\n'
+          '  (without a ROS install: .venv/bin/rig_aligner with the same --ros-args)')
     return 0

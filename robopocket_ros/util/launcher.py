@@ -24,6 +24,10 @@ ALL_NODES: tuple[str, ...] = (
 )
 """The nodes a lab runs on one machine (bag_replay is run by hand for offline PI)."""
 
+NODES: tuple[str, ...] = (*ALL_NODES, 'bag_replay', 'policy_runner', 'sim_robot',
+                          'rig_aligner')
+"""Every node the package ships (``robopocket up --nodes`` takes any of them)."""
+
 DATA_ROOT_NODES: tuple[str, ...] = ('dataset_writer', 'trainer')
 """The nodes with a ``data_root`` parameter (``robopocket up --data-root``, launch arg)."""
 
@@ -60,9 +64,13 @@ class NodeSpec:
         return args
 
 
-def default_spec(name: str, overrides: Mapping[str, str] | None = None) -> NodeSpec:
-    """The spec of a node with its parameter file from config/."""
-    return NodeSpec(name, config_file(f'{name}.yaml'), dict(overrides or {}))
+def default_spec(name: str, overrides: Mapping[str, str] | None = None,
+                 params_dir: Path | None = None) -> NodeSpec:
+    """The spec of a node with its parameter file ``<name>.yaml`` from ``params_dir`` when
+    it holds one, else from config/."""
+    own = None if params_dir is None else params_dir / f'{name}.yaml'
+    path = own if own is not None and own.is_file() else config_file(f'{name}.yaml')
+    return NodeSpec(name, path, dict(overrides or {}))
 
 
 class Supervisor:
