@@ -231,6 +231,27 @@ def test_stale_index_is_rebuilt_on_acquire(tmp_path: Path) -> None:
         root.release()
 
 
+def test_an_index_that_lags_the_bags_reads_only_the_bags_it_does_not_list(
+        root: DataRoot) -> None:
+    """A commit between its bag's move and its index line (or a crash there) costs one bag
+    read, not a scan of the root: the writer's status timer reads the index while the disk
+    thread commits, and a full scan there once starved the recorder for 11 s."""
+    for i in range(3):
+        start = T0 + i * 10**9
+        write_episode(root, make_meta(f'ep{i}', start_ns=start, user='ana'),
+                      line_episode(DEV, start, 2, images=False))
+    lines = root.index_path.read_text().splitlines()
+    root.index_path.write_text('\n'.join(lines[:2]) + '\n')           # ep2's line not yet written
+    listed = root.episodes_dir / 'ep0' / 'metadata.yaml'
+    listed.write_text(listed.read_text().replace('user: ana', 'user: bob'))
+    metas = root.load_index()
+    assert [m.episode_id for m in metas] == ['ep0', 'ep1', 'ep2']
+    assert [m.user for m in metas] == ['ana', 'ana', 'ana']    # ep0 as listed, not re-read
+    import shutil
+    shutil.rmtree(root.episodes_dir / 'ep1')                  # a bag gone: its line is ignored
+    assert [m.episode_id for m in root.load_index()] == ['ep0', 'ep2']
+
+
 def test_frames_align_gripper_image_extras_and_validity(root: DataRoot) -> None:
     period = 33_333_333
     msgs = []

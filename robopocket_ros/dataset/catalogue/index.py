@@ -34,13 +34,15 @@ EDIT_NAME = '.edit.json'
 
 
 BAG_INFO_KEY = 'rosbag2_bagfile_information'
+SAFE_LOADER = getattr(yaml, 'CSafeLoader', yaml.SafeLoader)
+"""libyaml's safe loader where PyYAML has it (several times faster on a root of bags)."""
 
 
 def read_bag_info(meta_path: Path) -> tuple[dict[str, Any], dict[str, Any]]:
     """A bag's ``metadata.yaml``: the whole document and its ``rosbag2_bagfile_information``
     mapping; raises DamagedFileError saying what is wrong with the file."""
     try:
-        doc = yaml.safe_load(meta_path.read_text(encoding='utf8'))
+        doc = yaml.load(meta_path.read_text(encoding='utf8'), Loader=SAFE_LOADER)
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
         raise DamagedFileError(f'cannot read episode metadata {meta_path}: {exc}') from exc
     info = doc.get(BAG_INFO_KEY) if isinstance(doc, dict) else None
@@ -110,8 +112,11 @@ class EpisodeIndex:
 
     def scan_bags(self) -> list[EpisodeMeta]:
         """Every finished episode's metadata, read from the bags alone, in index order."""
+        return self._read_bags(self.episode_dirs())
+
+    def _read_bags(self, bags: Iterable[Path]) -> list[EpisodeMeta]:
         metas = []
-        for bag in self.episode_dirs():
+        for bag in bags:
             try:
                 metas.append(read_bag_meta(bag))
             except DatasetError as exc:
@@ -120,17 +125,29 @@ class EpisodeIndex:
                     LOG.error('skipping unreadable episode %s: %s', bag, exc)
         return sorted(metas, key=index_key)
 
+    def _reconciled(self, metas: list[EpisodeMeta]) -> list[EpisodeMeta]:
+        """The entries of exactly the bags on disk: ``metas``' for the bags they list, read
+        from the bag for the others (a commit between its move and its index line, a
+        crash before the line); the cost grows with the difference, not the root."""
+        on_disk = {p.name: p for p in self.episode_dirs()}
+        kept = [m for m in metas if m.episode_id in on_disk]
+        listed = {m.episode_id for m in kept}
+        if len(kept) == len(on_disk):
+            return kept
+        unlisted = [bag for name, bag in sorted(on_disk.items()) if name not in listed]
+        LOG.debug('index %s lags %d bag(s): reading them', self.path, len(unlisted))
+        return sorted([*kept, *self._read_bags(unlisted)], key=index_key)
+
     def load(self) -> list[EpisodeMeta]:
-        """The index as written; rebuilt in memory from the bags if it is missing or stale."""
-        current = self._current()
-        if current is not None:
-            return current
+        """The index as written, reconciled with the bags on disk (only the bags it does
+        not list are read); every bag is read while a label edit is pending or without
+        an index file."""
         if self.edit_path.exists():
             LOG.info('a label edit of %s is pending: reading the bags', self.path.parent)
-        elif self.path.is_file():
-            LOG.warning('index %s does not match %s: reading the bags', self.path,
-                        self.episodes_dir)
-        return self.scan_bags()
+            return self.scan_bags()
+        if not self.path.is_file():
+            return self.scan_bags()
+        return self._reconciled(parse_index(self.path))
 
     def ensure(self) -> list[EpisodeMeta]:
         """Rewrite the index from the bags if it does not list exactly the episodes on disk
@@ -178,14 +195,12 @@ class EpisodeIndex:
             self._write(self._others(episode_id))
 
     def _others(self, episode_id: str) -> list[EpisodeMeta]:
-        """The entries of every episode on disk except ``episode_id``: the index file's if it
-        lists them, else the bags'."""
-        on_disk = {p.name for p in self.episode_dirs()} - {episode_id}
-        metas = parse_index(self.path) if self.path.is_file() else []
-        metas = [m for m in metas if m.episode_id != episode_id]
-        if {m.episode_id for m in metas} != on_disk:
-            metas = [m for m in self.scan_bags() if m.episode_id != episode_id]
-        return metas
+        """The entries of every episode on disk except ``episode_id``: the index file's,
+        reconciled with the bags (all of them read while a label edit is pending)."""
+        if self.edit_path.exists() or not self.path.is_file():
+            return [m for m in self.scan_bags() if m.episode_id != episode_id]
+        metas = [m for m in parse_index(self.path) if m.episode_id != episode_id]
+        return [m for m in self._reconciled(metas) if m.episode_id != episode_id]
 
     def _current(self) -> list[EpisodeMeta] | None:
         """The index file's entries if it lists exactly the bags on disk and no edit is
