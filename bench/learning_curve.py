@@ -61,7 +61,7 @@ from robopocket_ros.demo.plan import EVAL_SEED, DemoPlan
 from robopocket_ros.policy import Checkpoint, DiffusionPolicy
 from robopocket_ros.policy.normalizer import Normalizer
 from robopocket_ros.sim import GRIP_THRESHOLD, ExpertPolicy, SimConfig, evaluate
-from robopocket_ros.sim.scoring import STAGES, block_stages
+from robopocket_ros.sim.scoring import STAGES, block_stages, first_close_summary
 from robopocket_ros.training import train
 from robopocket_ros.training.trainer import Trainer
 from robopocket_ros.training.validation import HeldOut, action_error, flattened_at
@@ -151,7 +151,27 @@ def run_cell(out: Path, obs: str, demos: int, max_demos: int, args: argparse.Nam
     checkpoint = Checkpoint.load(ckpt_path)
     trainer = Trainer.resume(checkpoint, config, config.steps, 'cpu')
     error = action_error(trainer, held, GRIP_THRESHOLD)
-    policy = DiffusionPolicy.from_checkpoint(checkpoint, 'cpu')
+    return {
+        'obs': obs, 'demos': demos, 'samples': len(data), 'held_out_samples': held.samples,
+        'steps': result.steps, 'converged': result.converged,
+        'flattened_at': flattened_at(result.validation) if result.validation else None,
+        'best_validation': min((v for _, v in result.validation), default=None),
+        'validation': [list(p) for p in result.validation],
+        'final_train_loss': result.final_loss,
+        'action_error': {'position_m': error.position_m, 'width_m': error.width_m,
+                         'grip_agreement': error.grip_agreement},
+        'train_s': round(train_s, 1), 'steps_per_s': round(result.steps / train_s, 2),
+        **score_cell(out, obs, demos, args.layouts),
+    }
+
+
+def score_cell(out: Path, obs: str, demos: int, layouts: int) -> dict[str, Any]:
+    """A cell's checkpoint on the evaluation layouts: score, points histogram, block
+    stages and how far its first close missed (``sim.scoring.first_close_summary``)."""
+    spec = _policy_config(obs).observation
+    masked = _masked(obs)
+    policy = DiffusionPolicy.from_checkpoint(Checkpoint.load(out / f'{obs}-{demos}.ckpt'),
+                                             'cpu')
     queries = 0
 
     def predict(observations: list[Any]) -> Any:
@@ -162,43 +182,40 @@ def run_cell(out: Path, obs: str, demos: int, max_demos: int, args: argparse.Nam
         return policy.predict(observations, seed=queries)
 
     started = time.monotonic()
-    layouts = list(range(EVAL_SEED, EVAL_SEED + args.layouts))
-    scored = evaluate(predict, spec, layouts, SimConfig(),
-                      exec_horizon=policy_config.exec_horizon)
-    eval_s = time.monotonic() - started
+    config = SimConfig()
+    scored = evaluate(predict, spec, list(range(EVAL_SEED, EVAL_SEED + layouts)), config,
+                      exec_horizon=policy.config.exec_horizon)
     stages = Counter(stage for s in scored.scores for stage in block_stages(s))
     return {
-        'obs': obs, 'demos': demos, 'samples': len(data), 'held_out_samples': held.samples,
-        'steps': result.steps, 'converged': result.converged,
-        'flattened_at': flattened_at(result.validation) if result.validation else None,
-        'best_validation': min((v for _, v in result.validation), default=None),
-        'validation': [list(p) for p in result.validation],
-        'final_train_loss': result.final_loss,
         'score': scored.mean_score, 'success_rate': scored.success_rate,
         'scores': [s.normalized for s in scored.scores],
         'points_histogram': [sum(1 for s in scored.scores if s.points == p) for p in range(10)],
         'block_stages': {stage: stages.get(stage, 0) for stage in STAGES},
-        'action_error': {'position_m': error.position_m, 'width_m': error.width_m,
-                         'grip_agreement': error.grip_agreement},
-        'train_s': round(train_s, 1), 'eval_s': round(eval_s, 1),
-        'steps_per_s': round(result.steps / train_s, 2),
+        'first_close': first_close_summary(scored.scores, config.difficulty.grasp_tolerance),
+        'eval_s': round(time.monotonic() - started, 1),
     }
 
 
-def expert_limit(out: Path, layouts: int) -> float:
+def expert_limit(out: Path, layouts: int) -> dict[str, Any]:
+    """The scripted expert on the evaluation layouts: score and first-close miss."""
     path = out / 'expert.json'
-    if not path.exists():
+    if not path.exists() or 'first_close' not in json.loads(path.read_text()):
         spec = _plan('sim_state').spec()
-        score = evaluate(ExpertPolicy(spec), spec, range(EVAL_SEED, EVAL_SEED + layouts),
-                         SimConfig()).mean_score
-        path.write_text(json.dumps({'score': score}))
-    return float(json.loads(path.read_text())['score'])
+        config = SimConfig()
+        result = evaluate(ExpertPolicy(spec), spec, range(EVAL_SEED, EVAL_SEED + layouts),
+                          config)
+        path.write_text(json.dumps({
+            'score': result.mean_score,
+            'first_close': first_close_summary(result.scores,
+                                               config.difficulty.grasp_tolerance)}))
+    return dict(json.loads(path.read_text()))
 
 
-def summarise(out: Path, cells: list[dict[str, Any]], expert: float) -> None:
+def summarise(out: Path, cells: list[dict[str, Any]], limit: dict[str, Any]) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
+    expert = float(limit['score'])
     kinds = sorted({c['obs'] for c in cells})
     columns = min(3, len(kinds))
     rows = -(-len(kinds) // columns)
@@ -230,16 +247,29 @@ def summarise(out: Path, cells: list[dict[str, Any]], expert: float) -> None:
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(str(out / 'scores.png'))
-    (out / 'report.json').write_text(json.dumps({'expert': expert, 'cells': cells}, indent=1))
-    print(f"{'obs':16} {'demos':>5} {'steps':>6} {'flat@':>6} {'val':>7} {'score':>6} "
-          f"{'pos err':>8} {'grip ok':>7}  stages ({', '.join(STAGES)})")
+    (out / 'report.json').write_text(json.dumps({'expert': expert, 'expert_first_close':
+                                                  limit.get('first_close'), 'cells': cells},
+                                                 indent=1))
+    print(f"{'obs':18} {'demos':>5} {'steps':>6} {'flat@':>6} {'val':>7} {'score':>6} "
+          f"{'pos err':>8} {'grip ok':>7} {'1st close miss':>15}  stages "
+          f"({', '.join(STAGES)})")
     for c in sorted(cells, key=lambda c: (c['obs'], c['demos'])):
         stages = ' '.join(str(c['block_stages'][s]) for s in STAGES)
-        print(f"{c['obs']:16} {c['demos']:5d} {c['steps']:6d} {c['flattened_at']!s:>6} "
+        print(f"{c['obs']:18} {c['demos']:5d} {c['steps']:6d} {c['flattened_at']!s:>6} "
               f"{c['best_validation']:7.4f} {c['score']:6.3f} "
               f"{c['action_error']['position_m'] * 100:6.2f}cm "
-              f"{c['action_error']['grip_agreement']:7.3f}  {stages}")
-    print(f'scripted expert on the same layouts: {expert:.3f}')
+              f"{c['action_error']['grip_agreement']:7.3f} {_miss(c.get('first_close')):>15}"
+              f"  {stages}")
+    print(f"scripted expert on the same layouts: {expert:.3f}, first close "
+          f"{_miss(limit.get('first_close'))}")
+
+
+def _miss(summary: dict[str, Any] | None) -> str:
+    """``median / p90 cm (share ≤ tolerance)`` of a first-close summary."""
+    if not summary or not summary.get('episodes'):
+        return '-'
+    return (f"{summary['median_m'] * 100:.1f}/{summary['p90_m'] * 100:.1f}cm "
+            f"({summary['within_tolerance']:.2f})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -257,6 +287,9 @@ def main(argv: list[str] | None = None) -> int:
                         help='only write the report of the cells finished so far')
     parser.add_argument('--reclaim', action='store_true',
                         help='clear the claims of unfinished cells (after an interruption)')
+    parser.add_argument('--rescore', action='store_true',
+                        help='score the finished cells that lack the first-close miss again '
+                             'from their checkpoints (training figures kept)')
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format='%(asctime)s %(name)s: %(message)s')
     torch.set_num_threads(args.threads)
@@ -269,6 +302,14 @@ def main(argv: list[str] | None = None) -> int:
                 (args.out / f'{obs}-{demos}.claim').unlink(missing_ok=True)
     for i, (obs, demos) in enumerate(cells):
         path = args.out / f'{obs}-{demos}.json'
+        if args.rescore and i % n == k and path.exists():
+            cell = json.loads(path.read_text())
+            if 'first_close' not in cell:
+                fresh = score_cell(args.out, obs, demos, args.layouts)
+                LOG.info('cell %s, %d demos rescored: %.3f (was %.3f), first close %s', obs,
+                         demos, fresh['score'], cell['score'], _miss(fresh['first_close']))
+                path.write_text(json.dumps({**cell, **fresh}))
+            continue
         if args.summary or i % n != k or path.exists():
             continue
         try:

@@ -18,6 +18,8 @@ from robopocket_ros.sim import (
     sample_layout,
     top_down_pose,
 )
+from robopocket_ros.sim.scoring import first_close_summary, score_episode
+from robopocket_ros.wire.topics import GRIPPER_STROKE_M
 
 
 def test_same_seed_gives_same_layout_and_different_seeds_differ() -> None:
@@ -70,6 +72,22 @@ def test_closing_beyond_the_grasp_tolerance_grasps_nothing() -> None:
     world.teleport(tcp=_above(world, 1, dx=0.015))
     assert world.step(world.state.tcp, 0.0).held == -1
     assert world.record.empty_closes == 1
+
+
+def test_the_first_close_records_how_far_it_missed_its_nearest_block() -> None:
+    world = World.from_seed(1, SimConfig(difficulty=Difficulty(grasp_tolerance=0.01)))
+    assert world.record.first_close is None
+    world.teleport(tcp=_above(world, 1, dx=0.015, dz=0.005))
+    world.step(world.state.tcp, 0.0)
+    assert world.record.first_close == pytest.approx((0.015, 0.005))
+    world.step(world.state.tcp, GRIPPER_STROKE_M)
+    world.teleport(tcp=_above(world, 1))
+    world.step(world.state.tcp, 0.0)                     # a later close changes nothing
+    assert world.record.first_close == pytest.approx((0.015, 0.005))
+    scores = [score_episode(world.record, world.state)]
+    assert first_close_summary(scores, 0.02) == pytest.approx(
+        {'episodes': 1, 'median_m': 0.015, 'p90_m': 0.015, 'within_tolerance': 1.0})
+    assert first_close_summary(scores, 0.01)['within_tolerance'] == 0.0
 
 
 def test_a_tilted_gripper_does_not_grasp() -> None:

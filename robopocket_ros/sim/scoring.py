@@ -13,6 +13,8 @@ import bisect
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numpy as np
+
 from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.world import N_BLOCKS, EpisodeRecord, SceneState
 
@@ -56,6 +58,8 @@ class EpisodeScore:
     sorted_order: tuple[int, ...]
     steps: int
     final_box: tuple[int, ...] = ()
+    first_close: tuple[float, float] | None = None
+    """Horizontal and vertical miss (m) of the first close (``EpisodeRecord.first_close``)."""
 
     @property
     def normalized(self) -> float:
@@ -78,7 +82,21 @@ def score_episode(record: EpisodeRecord, final: SceneState) -> EpisodeScore:
     block_points = tuple(3 if i in done else partial[i] for i in range(N_BLOCKS))
     return EpisodeScore(points=score_points(partial, order), block_points=block_points,
                         sorted_order=tuple(order), steps=final.step,
-                        final_box=tuple(int(b) for b in final.in_box))
+                        final_box=tuple(int(b) for b in final.in_box),
+                        first_close=record.first_close)
+
+
+def first_close_summary(scores: Sequence[EpisodeScore], tolerance_m: float
+                        ) -> dict[str, float | int]:
+    """How far the first close of each episode missed its nearest block horizontally:
+    median and 90th percentile (m), the share within ``tolerance_m`` and the episodes
+    that closed at all."""
+    misses = sorted(s.first_close[0] for s in scores if s.first_close is not None)
+    if not misses:
+        return {'episodes': 0}
+    return {'episodes': len(misses), 'median_m': float(np.median(misses)),
+            'p90_m': float(np.percentile(misses, 90)),
+            'within_tolerance': sum(m <= tolerance_m for m in misses) / len(misses)}
 
 
 STAGES = ('not_reached', 'not_grasped', 'not_placed', 'wrong_box', 'out_of_order', 'sorted')

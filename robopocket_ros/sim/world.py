@@ -245,6 +245,9 @@ class EpisodeRecord:
     """Step at which each block last landed in its own box (-1: never / taken out again)."""
     empty_closes: int = 0
     """Times the gripper closed on nothing."""
+    first_close: tuple[float, float] | None = None
+    """Horizontal and vertical offset (m) of the TCP from the block nearest it (of those on
+    the table) when the gripper first closed; None: it never closed."""
 
 
 class World:
@@ -307,6 +310,11 @@ class World:
         tilt = approach_tilt(tcp)
         offset = blocks - tcp[:3, 3]
         horizontal = np.linalg.norm(offset[:, :2], axis=-1)
+        free = np.flatnonzero(in_box < 0)
+        if self.record.first_close is None and free.size:
+            nearest = int(free[np.argmin(horizontal[free])])
+            self.record.first_close = (float(horizontal[nearest]),
+                                       float(abs(offset[nearest, 2])))
         ok = ((horizontal <= diff.grasp_tolerance)
               & (np.abs(offset[:, 2]) <= diff.grasp_height_tolerance))
         if tilt > diff.grasp_tilt_tolerance or not ok.any():
