@@ -20,5 +20,11 @@ bag_replay:
     exclude: [episode, validity, robot/joint_states, foresight/]
     # Wait this long after start-up before the first message, so that subscribers can connect (s)
     delay_s: 0.5
+    # Before playing, wait until every stream topic played has this many subscribers matched (0: do not wait; the subscribers of offline PI: the inference node and a dataset writer are 2)
+    wait_for_subscribers: 0
+    # Give up waiting for subscribers after this long and play anyway, naming the topics short of them (s)
+    wait_timeout_s: 30.0
+    # After the last message, wait up to this long for every matched subscriber to acknowledge what was published (reliable topics) before the summary and exit (s)
+    ack_timeout_s: 5.0
     # Shut down after the last message (when not looping)
     exit_when_done: true

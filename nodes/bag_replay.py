@@ -23,7 +23,8 @@ from typing import Any
 from builtin_interfaces.msg import Time
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.qos import QoSProfile
+from rclpy.duration import Duration
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import String
 
@@ -69,6 +70,17 @@ class BagReplayConfig:
                                  'trailing / excludes every topic under it)')
     delay_s: float = setting(0.5, 'Wait this long after start-up before the first message, so '
                              'that subscribers can connect (s)', range=(0.0, 3600.0))
+    wait_for_subscribers: int = setting(
+        0, 'Before playing, wait until every stream topic played has this many subscribers '
+        'matched (0: do not wait; the subscribers of offline PI: the inference node and a '
+        'dataset writer are 2)', range=(0, 1000))
+    wait_timeout_s: float = setting(30.0, 'Give up waiting for subscribers after this long '
+                                    'and play anyway, naming the topics short of them (s)',
+                                    range=(0.0, 3600.0))
+    ack_timeout_s: float = setting(5.0, 'After the last message, wait up to this long for '
+                                   "every matched subscriber to acknowledge what was "
+                                   'published (reliable topics) before the summary and exit '
+                                   '(s)', range=(0.0, 3600.0))
     exit_when_done: bool = setting(True, 'Shut down after the last message (when not looping)')
 
 
@@ -139,7 +151,12 @@ class BagReplayNode(Node):
         if derived:
             self.get_logger().info(f'not played: {", ".join(sorted(derived))} (TF the writer '
                                    'derived from tcp_pose, robot_base and camera/tcp_to_camera)')
+        self._streams = {t for t, pub in self._pubs.items()
+                         if pub.qos_profile.durability != LATCHED.durability}
         self.published = 0
+        self.published_by_topic: dict[str, int] = dict.fromkeys(self._pubs, 0)
+        self.summary: list[str] = []
+        """Per topic after the replay: messages, subscribers, acknowledged or not."""
         self.done = threading.Event()
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._play, name='bag-replay', daemon=True)
@@ -169,7 +186,7 @@ class BagReplayNode(Node):
     def _play(self) -> None:
         cfg = self.config
         try:
-            if self._stop.wait(cfg.delay_s):
+            if self._stop.wait(cfg.delay_s) or not self._wait_for_subscribers():
                 return
             while not self._stop.is_set():
                 for bag in self.sources:
@@ -178,6 +195,7 @@ class BagReplayNode(Node):
                         break
                 if not self.config.loop:
                     break
+            self._summarise()
         except Exception as exc:  # a broken bag ends the replay with a clear message
             self.get_logger().error(f'replay failed: {type(exc).__name__}: {exc}')
         finally:
@@ -185,6 +203,56 @@ class BagReplayNode(Node):
             self.get_logger().info(f'replay finished: {self.published} messages')
             if cfg.exit_when_done and not self._stop.is_set():
                 self.context.try_shutdown()
+
+    def _short_of_subscribers(self) -> dict[str, int]:
+        """The stream topics with fewer matched subscribers than asked for, with theirs."""
+        want = self.config.wait_for_subscribers
+        counts = {t: self._pubs[t].get_subscription_count() for t in sorted(self._streams)}
+        return {t: n for t, n in counts.items() if n < want}
+
+    def _wait_for_subscribers(self) -> bool:
+        """Wait (``wait_for_subscribers``, ``wait_timeout_s``) until the stream topics have
+        their subscribers, saying what it waits for and how it ended; False: stopped."""
+        want, timeout = self.config.wait_for_subscribers, self.config.wait_timeout_s
+        if not want or not self._streams:
+            return True
+        self.get_logger().info(f'waiting up to {timeout:g} s for {want} subscriber(s) on each '
+                               f'of {len(self._streams)} topics')
+        started = time.monotonic()
+        while short := self._short_of_subscribers():
+            if time.monotonic() - started >= timeout:
+                named = ', '.join(f'{t} ({n})' for t, n in list(short.items())[:5])
+                self.get_logger().warning(
+                    f'playing without all subscribers after {timeout:g} s: {len(short)} '
+                    f'topic(s) have fewer than {want}: {named}'
+                    + (' …' if len(short) > 5 else ''))
+                return True
+            if self._stop.wait(0.05):
+                return False
+        self.get_logger().info(f'every topic has {want} subscriber(s) after '
+                               f'{time.monotonic() - started:.1f} s: playing')
+        return True
+
+    def _summarise(self) -> None:
+        """After the last message: wait (``ack_timeout_s``) for every subscriber of every
+        reliable topic to acknowledge, then log per topic what was published, to how many
+        subscribers, and whether they all acknowledged it."""
+        deadline = time.monotonic() + self.config.ack_timeout_s
+        lines = []
+        for topic in sorted(t for t, n in self.published_by_topic.items() if n):
+            pub = self._pubs[topic]
+            subscribers = pub.get_subscription_count()
+            left = max(0.0, deadline - time.monotonic())
+            reliable = pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE
+            acked = (reliable and subscribers > 0
+                     and pub.wait_for_all_acked(Duration(seconds=left)))
+            state = ('all acknowledged' if acked else 'best effort: not acknowledged'
+                     if not reliable else 'no subscriber' if not subscribers
+                     else f'NOT all acknowledged within {self.config.ack_timeout_s:g} s')
+            lines.append(f'  {topic}: {self.published_by_topic[topic]} messages, '
+                         f'{subscribers} subscriber(s), {state}')
+        self.summary = lines
+        self.get_logger().info('replay summary:\n' + '\n'.join(lines))
 
     def _play_episode(self, bag: Any) -> None:
         cfg = self.config
@@ -210,6 +278,8 @@ class BagReplayNode(Node):
                     return
                 pub.publish(payload)
                 self.published += 1
+                topic = retarget(msg.topic, cfg.device)
+                self.published_by_topic[topic] = self.published_by_topic.get(topic, 0) + 1
 
     def destroy_node(self) -> None:
         """Stop playing."""

@@ -307,3 +307,26 @@ def test_a_replayed_rig_take_plays_its_alignment_latched_at_its_recorded_times(
         assert listener.got[topic] == want[topic], topic
         assert listener.got[f'late {topic}'] == want[topic][-1:], topic   # the one in force
     assert node.published == 2 * (1 + 12 * 2) + 4
+
+
+def test_replay_waits_for_a_late_subscriber_and_every_frame_reaches_it(
+        ros_context: Context, executor: SingleThreadedExecutor, root: DataRoot) -> None:
+    """Offline PI must see every frame: with ``wait_for_subscribers`` a subscriber that
+    joins after the node started still gets the first pose, and the summary says the
+    subscribers acknowledged everything."""
+    bags = [recorded(root, f'ep{i}', T0 + i * 10**10, n=20) for i in range(3)]
+    node = replay(ros_context, bags[0].parent, delay_s=0.0, wait_for_subscribers=1,
+                  wait_timeout_s=120.0)
+    try:
+        time.sleep(1.5)                    # the replay waits: nobody listens yet
+        assert node.published == 0
+        listener = Listener(ros_context)
+        with spinning(executor, listener.node):
+            wait_until(node.done.is_set, 60, 'replay done')
+            wait_until(lambda: len(listener.got[f'/{DEV}/tcp_pose']) == 60, 20, 'every pose')
+    finally:
+        node.destroy_node()
+    assert len(listener.got[f'/{DEV}/gripper']) == 60
+    assert node.published_by_topic[f'/{DEV}/tcp_pose'] == 60
+    pose_line = next(line for line in node.summary if f'/{DEV}/tcp_pose:' in line)
+    assert pose_line.endswith('60 messages, 1 subscriber(s), all acknowledged'), node.summary
