@@ -43,5 +43,7 @@ phone_bridge:
       idle_device_s: 300.0
       # serve the web phone (GET /) and the fleet dashboard (GET /dashboard, WebSocket /dashboard/v1) on this host and port; false: plain HTTP requests get 404
       web: true
-      # a start that no dataset writer acknowledges within this long (s) is given up: error not_ready
+      # a start that no dataset writer acknowledges within this long (s) while none hears the device is given up: error not_ready
       start_ack_timeout_s: 2.0
+      # how long (s) a start waits for a dataset writer that hears the device but is slow to acknowledge (the take stays open) before it is given up: error not_ready
+      start_ack_patience_s: 30.0

@@ -105,6 +105,8 @@ class _Device:
         self.pairer = ForesightPairer()
         self._dropped_logged = 0
         self.frames = FrameIndex()
+        self.acks = node.create_subscription(
+            String, topics.device_topic(device, topics.EPISODE_ACK), self._on_ack, EVENTS)
         self.relays: list[Subscription] = [
             node.create_subscription(Path, topics.device_topic(device, topics.FORESIGHT_PATH),
                                      self._on_path, EVENTS),
@@ -113,8 +115,7 @@ class _Device:
             node.create_subscription(DiagnosticArray,
                                      topics.device_topic(device, topics.VALIDITY),
                                      self._on_validity, EVENTS),
-            node.create_subscription(String, topics.device_topic(device, topics.EPISODE_ACK),
-                                     self._on_ack, EVENTS),
+            self.acks,
             node.create_subscription(String, topics.device_topic(device, topics.REPLAY),
                                      self._on_replay, EVENTS),
         ]
@@ -334,6 +335,12 @@ class PhoneBridgeNode(Node):
         """Publish an episode event."""
         self._devices[info.device].episode.publish(event_to_msg(event))
         self.board.on_episode_event(event)
+
+    def episode_writers(self, info: SessionInfo) -> int:
+        """The dataset writers there for the device: publishers matched to its episode_ack
+        subscription (a writer makes one for each device it records)."""
+        device = self._devices.get(info.device)
+        return 0 if device is None else device.acks.get_publisher_count()
 
     def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
         """Publish the button press."""

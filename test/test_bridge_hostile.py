@@ -374,6 +374,9 @@ class _ThreadSink:
     def episode(self, info: Any, event: Any) -> None:
         self._note('episode')
 
+    def episode_writers(self, info: Any) -> int:
+        return 0
+
     def intervene(self, info: Any, stamp_ns: int) -> None:
         self._note('intervene')
 

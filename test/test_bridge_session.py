@@ -53,6 +53,8 @@ class Sink:
     interventions: list[int] = field(default_factory=list)
     bases: list[tuple[FloatArray, int]] = field(default_factory=list)
     ended: list[str] = field(default_factory=list)
+    writers: int = 0
+    """Dataset writers there for the device (episode_writers)."""
 
     def session_started(self, info: SessionInfo) -> None:
         raise AssertionError('the server, not the session, starts a session')
@@ -68,6 +70,9 @@ class Sink:
 
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         self.episodes.append(event)
+
+    def episode_writers(self, info: SessionInfo) -> int:
+        return self.writers
 
     def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
         self.interventions.append(stamp_ns)
@@ -282,6 +287,29 @@ def test_a_start_nobody_acknowledged_gets_not_ready_and_ends_the_take() -> None:
     assert session.take_frames == 1                       # no longer counted for e1
     session.close('closed', T0 + 2_300_000_000)
     assert [e.action for e in sink.episodes] == ['start', 'abort']
+
+
+def test_a_start_stays_open_while_a_writer_hears_it_until_acked_or_out_of_patience() -> None:
+    session, sink, replies = _session()
+    sink.writers = 1                                        # alive, merely slow
+    session.receive(encode(Episode(action='start', episode='e1')), T0)
+    session.check_start(T0 + 2_100_000_000)
+    session.check_start(T0 + 20_000_000_000)
+    assert replies == [] and session.active_episode is not None
+    session.episode_acked(EpisodeAck(episode='e1', action='start', status='recording'))
+    session.check_start(T0 + 40_000_000_000)
+    assert replies == [] and session.active_episode is not None
+    session.receive(encode(Episode(action='stop', episode='e1')), T0 + 41_000_000_000)
+    session.receive(encode(Episode(action='start', episode='e2')), T0 + 42_000_000_000)
+    session.check_start(T0 + 71_000_000_000)                # 29 s: still patient
+    assert replies == []
+    session.check_start(T0 + 72_100_000_000)                # past the 30 s patience
+    (error,) = replies
+    assert error.code == codes.NOT_READY and 'within 30 s' in error.message
+    sink.writers = 0
+    session.receive(encode(Episode(action='start', episode='e3')), T0 + 80_000_000_000)
+    session.check_start(T0 + 82_100_000_000)                # gone: given up at the timeout
+    assert replies[-1].code == codes.NOT_READY and 'none is there' in replies[-1].message
 
 
 def test_an_acknowledged_start_is_not_given_up() -> None:

@@ -88,6 +88,9 @@ class ScriptedServer:
             self.intervenes[info.device] += 1
             self._armed.add(info.device)
 
+    def episode_writers(self, info: SessionInfo) -> int:
+        return 1                                   # this sink acknowledges every start
+
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         with self._lock:
             self.events.append(event)

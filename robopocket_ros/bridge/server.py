@@ -141,8 +141,12 @@ class BridgeSettings:
                         '/dashboard, WebSocket /dashboard/v1) on this host and port; false: '
                         'plain HTTP requests get 404')
     start_ack_timeout_s: float = setting(2.0, 'a start that no dataset writer acknowledges '
-                                         'within this long (s) is given up: error not_ready',
-                                         range=(0.1, 600.0))
+                                         'within this long (s) while none hears the device '
+                                         'is given up: error not_ready', range=(0.1, 600.0))
+    start_ack_patience_s: float = setting(30.0, 'how long (s) a start waits for a dataset '
+                                          'writer that hears the device but is slow to '
+                                          'acknowledge (the take stays open) before it is '
+                                          'given up: error not_ready', range=(0.1, 3600.0))
 
     def __post_init__(self) -> None:
         if bool(self.tls_cert) != bool(self.tls_key):
@@ -502,6 +506,7 @@ class PhoneBridgeServer:
                                max_frames_per_s=s.max_frames_per_s,
                                max_messages_per_s=s.max_messages_per_s,
                                start_ack_timeout_s=s.start_ack_timeout_s,
+                               start_ack_patience_s=s.start_ack_patience_s,
                                model_version=lambda: self.model_version, device=device,
                                partner=lambda: self._partner(info)))
         with self._lock:

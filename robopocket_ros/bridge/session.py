@@ -125,6 +125,10 @@ class BridgeSink(Protocol):
     def episode(self, info: SessionInfo, event: EpisodeEvent) -> None:
         """An episode transition (also ``abort`` when a phone drops mid-episode)."""
 
+    def episode_writers(self, info: SessionInfo) -> int:
+        """How many dataset writers acknowledge the device's episodes now (publishers of its
+        ``episode_ack``, matched in the graph)."""
+
     def intervene(self, info: SessionInfo, stamp_ns: int) -> None:
         """The physical button, at a server-time stamp."""
 
@@ -178,6 +182,7 @@ class PhoneSession:
     def __init__(self, info: SessionInfo, sink: BridgeSink,
                  reply: Callable[[ServerMessage], None], *, max_frames_per_s: float,
                  max_messages_per_s: float, start_ack_timeout_s: float = 2.0,
+                 start_ack_patience_s: float = 30.0,
                  model_version: Callable[[], str | None] = lambda: None,
                  device: DeviceState | None = None,
                  partner: Callable[[], PhoneSession | None] = lambda: None) -> None:
@@ -192,8 +197,10 @@ class PhoneSession:
         self._error_replies = TokenBucket(ERROR_REPLIES_PER_S, ERROR_REPLIES_PER_S)
         self._starts = TokenBucket(*STARTS_PER_S)
         self._ack_timeout_ns = round(start_ack_timeout_s * 1e9)
-        self._unacked: tuple[str, int] | None = None
-        """The last start published and not yet acknowledged: (episode, deadline)."""
+        self._ack_patience_ns = round(max(start_ack_patience_s, start_ack_timeout_s) * 1e9)
+        self._unacked: tuple[str, int, int] | None = None
+        """The last start published and not yet acknowledged: (episode, next check, the
+        time it is given up even while a writer is there)."""
         self.clock = ClockEstimator()
         self._order = FrameOrder()
         self._pings: OrderedDict[int, int] = OrderedDict()
@@ -253,12 +260,24 @@ class PhoneSession:
             self._unacked = None
 
     def check_start(self, now_ns: int) -> None:
-        """Give up on a start that no dataset writer acknowledged within the timeout: tell
-        the phone (``not_ready``), end the episode here, and publish its abort (a writer
+        """Give up on a start that no dataset writer acknowledged: after the timeout when
+        no writer is there for the device (none publishes its acks: gone), after the
+        patience when one is (alive and merely slow: the take stays open until then). Giving up tells
+        the phone (``not_ready``), ends the episode here and publishes its abort (a writer
         that started it late drops it)."""
         if self._unacked is None or now_ns < self._unacked[1]:
             return
-        episode, self._unacked = self._unacked[0], None
+        episode, _, give_up_ns = self._unacked
+        writers = self._sink.episode_writers(self.info)
+        if writers and now_ns < give_up_ns:
+            self._unacked = (episode, min(now_ns + self._ack_timeout_ns, give_up_ns),
+                             give_up_ns)
+            return
+        self._unacked = None
+        why = (f'the dataset writer did not acknowledge the start of episode {episode} within '
+               f'{self._ack_patience_ns / 1e9:g} s' if writers else
+               f'no dataset writer acknowledged the start of episode {episode} within '
+               f'{self._ack_timeout_ns / 1e9:g} s (none is there for this device)')
         active = self.active_episode
         if active is not None and active.episode == episode:
             self.active_episode = None
@@ -266,8 +285,7 @@ class PhoneSession:
                 active, 'abort', now_ns, reason='no dataset writer acknowledged the start',
                 frames=self.take_frames))
         self._reply(Error(code=codes.NOT_READY, message=clip(
-            f'no dataset writer acknowledged the start of episode {episode} within '
-            f'{self._ack_timeout_ns / 1e9:g} s: nothing is recorded; start it again')))
+            f'{why}: nothing is recorded; start it again')))
 
     def close(self, reason: str, now_ns: int) -> None:
         """The phone is gone: abort its open episode (if any), then end the session."""
@@ -385,7 +403,8 @@ class PhoneSession:
                 raise ProtocolError(codes.RATE_LIMITED, f'more than {STARTS_PER_S[0]:g} '
                                     f'episode start per second: {episode.episode} dropped')
             self.active_episode, self.take_frames = episode, 0
-            self._unacked = (episode.episode, rx_ns + self._ack_timeout_ns)
+            self._unacked = (episode.episode, rx_ns + self._ack_timeout_ns,
+                             rx_ns + self._ack_patience_ns)
         elif (self.active_episode is not None
               and self.active_episode.episode == episode.episode):
             self.active_episode, frames = None, self.take_frames
