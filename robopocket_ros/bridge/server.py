@@ -515,7 +515,7 @@ class PhoneBridgeServer:
         try:
             await self._in_worker(self._sink.session_started, info)
             self._log.info('phone %s connected from %s (session %s)', info.device,
-                           ws.remote_address, info.session)
+                           ticket.address, info.session)
             reason = await self._run_session(conn)
         finally:
             with self._lock:
@@ -683,9 +683,12 @@ class PhoneBridgeServer:
 
 
 def _address(ws: ServerConnection) -> str:
-    """The peer's IP address (the port left out: one host, one budget)."""
+    """The peer's IP address (the port left out: one host, one budget); ``'(gone)'`` when
+    the peer closed before it could be read."""
     peer = ws.remote_address
-    return str(peer[0]) if isinstance(peer, tuple) and peer else str(peer)
+    if isinstance(peer, tuple) and peer:
+        return str(peer[0])
+    return '(gone)' if peer is None else str(peer)
 
 
 def raise_fd_limit() -> int:
