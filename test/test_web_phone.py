@@ -553,6 +553,9 @@ def test_a_dropped_connection_loses_the_take_and_reconnects_with_backoff(
             lost = wait_status(page, lambda s: not s['connected'], 'the drop')
             assert lost['lost_take'] == episode and lost['recording'] is None
             assert episode in page.locator('#message').inner_text()
+            assert page.locator('#validity').inner_text() == 'unknown (not connected)'
+            assert page.evaluate("['valid', 'invalid'].some("
+                                 "(c) => document.body.classList.contains(c))") is False
             wait_until(lambda: 'reconnecting in' in page.locator('#connection').inner_text(),
                        5.0, 'the page to say it reconnects')
             with running_bridge(ros_context, executor, port):

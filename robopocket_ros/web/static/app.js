@@ -170,12 +170,20 @@ function send(message) {
   return true;
 }
 
+/** No verdict can be trusted without a bridge: neither green nor red. */
+function forgetValidity() {
+  state.valid = null;
+  document.body.classList.remove('valid', 'invalid');
+  setText('validity', 'unknown (not connected)');
+}
+
 function onClose(ws, code) {
   if (ws !== state.ws) return;
   state.ws = null;
   state.connected = false;
   state.synced = false;
   state.pendingFrame = null;
+  forgetValidity();
   loseTake();
   const fatal = FATAL_CLOSES[code];
   if (fatal) {
