@@ -152,12 +152,24 @@ def test_frame_order_stamp_window_and_extras_names_are_enforced() -> None:
     rx = T0 + 10_000_000
     session.receive(_frame(5, rx), rx)
     session.receive(_frame(5, rx), rx)                       # seq not above the last
-    session.receive(_frame(6, rx + 6_000_000_000), rx)       # 6 s in the future
+    session.receive(_frame(6, rx + 600_000_000), rx)         # 0.6 s in the future
     names = {f'x{i}': (0.0,) for i in range(MAX_EXTRAS_NAMES + 1)}
     _receive(session, _frame(7, rx, extras=dict(list(names.items())[:MAX_EXTRAS_NAMES])), rx)
     _receive(session, _frame(8, rx, extras={f'x{MAX_EXTRAS_NAMES}': (0.0,)}), rx)
     assert _errors(replies) == [codes.STALE_FRAME, codes.STALE_FRAME, codes.MALFORMED]
     assert [f.seq for f in sink.frames] == [5, 7]
+
+
+def test_one_frame_stamped_seconds_ahead_does_not_stall_the_honest_frames_after_it() -> None:
+    session, sink, replies = _session()
+    _sync(session, replies, T0)
+    rx = T0 + 10_000_000
+    session.receive(_frame(1, rx + 4_500_000_000), rx)       # a bad clock: 4.5 s ahead
+    for k in range(2, 6):                                    # then honest frames at 30 Hz
+        now = rx + k * 33_000_000
+        session.receive(_frame(k, now), now)
+    assert _errors(replies) == [codes.STALE_FRAME]
+    assert [f.seq for f in sink.frames] == [2, 3, 4, 5]
 
 
 def test_a_pong_must_echo_a_ping_of_this_session() -> None:

@@ -46,8 +46,11 @@ from robopocket_ros.protocol.errors import clip
 
 MAX_PAST_S = 60.0
 """A frame stamp that maps further than this into the past is refused (stale_frame)."""
-MAX_FUTURE_S = 5.0
-"""A frame stamp that maps further than this into the future is refused (stale_frame)."""
+MAX_FUTURE_S = 0.5
+"""A frame stamp that maps further than this into the future is refused (stale_frame): a
+frame is captured before it is sent, so only clock-estimate error (milliseconds on a lab
+network) puts it ahead; an accepted future stamp would make every honest frame until then
+``stale_frame`` (stamps never go back), so the window is kept short."""
 MAX_EXTRAS_NAMES = 32
 """Distinct extras names one device may publish, all its sessions together (each one is a
 topic; the names are forgotten with the device's topics, see ``idle_device_s``)."""
