@@ -47,7 +47,8 @@ from robopocket_ros.protocol.errors import clip
 MAX_PAST_S = 60.0
 """A frame stamp that maps further than this into the past is refused (stale_frame)."""
 MAX_FUTURE_S = 0.5
-"""A frame stamp that maps further than this into the future is refused (stale_frame): a
+"""A frame stamp that maps further than this (plus the clock estimate's error bound) into
+the future is refused (stale_frame): a
 frame is captured before it is sent, so only clock-estimate error (milliseconds on a lab
 network) puts it ahead; an accepted future stamp would make every honest frame until then
 ``stale_frame`` (stamps never go back), so the window is kept short."""
@@ -349,7 +350,7 @@ class PhoneSession:
             raise ProtocolError(codes.NOT_SYNCED, 'frame before the first pong: answer the '
                                 'server pings before streaming', frame.seq)
         stamp = self.clock.to_server_ns(frame.stamp_ns)
-        _check_fresh(stamp, rx_ns, frame.seq)
+        _check_fresh(stamp, rx_ns, frame.seq, self.clock.estimate.bound_ns)
         known = self.device.extras
         new_names = frozenset(frame.extras).difference(known)
         if new_names and len(known) + len(new_names) > MAX_EXTRAS_NAMES:
@@ -379,7 +380,7 @@ class PhoneSession:
         if self.clock.estimate is None:
             return rx_ns
         stamp = self.clock.to_server_ns(stamp_ns)
-        _check_fresh(stamp, rx_ns, None)
+        _check_fresh(stamp, rx_ns, None, self.clock.estimate.bound_ns)
         return stamp
 
     def _pong(self, pong: Pong, rx_ns: int) -> None:
@@ -418,7 +419,10 @@ class PhoneSession:
                                                   frames=frames))
 
 
-def _check_fresh(stamp: int, rx_ns: int, seq: int | None) -> None:
-    if stamp < rx_ns - MAX_PAST_S * 1e9 or stamp > rx_ns + MAX_FUTURE_S * 1e9:
+def _check_fresh(stamp: int, rx_ns: int, seq: int | None, bound_ns: float = 0.0) -> None:
+    """Refuse a stamp outside −MAX_PAST_S … +MAX_FUTURE_S (widened by the clock estimate's
+    error bound ``bound_ns``) of the receive time."""
+    ahead_s = MAX_FUTURE_S + bound_ns / 1e9
+    if stamp < rx_ns - MAX_PAST_S * 1e9 or stamp > rx_ns + ahead_s * 1e9:
         raise ProtocolError(codes.STALE_FRAME, f'stamp maps to {(stamp - rx_ns) / 1e9:+.3f} '
-                            f's from now; allowed -{MAX_PAST_S:g} s … +{MAX_FUTURE_S:g} s', seq)
+                            f's from now; allowed -{MAX_PAST_S:g} s … +{ahead_s:.3g} s', seq)
