@@ -114,6 +114,25 @@ def test_image_and_extras_observations_follow_the_spec(root: DataRoot) -> None:
     np.testing.assert_allclose(item['low_dim'].numpy(), [0.003, 3.0, 6.0], atol=1e-6)
 
 
+def test_images_that_only_start_like_a_jpeg_cost_their_windows_not_the_dataset(
+        root: DataRoot) -> None:
+    """A take saved complete with junk after ``FF D8 FF`` (the bridge checks only the start
+    bytes) leaves out the windows it observes, and every other sample trains."""
+    spec = ObservationSpec(image_size=8, tcp_pose=True, gripper=True)
+    good = episode(root, 'good', images=True)
+    msgs = []
+    for i in range(30):
+        stamp = T0 + 10**10 + i * PERIOD
+        junk = b'\xff\xd8\xff' + b'<html>not a jpeg</html>' if i % 3 == 0 else jpeg_of(8 * i)
+        msgs += frame_messages(DEV, stamp, pose_at(0.01 * i, yaw=YAW), 0.001 * i, junk)
+    bad = write_episode(root, make_meta('junk', start_ns=T0 + 10**10), msgs)
+    alone = len(SampleDataset([good], spec))
+    ds = SampleDataset([good, bad], spec)
+    assert ds.episode_ids == ['good', 'junk']
+    assert len(ds) == alone         # junk's ticks each observe frame 3k: every one is junk
+    assert ds.dropped_unobservable >= 9
+
+
 def test_missing_extras_are_refused_with_their_names(root: DataRoot) -> None:
     spec = ObservationSpec(image_size=None, extras=('touch',))
     with pytest.raises(DatasetError, match=r"episode ep: .*lacks extras 'touch'"):

@@ -9,7 +9,8 @@ live in its ``errors.py``; docs/packaging.md (*Errors*) draws the whole tree.
 
 from __future__ import annotations
 
-__all__ = ['CameraModelError', 'EventError', 'ObservationError', 'RobopocketError']
+__all__ = ['CameraModelError', 'EventError', 'ImageDecodeError', 'ObservationError',
+           'RobopocketError']
 
 
 class RobopocketError(Exception):
@@ -24,6 +25,10 @@ class CameraModelError(RobopocketError):
 class ObservationError(RobopocketError):
     """The observation contract's error: a frame lacks what the observation spec asks for
     or cannot be decoded, or actions have the wrong shape (robopocket_ros.domain.actions)."""
+
+
+class ImageDecodeError(ObservationError):
+    """A frame's image bytes that do not decode as a JPEG."""
 
 
 class EventError(RobopocketError):

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 import numpy.typing as npt
 
-from robopocket_ros.domain.errors import ObservationError
+from robopocket_ros.domain.errors import ImageDecodeError, ObservationError
 from robopocket_ros.geometry import pose9_from_matrix, relative
 
 
@@ -90,7 +90,7 @@ def decode_jpeg(jpeg: bytes) -> npt.NDArray[np.uint8]:
     data = np.frombuffer(jpeg, dtype=np.uint8)
     bgr = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
     if bgr is None:
-        raise ObservationError(f'cannot decode JPEG image ({len(jpeg)} bytes)')
+        raise ImageDecodeError(f'cannot decode JPEG image ({len(jpeg)} bytes)')
     return np.asarray(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), dtype=np.uint8)
 
 

@@ -48,7 +48,7 @@ from robopocket_ros.dataset.reading.reader import (
     tick_stamps,
 )
 from robopocket_ros.domain.actions import ACTION_DIM, encode_arm_actions
-from robopocket_ros.domain.errors import ObservationError
+from robopocket_ros.domain.errors import ImageDecodeError, ObservationError
 from robopocket_ros.domain.observation import (
     ObservationSpec,
     RigFrames,
@@ -93,6 +93,9 @@ class EpisodeSamples:
     stamp_ns: npt.NDArray[np.int64]               # (N,) tick of each sample
     dropped_invalid: int
     dropped_unobservable: int
+    undecodable: int = 0
+    """Of the unobservable windows, those whose image did not decode (bytes that start
+    like a JPEG and are not one)."""
 
 
 def _f32(values: npt.ArrayLike) -> F32:
@@ -135,7 +138,7 @@ def episode_samples(
     action_dim = ACTION_DIM * len(arms)
     n = len(ticks)
     low, images, actions, masks, out_stamps = [], [], [], [], []
-    dropped = unobservable = 0
+    dropped = unobservable = undecodable = 0
     for k in range(n):
         steps = min(pred_horizon, n - 1 - k)
         if steps < min_valid_steps:
@@ -157,6 +160,10 @@ def episode_samples(
                                                          right_world[first], spec.arms[1])
         try:
             obs = build_observation(spec, observed, references)
+        except ImageDecodeError:
+            unobservable += 1
+            undecodable += 1
+            continue
         except ObservationError as exc:
             raise DatasetError(f'tick {ticks[k]}: {exc}') from exc
         future = [[arm[held[k + 1 + j]] for j in range(steps)] for arm in arms]
@@ -185,6 +192,7 @@ def episode_samples(
         stamp_ns=np.array(out_stamps, dtype=np.int64),
         dropped_invalid=dropped,
         dropped_unobservable=unobservable,
+        undecodable=undecodable,
     )
 
 
@@ -259,6 +267,9 @@ class SampleDataset(Dataset[dict[str, torch.Tensor]]):
                                            round(period_s * 1e9), min_valid_steps, right_world)
                 except DatasetError as exc:
                     raise DatasetError(f'episode {meta.episode_id}: {exc}') from exc
+                if part.undecodable:
+                    LOG.warning('episode %s: %d windows left out, their camera image does '
+                                'not decode as a JPEG', meta.episode_id, part.undecodable)
                 self.episode_ids.append(meta.episode_id)
             parts.append(part)
             self.dropped_invalid += part.dropped_invalid
