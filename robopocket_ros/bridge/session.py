@@ -266,9 +266,9 @@ class PhoneSession:
     def check_start(self, now_ns: int) -> None:
         """Give up on a start that no dataset writer acknowledged: after the timeout when
         no writer is there for the device (none publishes its acks: gone), after the
-        patience when one is (alive and merely slow: the take stays open until then). Giving up tells
-        the phone (``not_ready``), ends the episode here and publishes its abort (a writer
-        that started it late drops it)."""
+        patience when one is (alive and merely slow: the take stays open until then).
+        Giving up tells the phone (``not_ready``), ends the episode here and publishes its
+        abort (a writer that started it late drops it)."""
         if self._unacked is None or now_ns < self._unacked[1]:
             return
         episode, _, give_up_ns = self._unacked
