@@ -47,9 +47,12 @@ def _hello(**fields: object) -> bytes:
                                 'device': 'intruder', **fields}))
 
 
-async def _close_code_of(port: int, data: bytes) -> tuple[int | None, str]:
-    """Send one message as the first of a connection; the close code and reason it gets."""
-    async with connect(f'ws://127.0.0.1:{port}/v1', max_size=None) as ws:
+async def _close_code_of(port: int, data: bytes, local: str = '127.0.0.1'
+                         ) -> tuple[int | None, str]:
+    """Send one message as the first of a connection (from the loopback address
+    ``local``); the close code and reason it gets (None: still open, it was answered)."""
+    async with connect(f'ws://127.0.0.1:{port}/v1', max_size=None,
+                       local_addr=(local, 0)) as ws:
         try:
             await ws.send(data)
             await asyncio.wait_for(ws.recv(), 10)
@@ -152,6 +155,27 @@ def test_bad_tokens_past_the_budget_are_refused_at_once_even_the_right_one(
     assert 'too many bad tokens' in reasons[-1]
 
 
+def test_guessing_from_many_addresses_never_refuses_the_right_token_from_a_clean_one(
+        ros_context, executor, port):
+    """32 addresses guessing at once spend the shared bad-token budget (the later guesses
+    are refused unheard), while the right token from an address that never guessed is
+    heard: its hello is checked (here refused for its missing camera, not its token)."""
+    attackers = [f'127.0.0.{10 + i}' for i in range(32)]
+    with running_bridge(ros_context, executor, port):
+        async def go() -> tuple[list[str], tuple[int | None, str]]:
+            reasons: list[str] = []
+            for _ in range(2):
+                guesses = await asyncio.gather(*(
+                    _close_code_of(port, _hello(token='guess'), a) for a in attackers),
+                    _close_code_of(port, _hello(), '127.0.0.200'))
+                reasons += [reason for _, reason in guesses[:-1]]
+                clean = guesses[-1]
+            return reasons, clean
+        reasons, clean = asyncio.run(go())
+    assert any(r.startswith('too many bad tokens') for r in reasons)   # the shared budget
+    assert clean[0] == codes.CLOSE_BAD_HELLO and 'camera' in clean[1], clean
+
+
 @pytest.mark.parametrize('device', ['pocket\n', 'pocket\nleft', ' pocket'])
 def test_a_device_name_that_only_starts_like_one_is_a_bad_hello(ros_context, executor, port,
                                                                 device):
@@ -227,6 +251,8 @@ def test_the_extras_cap_holds_across_reconnects(ros_context, executor, port):
                     await asyncio.sleep(0.3)
                     while not p.errors.empty():
                         codes_seen.append(p.errors.get_nowait().code)
+                while bridge.server.devices():       # the bridge has ended that session
+                    await asyncio.sleep(0.05)
             return codes_seen
         assert asyncio.run(go()) == [codes.MALFORMED] * 4
         extras = [t for t in _bridge_topics(bridge, 'pocket_left') if '/extras/' in t]

@@ -21,7 +21,8 @@ BAD_TOKENS_PER_IP = (1.0, 5.0)
 """Bad tokens one address may send: rate per second, burst. Past it, that address's hellos
 are refused at once, their token not compared."""
 BAD_TOKENS_ALL = (10.0, 20.0)
-"""Bad tokens from all addresses together: rate per second, burst."""
+"""Bad tokens from all addresses with one on record together: rate per second, burst (an
+address with none on record is always heard once)."""
 MAX_TRACKED_ADDRESSES = 4096
 """Addresses whose bad-token budget is remembered (the least recent is forgotten)."""
 MAX_CLOSE_REASON = 120
@@ -61,11 +62,14 @@ class HelloGate:
             del self._waiting[address]
 
     def may_try_token(self, address: str, now_ns: int) -> bool:
-        """Whether a hello of ``address`` may have its token compared now."""
+        """Whether a hello of ``address`` may have its token compared now: always for an
+        address with no bad token on record (so strangers' guessing never locks out a phone
+        with the right token), else within the address's budget and the budget of all
+        such addresses together."""
         bucket = self._buckets.get(address)
-        if bucket is not None and bucket.tokens(now_ns) < 1.0:
-            return False
-        return self._all.tokens(now_ns) >= 1.0
+        if bucket is None:
+            return True
+        return bucket.tokens(now_ns) >= 1.0 and self._all.tokens(now_ns) >= 1.0
 
     def bad_token(self, address: str, now_ns: int) -> None:
         """A hello of ``address`` had a bad token: it costs the address and the bridge one

@@ -55,9 +55,10 @@ IDENTITY_POSE: Pose7 = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
 Callback = Callable[[Any], None]
 START_TRIES = 5
 """Starts sent by ``start_episode(retry_until_recording=True)`` before it gives up."""
-START_ACK_WAIT_S = 5.0
-"""How long one try waits for the writer's ack or the bridge's ``not_ready`` (the bridge
-answers within its ``start_ack_timeout_s``, 2 s by default)."""
+START_ACK_WAIT_S = 35.0
+"""How long one try waits for the writer's ack or the bridge's ``not_ready``: the bridge
+answers within its ``start_ack_timeout_s`` (2 s) when no writer is there for the device,
+within its ``start_ack_patience_s`` (30 s) when a slow one is."""
 
 
 class PhoneClient:
