@@ -127,6 +127,44 @@ def test_a_demo_recorded_in_the_page_is_saved_with_its_images_and_poses(
     assert np.ptp(positions, axis=0).max() > 0.005        # the synthetic path moves
 
 
+def test_the_laptop_path_after_place_robot_records_valid_frames(
+        browser: Browser, ros_context: Context, executor: SingleThreadedExecutor,
+        tmp_path: Path) -> None:
+    """``?pose=synthetic`` with *Place robot* and the default mount: the validator (the
+    default Rizon 4) finds the path feasible, so a laptop's test take is valid data."""
+    from robopocket_ros.nodes.validator import ValidatorNode
+
+    data, port = tmp_path / 'data', free_port()
+    writer = writer_node(ros_context, data)
+    validator = ValidatorNode(context=ros_context, parameter_overrides=[
+        Parameter('discovery_period_s', value=0.1)])
+    for node in (writer, validator):
+        executor.add_node(node)
+    try:
+        with running_bridge(ros_context, executor, port), \
+                open_page(browser, page_url(port, TOKEN)) as page:
+            _wait_synced(page)
+            page.click('#place-robot')
+            wait_until(lambda: 'valid' == page.locator('#validity').inner_text(), 60.0,
+                       'the first valid verdict')
+            page.click('#record-demo')
+            wait_status(page, lambda s: s['recording'] is not None, 'the take to record')
+            start = status(page)
+            wait_status(page, lambda s: s['frames_sent'] > start['frames_sent'] + 240,
+                        'four seconds of the take', 60.0)
+            page.click('#stop')
+            wait_status(page, lambda s: (s['last_ack'] or {}).get('action') == 'stop',
+                        'the stop to be acknowledged', 60.0)
+    finally:
+        for node in (writer, validator):
+            executor.remove_node(node)
+            node.destroy_node()
+    (record,) = DataRoot(data).episodes()
+    meta = record.meta
+    assert meta.checked_frames >= meta.frames // 2, meta
+    assert meta.invalid_frames <= 0.05 * meta.checked_frames, meta.invalid_reasons
+
+
 def test_a_take_stopped_as_failure_keeps_its_outcome_and_the_valid_tags(
         browser: Browser, ros_context: Context, executor: SingleThreadedExecutor,
         tmp_path: Path) -> None:

@@ -9,7 +9,9 @@ import {
   OUTCOMES, buildEpisode, buildFrame, buildHello, buildIntervene, buildPong, buildRobotBase,
   checkServer, checkTags, tagsProblem,
 } from './messages.js';
-import { pointAhead, poseFromXR, robotBaseAt, syntheticPose } from './pose.js';
+import {
+  pointAhead, poseFromXR, robotBaseAt, syntheticPose, syntheticRobotBase,
+} from './pose.js';
 import { cameraModel, clearCalibration, sameCamera, storeCalibration, tcpInCamera,
 } from './camera.js';
 import { drawPreview } from './draw.js';
@@ -452,8 +454,10 @@ function placeRobot(pose) {
   return send(buildRobotBase(state.robotBase, nowNs()));
 }
 
-/** The robot where the camera points: the AR hit point, else on a plane 0.4 m below. */
+/** The robot where the camera points: the AR hit point, else on a plane 0.4 m below (the
+ * synthetic path's own placement with ?pose=synthetic). */
 function placeRobotAhead() {
+  if (params.synthetic && !state.ar) return placeRobot(syntheticRobotBase());
   const pose = currentPose().pose;
   const point = state.ar ? state.hitPoint : pointAhead(pose);
   if (!point) { say('No surface found yet: point the phone at the table.'); return false; }

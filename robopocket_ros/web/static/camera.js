@@ -4,7 +4,10 @@
 
 const CALIBRATION_KEY = 'robopocket.calibration';
 const TCP_KEY = 'robopocket.tcp_in_camera';
-const DEFAULT_TCP_IN_CAMERA = [0, -0.05, -0.12, 0, 0, 0, 1];
+// The simulated gripper's mount (sim/render.py CameraMount): the TCP 16 cm ahead of the
+// camera along its view and 2 cm above its centre, the approach axis (TCP z) along the view,
+// tilted 0.25 rad. (An identity rotation would point the approach axis back at the user.)
+const DEFAULT_TCP_IN_CAMERA = [0, 0.021, -0.1602, 0.9922, 0, 0, 0.1247];
 const INTRINSICS = ['fx', 'fy', 'cx', 'cy'];
 
 function readStored(key) {

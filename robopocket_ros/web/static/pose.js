@@ -72,6 +72,15 @@ export function syntheticPose(t) {
 }
 
 /**
+ * Where "Place robot" puts the robot for the synthetic path: on a surface 0.4 m below the
+ * path's centre, 0.3 m ahead of it, facing the camera; the whole path then stays valid for
+ * the default robot (Rizon 4) and the default mount.
+ */
+export function syntheticRobotBase() {
+  return [0, 0.8, -0.7, ...quatFromAxes([0, 0, 1], [1, 0, 0], [0, 1, 0])];
+}
+
+/**
  * The protocol pose of an XRRigidTransform. WebXR's local space is y up, -z forward like
  * ARKit world, and its viewer space is x right, y up, z back like the ARKit camera: the
  * mapping is the identity.
