@@ -75,8 +75,15 @@ LOG = logging.getLogger('learning_curve')
 SIM_STATE_FLAGS = [10 + i for i in (3, 4, 8, 9, 13, 14, 24, 25, 26, 27, 28)]
 """Low-dim columns of SIM_STATE_SPEC (TCP pose 9, width 1, then sim_state) that hold task
 state: per block held and in-own-box, the next block one-hot, gripper closed."""
-MASKED = {'sim_positions': ('sim_state', SIM_STATE_FLAGS)}
-"""Diagnostic kinds: (the observation kind they train on, the low-dim columns zeroed)."""
+NEXT_BLOCK = [10 + i for i in (24, 25, 26, 27)]
+"""The columns of the next block to sort (one-hot red, green, blue, done)."""
+MASKED = {'sim_positions': ('sim_state', SIM_STATE_FLAGS),
+          'sim_positions_next': ('sim_state', [c for c in SIM_STATE_FLAGS
+                                                if c not in NEXT_BLOCK])}
+"""Diagnostic kinds: (the observation kind they train on, the low-dim columns zeroed).
+``sim_positions_next`` keeps the next-block one-hot of the task state and zeroes the rest
+(held, in own box, gripper closed): whether knowing the target is what the task state
+gives."""
 
 
 MLP_SUFFIX = '+mlp'
