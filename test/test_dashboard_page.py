@@ -40,6 +40,19 @@ def browser() -> Iterator[Browser]:
         yield b
 
 
+CUT_OFF = """() => {
+  const width = window.innerWidth;
+  const cut = [];
+  for (const el of document.querySelectorAll('#dash section *')) {
+    const box = el.getBoundingClientRect();
+    if (box.width === 0) continue;
+    if (box.right > width + 1) cut.push(`${el.tagName.toLowerCase()}#${el.id}`);
+  }
+  return [document.documentElement.scrollWidth, cut.slice(0, 10)];
+}"""
+"""The page's scroll width and the elements past the right edge of the window."""
+
+
 def _dashboard_status(page: Page) -> dict[str, Any]:
     result: dict[str, Any] = page.evaluate(
         'window.robopocketDashboard ? window.robopocketDashboard.status() : {}')
@@ -172,6 +185,10 @@ def test_the_dashboard_shows_the_fleet_its_takes_and_models(
                 hist_drawn = _non_blank(page, 'latency-hist')
                 shot = page.screenshot(full_page=True)
                 (tmp_path / 'dashboard.png').write_bytes(shot)
+                page.set_viewport_size({'width': 400, 'height': 1280})   # a phone
+                page.wait_for_timeout(1200)
+                narrow_width, cut = page.evaluate(CUT_OFF)
+                (tmp_path / 'dashboard-400.png').write_bytes(page.screenshot(full_page=True))
     finally:
         if phones is not None:
             phones.join()
@@ -188,6 +205,7 @@ def test_the_dashboard_shows_the_fleet_its_takes_and_models(
     assert str(data) in dataset
     screenshot = cv2.imdecode(np.frombuffer(shot, np.uint8), cv2.IMREAD_COLOR)
     assert screenshot is not None and screenshot.std() > 10
+    assert narrow_width <= 400 and cut == [], cut          # readable on a 400 px screen
 
 
 def test_a_wrong_token_shows_nothing(browser: Browser, ros_context: Context,

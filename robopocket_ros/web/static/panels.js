@@ -32,15 +32,17 @@ function element(tag, content, className = '') {
  */
 function fillTable(table, items, { attrs = () => ({}), cells, empty }) {
   const body = table.tBodies[0];
+  const labels = [...table.tHead.rows[0].cells].map((th) => th.textContent.trim());
   const rows = items.map((item) => {
     const tr = document.createElement('tr');
     for (const [key, value] of Object.entries(attrs(item))) tr.dataset[key] = value;
-    for (const cell of cells(item)) {
+    cells(item).forEach((cell, i) => {
       const spec = typeof cell === 'object' && cell !== null ? cell : { text: cell };
       const td = element('td', spec.text, spec.className);
       if (spec.title) td.title = spec.title;
+      td.dataset.label = labels[i] ?? '';   // the column's name, shown as a card on a phone
       tr.append(td);
-    }
+    });
     return tr;
   });
   if (rows.length === 0) {
