@@ -1,5 +1,5 @@
 """TF in every episode bag (/tf, /tf_static), the camera extrinsic topic, /robot_description,
-the virtual robot's link TF and the Foxglove layout (docs/foxglove-layout.json).
+the virtual robot's link TF and the Foxglove layout (config/foxglove-layout.json).
 
 Takes recorded through the real bridge, writer and validator over a real WebSocket and DDS,
 read back with `mcap` and Foxglove's ROS 2 decoder.
@@ -82,7 +82,7 @@ JOINTS = topics.device_topic(DEV, topics.JOINT_STATES)
 VALIDITY = topics.device_topic(DEV, topics.VALIDITY)
 URDF = config_file('rizon4_robotiq.urdf').read_text('utf8')
 ARM = [f'joint{i}' for i in range(1, 8)]
-LAYOUT = Path(__file__).resolve().parents[1] / 'docs' / 'foxglove-layout.json'
+LAYOUT = Path(__file__).resolve().parents[1] / 'config' / 'foxglove-layout.json'
 
 
 def _camera_pose(i: int) -> Pose7:
@@ -311,7 +311,7 @@ def _tcp_camera_pose(base: np.ndarray, model: RobotModel, q: np.ndarray) -> Pose
 
 
 def _layout_topics() -> set[str]:
-    """Every topic docs/foxglove-layout.json names (keys or values starting with '/'; a
+    """Every topic config/foxglove-layout.json names (keys or values starting with '/'; a
     message path such as ``/x/gripper.position[0]`` names its topic ``/x/gripper``)."""
     found: set[str] = set()
 
@@ -609,3 +609,19 @@ def test_a_single_phone_bag_keeps_every_pose_under_world() -> None:
     assert derived is not None
     [transform] = deserialize(derived.data, 'tf2_msgs/msg/TFMessage').transforms
     assert transform.header.frame_id == 'world'
+
+
+def test_robopocket_layout_writes_the_layout_for_another_device(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    out = tmp_path / 'layout.json'
+    proc = subprocess.run([sys.executable, '-c', 'from robopocket_ros.cli import main; main()',
+                           'layout', '--device', 'sim_pocket_1', '--out', str(out)],
+                          capture_output=True, text=True, timeout=60, check=False)
+    assert proc.returncode == 0, proc.stderr
+    text = out.read_text('utf8')
+    assert 'pocket_left' not in text
+    assert json.loads(text) == json.loads(
+        LAYOUT.read_text('utf8').replace('pocket_left', 'sim_pocket_1'))
+    assert '/sim_pocket_1/camera/image/compressed' in text and '"sim_pocket_1/robot/"' in text

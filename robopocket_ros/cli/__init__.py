@@ -23,7 +23,8 @@ from robopocket_ros.dataset.errors import DamagedFileError
 from robopocket_ros.domain.errors import RobopocketError
 
 SUBCOMMANDS: tuple[str, ...] = ('up', 'demo', 'study', 'train', 'phone', 'pair', 'cert',
-                                'eval', 'episodes', 'export', 'rig', 'param', 'topics')
+                                'eval', 'episodes', 'export', 'rig', 'param', 'topics',
+                                'layout')
 BAD_INPUT = 2
 FAILURE = 1
 
