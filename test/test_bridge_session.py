@@ -172,6 +172,18 @@ def test_one_frame_stamped_seconds_ahead_does_not_stall_the_honest_frames_after_
     assert [f.seq for f in sink.frames] == [2, 3, 4, 5]
 
 
+def test_a_frame_stamped_long_before_its_take_started_is_refused() -> None:
+    session, sink, replies = _session()
+    _sync(session, replies, T0)
+    rx = T0 + 30_000_000_000
+    session.receive(encode(Episode(action='start', episode='e1', stamp_ns=rx)), rx)
+    session.receive(_frame(1, rx - 20_000_000_000), rx + 1_000)     # 20 s before the start
+    session.receive(_frame(2, rx - 500_000_000), rx + 2_000)        # the pre-roll: kept
+    session.receive(_frame(3, rx + 10_000_000), rx + 10_000_000)
+    assert _errors(replies) == [codes.STALE_FRAME]
+    assert [f.seq for f in sink.frames] == [2, 3] and session.take_frames == 2
+
+
 def test_a_pong_must_echo_a_ping_of_this_session() -> None:
     session, _, replies = _session()
     session.receive(encode(Pong(id=9, server_ns=T0, client_rx_ns=T0, client_tx_ns=T0)), T0)

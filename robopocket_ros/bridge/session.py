@@ -52,6 +52,10 @@ the future is refused (stale_frame): a
 frame is captured before it is sent, so only clock-estimate error (milliseconds on a lab
 network) puts it ahead; an accepted future stamp would make every honest frame until then
 ``stale_frame`` (stamps never go back), so the window is kept short."""
+MAX_BEFORE_TAKE_S = 1.0
+"""While a take is open, a frame stamped further than this before its start is refused
+(stale_frame): it cannot belong to the take (a phone whose frames lag its events by 55 s
+once made a 10 s take span 62 s)."""
 MAX_EXTRAS_NAMES = 32
 """Distinct extras names one device may publish, all its sessions together (each one is a
 topic; the names are forgotten with the device's topics, see ``idle_device_s``)."""
@@ -202,6 +206,8 @@ class PhoneSession:
         self._starts = TokenBucket(*STARTS_PER_S)
         self._ack_timeout_ns = round(start_ack_timeout_s * 1e9)
         self._ack_patience_ns = round(max(start_ack_patience_s, start_ack_timeout_s) * 1e9)
+        self._take_start_ns = 0
+        """The open take's start, server time."""
         self._unacked: tuple[str, int, int] | None = None
         """The last start published and not yet acknowledged: (episode, next check, the
         time it is given up even while a writer is there)."""
@@ -311,6 +317,7 @@ class PhoneSession:
         partner_frames = None
         if partner is not None and action == 'start':
             partner.active_episode, partner.take_frames = episode, 0
+            partner._take_start_ns = stamp_ns
         elif (partner is not None and partner.active_episode is not None
               and partner.active_episode.episode == episode.episode):
             partner.active_episode, partner_frames = None, partner.take_frames
@@ -351,6 +358,11 @@ class PhoneSession:
                                 'server pings before streaming', frame.seq)
         stamp = self.clock.to_server_ns(frame.stamp_ns)
         _check_fresh(stamp, rx_ns, frame.seq, self.clock.estimate.bound_ns)
+        if (self.active_episode is not None
+                and stamp < self._take_start_ns - round(MAX_BEFORE_TAKE_S * 1e9)):
+            raise ProtocolError(codes.STALE_FRAME, f'frame stamped '
+                                f'{(self._take_start_ns - stamp) / 1e9:.3f} s before its take '
+                                f'started (at most {MAX_BEFORE_TAKE_S:g} s)', frame.seq)
         known = self.device.extras
         new_names = frozenset(frame.extras).difference(known)
         if new_names and len(known) + len(new_names) > MAX_EXTRAS_NAMES:
@@ -407,6 +419,7 @@ class PhoneSession:
                 raise ProtocolError(codes.RATE_LIMITED, f'more than {STARTS_PER_S[0]:g} '
                                     f'episode start per second: {episode.episode} dropped')
             self.active_episode, self.take_frames = episode, 0
+            self._take_start_ns = stamp
             self._unacked = (episode.episode, rx_ns + self._ack_timeout_ns,
                              rx_ns + self._ack_patience_ns)
         elif (self.active_episode is not None
