@@ -336,6 +336,19 @@ def test_a_start_stays_open_while_a_writer_hears_it_until_acked_or_out_of_patien
     assert replies[-1].code == codes.NOT_READY and 'none is there' in replies[-1].message
 
 
+def test_the_writers_late_acks_of_a_given_up_take_stay_with_the_bridge() -> None:
+    session, _, replies = _session()
+    session.receive(encode(Episode(action='start', episode='e1')), T0)
+    session.check_start(T0 + 2_100_000_000)                 # not_ready: e1 given up
+    late = [EpisodeAck(episode='e1', action='start', status='recording'),
+            EpisodeAck(episode='e1', action='abort', status='rejected')]
+    assert [session.episode_acked(a) for a in late] == [False, False]
+    assert session.episode_acked(EpisodeAck(episode='e2', action='start',
+                                            status='recording'))
+    session.receive(encode(Episode(action='start', episode='e1')), T0 + 3_000_000_000)
+    assert session.episode_acked(late[0])                   # the phone started it again
+
+
 def test_an_acknowledged_start_is_not_given_up() -> None:
     session, _, replies = _session()
     session.receive(encode(Episode(action='start', episode='e1')), T0)

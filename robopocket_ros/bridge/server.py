@@ -408,8 +408,9 @@ class PhoneBridgeServer:
         data = encode(message)
         with contextlib.suppress(RuntimeError):   # loop already closed: nothing to send to
             if isinstance(message, EpisodeAck):
-                conn.loop.call_soon_threadsafe(conn.session.episode_acked, message)
-            conn.loop.call_soon_threadsafe(conn.outbox.put, data)
+                conn.loop.call_soon_threadsafe(_relay_ack, conn, message, data)
+            else:
+                conn.loop.call_soon_threadsafe(conn.outbox.put, data)
         return True
 
     def broadcast(self, message: ServerMessage) -> int:
@@ -680,6 +681,13 @@ class PhoneBridgeServer:
             burst = time.monotonic() - start < SYNC_BURST_S
             await asyncio.sleep(min(SYNC_BURST_INTERVAL_S, self.settings.ping_interval_s)
                                 if burst else self.settings.ping_interval_s)
+
+
+def _relay_ack(conn: _Connection, ack: EpisodeAck, data: bytes) -> None:
+    """In the loop thread: tell the session of the writer's ack, and the phone unless the
+    session keeps it back."""
+    if conn.session.episode_acked(ack):
+        conn.outbox.put(data)
 
 
 def _address(ws: ServerConnection) -> str:

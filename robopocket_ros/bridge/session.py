@@ -9,7 +9,7 @@ and a test drive it alike (docs/phone-protocol.md).
 
 from __future__ import annotations
 
-from collections import OrderedDict
+from collections import OrderedDict, deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Protocol
@@ -52,6 +52,8 @@ the future is refused (stale_frame): a
 frame is captured before it is sent, so only clock-estimate error (milliseconds on a lab
 network) puts it ahead; an accepted future stamp would make every honest frame until then
 ``stale_frame`` (stamps never go back), so the window is kept short."""
+GIVEN_UP_KEPT = 8
+"""Given-up takes a session remembers, to keep the writer's late acks of them away."""
 MAX_BEFORE_TAKE_S = 1.0
 """While a take is open, a frame stamped further than this before its start is refused
 (stale_frame): it cannot belong to the take (a phone whose frames lag its events by 55 s
@@ -208,6 +210,8 @@ class PhoneSession:
         self._ack_patience_ns = round(max(start_ack_patience_s, start_ack_timeout_s) * 1e9)
         self._take_start_ns = 0
         """The open take's start, server time."""
+        self._given_up: deque[str] = deque(maxlen=GIVEN_UP_KEPT)
+        """The last takes whose start was given up (``not_ready``): their acks stay here."""
         self._unacked: tuple[str, int, int] | None = None
         """The last start published and not yet acknowledged: (episode, next check, the
         time it is given up even while a writer is there)."""
@@ -263,11 +267,16 @@ class PhoneSession:
         self.device.extras |= held.names
         self._publish(held.frame)
 
-    def episode_acked(self, ack: EpisodeAck) -> None:
-        """The dataset writer answered an episode action (on its way to the phone)."""
+    def episode_acked(self, ack: EpisodeAck) -> bool:
+        """The dataset writer answered an episode action; whether the phone is to get it
+        (not for a take the bridge gave up on: the phone was told ``not_ready``, and the
+        writer's late answer to its abort would only confuse it)."""
+        if ack.episode in self._given_up:
+            return False
         if (ack.action == 'start' and self._unacked is not None
                 and self._unacked[0] == ack.episode):
             self._unacked = None
+        return True
 
     def check_start(self, now_ns: int) -> None:
         """Give up on a start that no dataset writer acknowledged: after the timeout when
@@ -284,6 +293,7 @@ class PhoneSession:
                              give_up_ns)
             return
         self._unacked = None
+        self._given_up.append(episode)
         why = (f'the dataset writer did not acknowledge the start of episode {episode} within '
                f'{self._ack_patience_ns / 1e9:g} s' if writers else
                f'no dataset writer acknowledged the start of episode {episode} within '
@@ -420,6 +430,8 @@ class PhoneSession:
                                     f'episode start per second: {episode.episode} dropped')
             self.active_episode, self.take_frames = episode, 0
             self._take_start_ns = stamp
+            if episode.episode in self._given_up:     # started again: its acks count again
+                self._given_up.remove(episode.episode)
             self._unacked = (episode.episode, rx_ns + self._ack_timeout_ns,
                              rx_ns + self._ack_patience_ns)
         elif (self.active_episode is not None
