@@ -337,7 +337,7 @@ def test_a_start_stays_open_while_a_writer_hears_it_until_acked_or_out_of_patien
 
 
 def test_the_writers_late_acks_of_a_given_up_take_stay_with_the_bridge() -> None:
-    session, _, replies = _session()
+    session, _, _ = _session()
     session.receive(encode(Episode(action='start', episode='e1')), T0)
     session.check_start(T0 + 2_100_000_000)                 # not_ready: e1 given up
     late = [EpisodeAck(episode='e1', action='start', status='recording'),
