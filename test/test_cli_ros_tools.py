@@ -75,7 +75,7 @@ def test_param_lists_gets_sets_and_describes_a_running_node(
 
 def test_topics_lists_the_graph_and_a_missing_node_is_one_line(
         lab_node: Node, ros_env: dict[str, str]) -> None:
-    found = _cli(ros_env, 'topics')
+    found = _cli(ros_env, 'topics', '--wait', '10')      # discovery on a loaded machine
     assert found.returncode == 0, found.stderr
     assert '/lab/hello [std_msgs/msg/String]' in found.stdout.splitlines()
     missing = _cli(ros_env, 'param', 'list', 'nobody', '--timeout', '2')

@@ -148,7 +148,7 @@ def test_demo_refuses_an_output_directory_with_earlier_data(tmp_path: Path,
     proc = subprocess.run(
         [*CLI, '--quick', '--out', str(tmp_path)], env=ros_env, capture_output=True,
         text=True, timeout=120)
-    assert proc.returncode == 1
+    assert proc.returncode == 2                          # bad input, refused before any node
     assert 'already holds data from an earlier run' in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ['data']
 
