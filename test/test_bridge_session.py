@@ -315,25 +315,32 @@ def test_a_start_nobody_acknowledged_gets_not_ready_and_ends_the_take() -> None:
 
 def test_a_start_stays_open_while_a_writer_hears_it_until_acked_or_out_of_patience() -> None:
     session, sink, replies = _session()
-    sink.writers = 1                                        # alive, merely slow
-    session.receive(encode(Episode(action='start', episode='e1')), T0)
-    session.check_start(T0 + 2_100_000_000)
+    sink.writers = 1              # publishes the device's acks, but has answered nothing yet
+    session.receive(encode(Episode(action='start', episode='e0')), T0)
+    session.check_start(T0 + 2_100_000_000)                 # it may not hear episodes yet
+    assert [r.code for r in replies] == [codes.NOT_READY]
+    replies.clear()
+    session.receive(encode(Episode(action='start', episode='e1')), T0 + 3_000_000_000)
+    session.episode_acked(EpisodeAck(episode='e1', action='start', status='recording'))
+    session.receive(encode(Episode(action='stop', episode='e1')), T0 + 4_000_000_000)
+    session.receive(encode(Episode(action='start', episode='e2')), T0 + 5_000_000_000)
+    session.check_start(T0 + 7_100_000_000)                 # it answered before: patience
     session.check_start(T0 + 20_000_000_000)
     assert replies == [] and session.active_episode is not None
-    session.episode_acked(EpisodeAck(episode='e1', action='start', status='recording'))
+    session.episode_acked(EpisodeAck(episode='e2', action='start', status='recording'))
     session.check_start(T0 + 40_000_000_000)
     assert replies == [] and session.active_episode is not None
-    session.receive(encode(Episode(action='stop', episode='e1')), T0 + 41_000_000_000)
-    session.receive(encode(Episode(action='start', episode='e2')), T0 + 42_000_000_000)
+    session.receive(encode(Episode(action='stop', episode='e2')), T0 + 41_000_000_000)
+    session.receive(encode(Episode(action='start', episode='e3')), T0 + 42_000_000_000)
     session.check_start(T0 + 71_000_000_000)                # 29 s: still patient
     assert replies == []
     session.check_start(T0 + 72_100_000_000)                # past the 30 s patience
     (error,) = replies
     assert error.code == codes.NOT_READY and 'within 30 s' in error.message
     sink.writers = 0
-    session.receive(encode(Episode(action='start', episode='e3')), T0 + 80_000_000_000)
+    session.receive(encode(Episode(action='start', episode='e4')), T0 + 80_000_000_000)
     session.check_start(T0 + 82_100_000_000)                # gone: given up at the timeout
-    assert replies[-1].code == codes.NOT_READY and 'none is there' in replies[-1].message
+    assert replies[-1].code == codes.NOT_READY and 'none is there now' in replies[-1].message
 
 
 def test_the_writers_late_acks_of_a_given_up_take_stay_with_the_bridge() -> None:

@@ -155,7 +155,7 @@ def test_a_changed_plan_is_refused_and_nothing_is_touched(tmp_path: Path,
         {'fingerprint': plan.fingerprint(), 'plan': plan.to_dict()}), encoding='utf8')
     before = (tmp_path / 'plan.json').stat().st_mtime_ns
     proc = _study(tmp_path, ros_env, '--seeds', '2')
-    assert proc.returncode == 1
+    assert proc.returncode == 2                               # bad input
     assert 'holds a study of a different plan' in proc.stderr and 'seeds 1 -> 2' in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ['plan.json']
     assert (tmp_path / 'plan.json').stat().st_mtime_ns == before
@@ -165,7 +165,7 @@ def test_a_directory_with_other_files_is_refused(tmp_path: Path, ros_env: dict[s
                                                  ) -> None:
     (tmp_path / 'notes.txt').write_text('mine', encoding='utf8')
     proc = _study(tmp_path, ros_env)
-    assert proc.returncode == 1 and 'holds no plan.json' in proc.stderr
+    assert proc.returncode == 2 and 'holds no plan.json' in proc.stderr
     assert sorted(p.name for p in tmp_path.iterdir()) == ['notes.txt']
 
 

@@ -210,6 +210,9 @@ class PhoneSession:
         self._ack_patience_ns = round(max(start_ack_patience_s, start_ack_timeout_s) * 1e9)
         self._take_start_ns = 0
         """The open take's start, server time."""
+        self._writer_heard = False
+        """A writer answered this session before: it hears the device's episodes (a writer
+        that only publishes the device's acks may not subscribe to its episodes yet)."""
         self._given_up: deque[str] = deque(maxlen=GIVEN_UP_KEPT)
         """The last takes whose start was given up (``not_ready``): their acks stay here."""
         self._unacked: tuple[str, int, int] | None = None
@@ -273,21 +276,23 @@ class PhoneSession:
         writer's late answer to its abort would only confuse it)."""
         if ack.episode in self._given_up:
             return False
+        self._writer_heard = True
         if (ack.action == 'start' and self._unacked is not None
                 and self._unacked[0] == ack.episode):
             self._unacked = None
         return True
 
     def check_start(self, now_ns: int) -> None:
-        """Give up on a start that no dataset writer acknowledged: after the timeout when
-        no writer is there for the device (none publishes its acks: gone), after the
-        patience when one is (alive and merely slow: the take stays open until then).
+        """Give up on a start that no dataset writer acknowledged: after the timeout unless a
+        writer that answered this session before is still there for the device (publishes
+        its acks), after the patience when one is (alive and merely slow: the take stays
+        open until then).
         Giving up tells the phone (``not_ready``), ends the episode here and publishes its
         abort (a writer that started it late drops it)."""
         if self._unacked is None or now_ns < self._unacked[1]:
             return
         episode, _, give_up_ns = self._unacked
-        writers = self._sink.episode_writers(self.info)
+        writers = self._sink.episode_writers(self.info) if self._writer_heard else 0
         if writers and now_ns < give_up_ns:
             self._unacked = (episode, min(now_ns + self._ack_timeout_ns, give_up_ns),
                              give_up_ns)
@@ -297,7 +302,8 @@ class PhoneSession:
         why = (f'the dataset writer did not acknowledge the start of episode {episode} within '
                f'{self._ack_patience_ns / 1e9:g} s' if writers else
                f'no dataset writer acknowledged the start of episode {episode} within '
-               f'{self._ack_timeout_ns / 1e9:g} s (none is there for this device)')
+               f'{self._ack_timeout_ns / 1e9:g} s (none has answered this session yet, or '
+               'none is there now)')
         active = self.active_episode
         if active is not None and active.episode == episode:
             self.active_episode = None
