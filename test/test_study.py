@@ -25,11 +25,12 @@ from robopocket_ros.study.arms import (
     offline_corrections_unit,
 )
 from robopocket_ros.study.plan import EVAL_BLOCK, EVAL_SEED, ArmPlan
+from robopocket_ros.study.run import SERIAL, cell_units
 from robopocket_ros.study.stats import bootstrap
+from robopocket_ros.study.units import StudyDir
 
 PNG = b'\x89PNG\r\n\x1a\n'
 CLI = [sys.executable, '-c', 'from robopocket_ros.cli import main; main()', 'study']
-SERIAL = ('base', 'instant_pi', 'offline_corrections')
 
 
 pytestmark = pytest.mark.usefixtures('whole_system_alone')
@@ -146,6 +147,38 @@ def test_quick_study_numbers_agree_with_the_files(quick_study: dict[str, Any]) -
     model = Checkpoint.load(cell / 'instant_pi' / MODEL)
     assert [s.points for s in evaluate_checkpoint(model, arm_plan).scores] == unit[
         'arm_instant_pi']['points']
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_a_finished_study_carried_as_its_json_files_reports_without_running(
+        quick_study: dict[str, Any], tmp_path: Path, ros_env: dict[str, str]) -> None:
+    out = quick_study['out']
+    for path in [out / 'plan.json', *out.glob('*/seed-*/*.json')]:
+        target = tmp_path / path.relative_to(out)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(path, target)
+    proc = _study(tmp_path, ros_env)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-4000:]
+    assert ': started' not in proc.stderr
+    carried = json.loads((tmp_path / 'report.json').read_text(encoding='utf8'))
+    assert carried['obs'] == quick_study['report']['obs']
+
+
+def test_a_running_cell_whose_finished_inputs_are_gone_is_redone_whole(tmp_path: Path) -> None:
+    store, units = StudyDir(tmp_path), cell_units(StudyPlan.quick())
+    for unit in ('base', 'instant_pi'):
+        store.fresh('state', 0, unit)
+        store.finish('state', 0, unit, {'steps': 1})
+    assert store.lost_inputs('state', 0, units, SERIAL) == []         # it can go on
+    shutil.rmtree(store.work('state', 0, 'base'))                      # carried without files
+    assert store.lost_inputs('state', 0, units, SERIAL) == ['base']
+    store.restart_cell('state', 0)
+    assert store.done('state', 0, 'base') is None and not store.cell('state', 0).exists()
+    store.cell('state', 1).mkdir(parents=True)
+    for unit in units:                                 # a finished cell needs only its JSONs
+        store.finish('state', 1, unit, {})
+    assert store.lost_inputs('state', 1, units, SERIAL) == []
 
 
 def test_a_changed_plan_is_refused_and_nothing_is_touched(tmp_path: Path,

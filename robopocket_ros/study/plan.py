@@ -138,8 +138,9 @@ class StudyPlan:
         return list(range(self.seed_start, self.seed_start + self.seeds))
 
     def cells(self) -> list[tuple[str, int]]:
-        """Every (obs, seed), in the order they run."""
-        return [(obs, seed) for obs in self.obs for seed in self.seed_list()]
+        """Every (obs, seed), in the order they run: seed by seed, so that a study cut
+        short holds paired seeds of every obs."""
+        return [(obs, seed) for seed in self.seed_list() for obs in self.obs]
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready form (``plan.json``, the report)."""

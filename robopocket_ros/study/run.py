@@ -25,14 +25,18 @@ WORKERS = 2
 """Arm units at once (one process and one torch thread each: the two cores)."""
 
 
+def cell_units(plan: StudyPlan) -> list[str]:
+    """The units of one (obs, seed), in the order they run."""
+    return [*SERIAL, *(f'arm_{a}' for a in arms.arm_names(plan.multipliers))]
+
+
 class Progress:
     """Counts units and estimates the time left from the finished units' durations."""
 
     def __init__(self, plan: StudyPlan, store: StudyDir, stop_after: int | None,
                  bar: bool) -> None:
         self.units = [(obs, seed, unit) for obs, seed in plan.cells()
-                      for unit in [*SERIAL, *(f'arm_{a}' for a in arms.arm_names(
-                          plan.multipliers))]]
+                      for unit in cell_units(plan)]
         self.elapsed: dict[str, list[float]] = {}
         self.done: set[tuple[str, int, str]] = set()
         for key in self.units:
@@ -68,6 +72,10 @@ class Progress:
                 return None
             total += estimate / (WORKERS if key[2].startswith('arm_') else 1)
         return total
+
+    def forget(self, obs: str, seed: int) -> None:
+        """One (obs, seed) is redone: its units are no longer done."""
+        self.done = {key for key in self.done if key[:2] != (obs, seed)}
 
     def started(self, key: tuple[str, int, str]) -> None:
         """Log a unit's start."""
@@ -154,6 +162,12 @@ def run_cell(store: StudyDir, progress: Progress, plan: StudyPlan, obs: str, see
     """Every unit of one (obs, seed)."""
     arm_plan = plan.arm_plan(obs, seed)
     cell = store.cell(obs, seed)
+    lost = store.lost_inputs(obs, seed, cell_units(plan), SERIAL)
+    if lost:
+        LOG.warning('%s/seed-%d: the files of the finished %s are gone and later units need '
+                    'them: the cell is redone from its base', obs, seed, ', '.join(lost))
+        store.restart_cell(obs, seed)
+        progress.forget(obs, seed)
     base = _run_unit(store, progress, (obs, seed, 'base'),
                      lambda work: arms.base_unit(arm_plan, work, bars))
     pi = _run_unit(store, progress, (obs, seed, 'instant_pi'),

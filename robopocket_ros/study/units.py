@@ -8,7 +8,11 @@ Layout of ``DIR``::
     report.json, scores.png         the report, once every unit has finished
 
 A unit is finished exactly when its JSON exists; a unit directory without its JSON is
-what an interrupted run left and is deleted before the unit runs again.
+what an interrupted run left and is deleted before the unit runs again. A cell whose units
+have all finished needs only their JSONs (the report reads nothing else), so a study can be
+carried to another machine as ``plan.json`` and the finished cells' JSONs; a cell that is
+still running needs the files of its finished ``base``, ``instant_pi`` and
+``offline_corrections`` units, and is redone whole where they are gone.
 """
 
 from __future__ import annotations
@@ -97,6 +101,22 @@ class StudyDir:
     def work(self, obs: str, seed: int, unit: str) -> Path:
         """A unit's directory (of a finished unit: its files)."""
         return self.cell(obs, seed) / unit
+
+    def lost_inputs(self, obs: str, seed: int, units: list[str], inputs: tuple[str, ...]
+                    ) -> list[str]:
+        """The ``inputs`` units that finished but whose files are gone, where some of
+        ``units`` (the cell's) still has to run; empty when the cell can go on."""
+        if all(self.done(obs, seed, unit) is not None for unit in units):
+            return []
+        return [unit for unit in inputs
+                if self.done(obs, seed, unit) is not None
+                and not self.work(obs, seed, unit).is_dir()]
+
+    def restart_cell(self, obs: str, seed: int) -> None:
+        """Forget every unit of one (obs, seed): its JSONs and files go."""
+        cell = self.cell(obs, seed)
+        if cell.exists():
+            shutil.rmtree(cell)
 
     def finish(self, obs: str, seed: int, unit: str, record: dict[str, Any]) -> Path:
         """Mark a unit finished with its record."""
