@@ -45,6 +45,7 @@ from robopocket_ros.nodes.kit.graph import message_class
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import LATCHED, STREAM_PUB, mirror, qos_from_rosbags
 from robopocket_ros.nodes.kit.runner import run_node
+from robopocket_ros.nodes.kit.worker import NodeWorker
 from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.session import SessionMeta
@@ -158,11 +159,11 @@ class BagReplayNode(Node):
         self.summary: list[str] = []
         """Per topic after the replay: messages, subscribers, acknowledged or not."""
         self.done = threading.Event()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._play, name='bag-replay', daemon=True)
+        self._worker = NodeWorker(self.get_logger(), 'bag-replay', lambda _: self._play())
+        self._stop = self._worker.stopping
         self.get_logger().info(f'playing {len(self.sources)} episode(s) from {cfg.path} at '
                                f'{cfg.rate}x{" in a loop" if cfg.loop else ""}')
-        self._thread.start()
+        self._worker.start()
 
     def _reconfigure(self, config: BagReplayConfig) -> None:
         self.config = config  # _play reads loop after the last episode of each pass
@@ -283,8 +284,7 @@ class BagReplayNode(Node):
 
     def destroy_node(self) -> None:
         """Stop playing."""
-        self._stop.set()
-        self._thread.join(timeout=5.0)
+        self._worker.stop(5.0)
         super().destroy_node()
 
 

@@ -41,10 +41,11 @@ from robopocket_ros.dataset.recording.tf import LATCHED_QOS
 from robopocket_ros.dataset.remote.serving import EpisodeServer, ServeSettings
 from robopocket_ros.domain.errors import EventError
 from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
-from robopocket_ros.nodes.kit.graph import message_class
+from robopocket_ros.nodes.kit.graph import GraphWatch, message_class
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, RECORD_BACKLOG, mirror, qos_to_rosbags
 from robopocket_ros.nodes.kit.runner import run_node
+from robopocket_ros.nodes.kit.worker import NodeWorker
 from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
 
@@ -149,7 +150,8 @@ class DatasetWriterNode(Node):
         self._queues = DeviceQueues(cfg.max_queue, cfg.max_queue_mb * 2**20)
         self._logged_drops = 0
         self._devices: dict[str, _Device] = {}
-        self._known: set[str] = set()       # graph topics handled (subscribed, skipped, ...)
+        self._graph = GraphWatch(self, self._consider,
+                                 lambda: self._made >= SUBSCRIBE_PER_PASS)
         self._refused: set[str] = set()     # looked at again when a device frees its topics
         self._refusals = 0
         self._refusal_logged_ns = 0
@@ -182,9 +184,8 @@ class DatasetWriterNode(Node):
         for episode_id, where, reason in self.recovery.quarantined:
             self.get_logger().error(f'episode {episode_id} could not be recovered ({reason}): '
                                     f'moved to {where}')
-        self._thread = threading.Thread(target=self._disk_loop, name='dataset-disk',
-                                        daemon=True)
-        self._thread.start()
+        self._worker = NodeWorker(self.get_logger(), 'dataset-disk',
+                                  lambda _: self._disk_loop(), self._queues.close).start()
         # rclpy hands a two-argument callback the MessageInfo too; its hints omit that form.
         self.create_subscription(String, topics.ROBOT_DESCRIPTION,
                                  self._on_description, LATCHED, raw=True)  # type: ignore[arg-type]
@@ -206,39 +207,31 @@ class DatasetWriterNode(Node):
         """One discovery pass: new topics only (at most SUBSCRIBE_PER_PASS subscriptions
         made, so a churn of devices never holds the executor for long), then idle
         devices."""
-        graph = self.get_topic_names_and_types()
-        self._known.intersection_update(topic for topic, _ in graph)   # gone: new if back
         self._made = 0
-        for topic, types in graph:
-            if self._made >= SUBSCRIBE_PER_PASS:
-                break                                   # the rest at the next pass
-            if topic not in self._known:
-                self._consider(topic, types)
+        self._graph.look()
         self._sweep_idle(time.monotonic_ns())
 
-    def _consider(self, topic: str, types: list[str]) -> None:
+    def _consider(self, topic: str, types: list[str]) -> bool:
+        """Subscribe to a new topic if it is recorded and fits; whether it was handled
+        (False: no publisher yet, looked at again next pass)."""
         rig = topics.split_rig_topic(topic)
         if rig is not None:
-            self._known.add(topic)
             if types == [topics.RIG_TYPES.get(rig[1])] and topic not in self._rig_subs:
                 self._subscribe_rig(topic, rig[1], types[0])
-            return
+            return True
         split = topics.split_device_topic(topic)
         if split is None or not is_recorded(split[1]) or len(types) != 1:
-            self._known.add(topic)
-            return
+            return True
         device, name = split
         msgtype = types[0]
         dev = self._devices.get(device)
         if dev is not None and (dev.idle or name in dev.subs):
             dev.seen.add(topic)                 # an idle device's: when its next frame comes
-            self._known.add(topic)
-            return
+            return True
         if msgtype not in TYPESTORE.fielddefs:
-            self._known.add(topic)
             self.get_logger().warning(f'{topic}: type {msgtype} is not a standard type; '
                                       'not recorded')
-            return
+            return True
         extra = name not in RECORDED
         used = sum(d.budget() for d in self._devices.values())
         if dev is None and used + len(RECORDED) > self.config.max_topics:
@@ -249,11 +242,13 @@ class DatasetWriterNode(Node):
         if extra and used + 1 > self.config.max_topics:
             return self._refuse(topic, f'max_topics ({self.config.max_topics}) reached')
         infos = self.get_publishers_info_by_topic(topic)
-        if infos:  # only subscribers so far: look again when someone publishes
-            self._subscribe(device, name, topic, msgtype, [i.qos_profile for i in infos])
+        if not infos:  # only subscribers so far: look again when someone publishes
+            return False
+        self._subscribe(device, name, topic, msgtype, [i.qos_profile for i in infos])
+        return True
 
-    def _refuse(self, topic: str, why: str) -> None:
-        self._known.add(topic)
+    def _refuse(self, topic: str, why: str) -> bool:
+        self._graph.known.add(topic)
         self._refused.add(topic)
         self._refusals += 1
         now = time.monotonic_ns()
@@ -261,6 +256,7 @@ class DatasetWriterNode(Node):
             self._refusal_logged_ns = now
             self.get_logger().warning(f'{self._refusals} device topics refused so far; '
                                       f'latest {topic}: {why}')
+        return True
 
     def _subscribe(self, device: str, name: str, topic: str, msgtype: str,
                    offered: list[QoSProfile]) -> None:
@@ -292,7 +288,6 @@ class DatasetWriterNode(Node):
             mirror(offered, RECORD_BACKLOG), raw=True)
         dev.seen.add(topic)
         dev.extras += name not in RECORDED
-        self._known.add(topic)
 
     def _subscribe_rig(self, topic: str, name: str, msgtype: str) -> None:
         """A rig's alignment topic, latched (the aligner publishes on it at new sightings
@@ -341,7 +336,7 @@ class DatasetWriterNode(Node):
                     continue
                 self.get_logger().info(f'device {device} is back')
                 dev.idle = False
-                self._known -= dev.seen
+                self._graph.forget(dev.seen)
                 dev.seen.clear()
             elif dev.idle:
                 if self.count_publishers(topics.device_topic(device, WAKE)) == 0:
@@ -367,9 +362,9 @@ class DatasetWriterNode(Node):
                     self.destroy_publisher(pub)
             dev.ack = dev.replay = None
         if not dev.subs:
-            self._known -= dev.seen
+            self._graph.forget(dev.seen)
             dev.seen.clear()
-        self._known -= self._refused          # topics freed: refused ones may fit now
+        self._graph.forget(self._refused)          # topics freed: refused ones may fit now
         self._refused.clear()
         self._queues.forget(device)
 
@@ -457,8 +452,7 @@ class DatasetWriterNode(Node):
 
     def destroy_node(self) -> None:
         """Finish open episodes, stop the disk thread and give the data root back."""
-        self._queues.close()
-        self._thread.join(timeout=30.0)
+        self._worker.stop(30.0)
         if self.server is not None:
             self.server.stop()
         self.root.release()

@@ -44,9 +44,8 @@ from robopocket_ros.domain.camera import CameraModel
 from robopocket_ros.domain.errors import RobopocketError
 from robopocket_ros.domain.events import Arm
 from robopocket_ros.domain.observation import TimedFrame
-from robopocket_ros.domain.trajectory import ForesightMeta
 from robopocket_ros.foresight import camera_optical_pose, render_overlay
-from robopocket_ros.geometry import matrix_from_pose7, matrix_to_pose7
+from robopocket_ros.geometry import matrix_from_pose7
 from robopocket_ros.geometry.poses import FloatArray
 from robopocket_ros.inference import (
     ArmForesight,
@@ -62,6 +61,7 @@ from robopocket_ros.inference import (
     RigInput,
     RigPairing,
 )
+from robopocket_ros.inference.answer import foresight_meta, uncertainty_report
 from robopocket_ros.inference.session import Trigger
 from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
 from robopocket_ros.msg_adapters.image import compressed_to_msg
@@ -236,33 +236,16 @@ class _Device:
                 partner: str | None = None) -> None:
         """Publish this device's part of a query's answer (path, meta, markers, overlay);
         a rig query's names its rig and the other arm's device."""
-        request, traj, frame = result.request, part.trajectory, part.frame
+        traj, frame = part.trajectory, part.frame
         key = frame.stamp_ns            # both halves carry it: the bridge pairs them by it
-        unsure = part.uncertainty
-        spread = None if unsure is None else [round(float(v), 6) for v in unsure.spread]
-        meta = ForesightMeta(
-            query=request.query, stamp_ns=key, model_version=result.model_version,
-            widths=[float(w) for w in traj.widths], dt=traj.dt,
-            exec_horizon=result.exec_horizon, server_latency_ms=round(result.latency_ms, 3),
-            extra={'device': self.device, 'trigger': request.trigger,
-                   'model_ms': round(result.model_ms, 3), 'batch': result.batch_size,
-                   'queue': result.waiting},
-            spread=spread,
-            gripper_disagreement=None if unsure is None else [
-                float(v) for v in unsure.gripper_disagreement],
-            samples=None if unsure is None else [
-                matrix_to_pose7(plan.poses).tolist() for plan in unsure.trajectories],
-            rig=rig, partner=partner)
+        meta = foresight_meta(result, part, rig, partner)
         self.meta_pub.publish(foresight_meta_to_msg(meta))
         self.path_pub.publish(trajectory_to_path(traj, stamp_ns=key))
         self.markers_pub.publish(trajectory_to_markers(traj, f'{self.device}/foresight', key,
-                                                       spread=spread))
-        if unsure is not None:
-            self.uncertainty_pub.publish(json_to_msg({
-                'device': self.device, 'query': request.query, 'stamp_ns': key,
-                'model_version': result.model_version, 'samples': unsure.samples,
-                'spread': spread, 'gripper_disagreement': meta.gripper_disagreement,
-                'max_spread': round(unsure.max_spread, 6)}))
+                                                       spread=meta.spread))
+        report = uncertainty_report(result, part)
+        if report is not None:
+            self.uncertainty_pub.publish(json_to_msg(report))
         if self.overlay_pub is not None and self.camera is not None and frame.jpeg:
             optical = camera_optical_pose(frame.tcp_pose, self._node.tcp_in_camera)
             try:
@@ -366,12 +349,15 @@ class InferenceNode(Node):
                                    f'{topics.MODEL_CHECKPOINT}')
         watch_devices(self, cfg.discovery_period_s, self._on_topic, only=cfg.devices)
 
-    def _on_topic(self, device: str, name: str, _topic: str, _types: list[str]) -> None:
+    def _on_topic(self, device: str, name: str, _topic: str, _types: list[str]) -> bool:
         if name == topics.TCP_POSE and device not in self.devices:
             self.devices[device] = _Device(self, device)
             self.get_logger().info(f'serving device {device}')
-        if name.startswith(topics.EXTRAS_PREFIX) and device in self.devices:
+        if name.startswith(topics.EXTRAS_PREFIX):
+            if device not in self.devices:
+                return False                    # offered again once the device is served
             self.devices[device].intake.add_extras(name[len(topics.EXTRAS_PREFIX):])
+        return True
 
     # -- rigs (executor thread, under the lock) ---------------------------------------------
     def set_member(self, device: str, meta: SessionMeta) -> None:

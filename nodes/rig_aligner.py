@@ -35,6 +35,7 @@ from robopocket_ros.msg_adapters.transform import (
 from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import LATCHED
+from robopocket_ros.nodes.kit.worker import NodeWorker
 from robopocket_ros.rig import DetectionLimits, MarkerSpec, RigAligner, RigError, WorldAlignment
 from robopocket_ros.util.config_meta import setting
 from robopocket_ros.wire import topics
@@ -109,12 +110,11 @@ class RigAlignerNode(Node):
         self._intakes: dict[str, FrameIntake] = {}
         self._jobs: dict[str, _Job] = {}     # the newest frame per device, for the worker
         self._wake = threading.Condition()
-        self._stopping = False
         self._logged_s = 0.0
         for device in self._arms:
             self._subscribe(device)
-        self._worker = threading.Thread(target=self._work, name='rig-aligner', daemon=True)
-        self._worker.start()
+        self._worker = NodeWorker(self.get_logger(), 'rig-aligner', self._work,
+                                  self._notify).start()
         self.get_logger().info(
             f'aligning rig {cfg.rig!r}: {cfg.right} in {cfg.left} with {cfg.marker.dictionary} '
             f'id {cfg.marker.marker_id}, {cfg.marker.size_m * 1000:g} mm')
@@ -171,11 +171,15 @@ class RigAlignerNode(Node):
 
     # Worker thread. --------------------------------------------------------------------------
 
-    def _work(self) -> None:
+    def _notify(self) -> None:
+        with self._wake:
+            self._wake.notify()
+
+    def _work(self, stopping: threading.Event) -> None:
         while True:
             with self._wake:
-                self._wake.wait_for(lambda: self._stopping or bool(self._jobs))
-                if self._stopping:
+                self._wake.wait_for(lambda: stopping.is_set() or bool(self._jobs))
+                if stopping.is_set():
                     return
                 jobs, self._jobs = list(self._jobs.values()), {}
             for job in jobs:
@@ -209,10 +213,7 @@ class RigAlignerNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the frame in hand), then the node."""
-        with self._wake:
-            self._stopping = True
-            self._wake.notify()
-        self._worker.join(timeout=5.0)
+        self._worker.stop(5.0)
         super().destroy_node()
 
 

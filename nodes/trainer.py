@@ -31,6 +31,7 @@ from robopocket_ros.msg_adapters.model import checkpoint_to_msg
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED
 from robopocket_ros.nodes.kit.runner import run_node
+from robopocket_ros.nodes.kit.worker import NodeWorker
 from robopocket_ros.policy.checkpoint import Checkpoint
 from robopocket_ros.training.online import (
     LATEST_CHECKPOINT,
@@ -100,9 +101,8 @@ class TrainerNode(Node):
         self._mirror_root: DataRoot | None = None
         self._same_disk = False
         self.create_timer(1.0, self._publish_status)
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._train, name='trainer', daemon=True)
-        self._thread.start()
+        self._worker = NodeWorker(self.get_logger(), 'trainer', self._train,
+                                  self._wake_finetuner).start()
 
     def _reconfigure(self, config: TrainerConfig) -> None:
         """Apply the LIVE parameters: the finetuner reads them at every step and scan."""
@@ -114,20 +114,24 @@ class TrainerNode(Node):
     def _resumable(self) -> bool:
         return (self._state_dir / LATEST_CHECKPOINT).is_file()
 
-    def _train(self) -> None:
+    def _wake_finetuner(self) -> None:
+        if self.finetuner is not None:
+            self.finetuner.wake()
+
+    def _train(self, stopping: threading.Event) -> None:
         _lower_priority(self.config.nice)
         if self._base is None and not self._resumable():
             self.get_logger().warning('no base_checkpoint set: nothing to finetune; set it to '
                                       'the output of `robopocket train`')
         while not (self._resumable() or (self._base is not None and self._base.is_file())):
             self._waiting = OnlineStatus(state='waiting_for_base_checkpoint')
-            if self._stop.wait(self._online.rescan_s):
+            if stopping.wait(self._online.rescan_s):
                 return
         try:
             self.finetuner = OnlineFinetuner(
                 self._data_root, self._base or self._state_dir / LATEST_CHECKPOINT,
                 self._state_dir, self._online, self._publish_checkpoint, self.gate)
-            self.finetuner.run(self._stop)
+            self.finetuner.run(stopping)
         except Exception as exc:  # report it on the status topic and the log
             self.get_logger().fatal(f'training stopped: {exc!r}')
             self._waiting = OnlineStatus(state=f'failed: {exc}')
@@ -213,10 +217,7 @@ class TrainerNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the training thread before the node goes."""
-        self._stop.set()
-        if self.finetuner is not None:
-            self.finetuner.wake()
-        self._thread.join(timeout=10.0)
+        self._worker.stop(10.0)
         if self.mirror is not None:
             self.mirror.stop()
         if self._mirror_root is not None:

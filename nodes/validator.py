@@ -49,9 +49,11 @@ from robopocket_ros.nodes.kit.graph import watch_devices
 from robopocket_ros.nodes.kit.intake import FrameIntake
 from robopocket_ros.nodes.kit.parameters import declare_config
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
+from robopocket_ros.nodes.kit.worker import NodeWorker
 from robopocket_ros.tracking import TrackingConfig
 from robopocket_ros.util.config_meta import setting
 from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.defaults import DEFAULT_URDF, default_feasibility
 from robopocket_ros.validator.device import BAD_POSE, DeviceValidator
 from robopocket_ros.validator.two_arm import ARM_PREFIXES, RigCheckConfig, RigPairing, other_arm
 from robopocket_ros.wire import topics
@@ -65,8 +67,6 @@ POSE_TYPE = 'geometry_msgs/msg/PoseStamped'
 WRONG_FRAME = 'wrong_frame'
 OVERLOADED = 'validator_overloaded'
 INCOMPLETE = 'incomplete_frame'
-DEFAULT_URDF = 'rizon4_robotiq.urdf'
-RIZON4_HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
 
 
 @dataclass
@@ -92,8 +92,7 @@ class ValidatorConfig:
     gripper_max_width: float = setting(GRIPPER_STROKE_M, 'gripper stroke (m); wider is flagged',
                                        range=(0.0, 1.0))
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
-    feasibility: FeasibilityConfig = field(
-        default_factory=lambda: FeasibilityConfig(seed=RIZON4_HOME))
+    feasibility: FeasibilityConfig = field(default_factory=default_feasibility)
     rig: RigCheckConfig = field(default_factory=RigCheckConfig)
 
 
@@ -179,9 +178,8 @@ class ValidatorNode(Node):
         self._rig_lock = threading.Lock()   # _rigs and _rig_topics: executor and worker
         self._rig_topics: dict[str, _RigTopics] = {}
         self._queue: queue.Queue[_Job] = queue.Queue(maxsize=self.config.queue_size)
-        self._worker = threading.Thread(target=self._work, name='validator-worker',
-                                        daemon=True)
-        self._worker.start()
+        self._worker = NodeWorker(self.get_logger(), 'validator-worker',
+                                  lambda _: self._work(), lambda: self._queue.put(None)).start()
         for device in self.config.devices:
             self._add_device(device)
         if not self.config.devices:
@@ -202,9 +200,12 @@ class ValidatorNode(Node):
         with self._rig_lock:
             return self._rigs.rigs
 
-    def _on_topic(self, device: str, name: str, _topic: str, types: list[str]) -> None:
-        if name == topics.TCP_POSE and POSE_TYPE in types and device not in self._devices:
+    def _on_topic(self, device: str, name: str, _topic: str, types: list[str]) -> bool:
+        if name != topics.TCP_POSE:
+            return True
+        if POSE_TYPE in types and device not in self._devices:
             self._add_device(device)
+        return device in self._devices
 
     def _reconfigure(self, config: ValidatorConfig) -> None:
         """Apply new thresholds (LIVE) from every device's next frame."""
@@ -417,8 +418,7 @@ class ValidatorNode(Node):
 
     def destroy_node(self) -> None:
         """Stop the worker (it finishes the frames already queued), then the node."""
-        self._queue.put(None)
-        self._worker.join(timeout=5.0)
+        self._worker.stop(5.0)
         super().destroy_node()
 
 

@@ -7,10 +7,11 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from robopocket_ros.dataset import DataRoot
+from robopocket_ros.dataset import DataRoot, EpisodeReader
 from robopocket_ros.demo import DemoPlan
 from robopocket_ros.demo.phases import evaluate_checkpoint
 from robopocket_ros.policy import Checkpoint
@@ -101,6 +102,35 @@ def test_quick_demo_streams_some_demos_through_the_system_and_synthesises_the_re
     assert len(streamed) == report['data']['streamed_demos'] == plan.streamed_demos
     assert len(demos) - len(streamed) == report['data']['synthesised_demos'] == plan.base_demos
     assert all(s['status'] == 'saved' and s['points'] == 9 for s in report['data']['streamed'])
+
+
+LIVE_ONLY = ('camera/image/compressed', 'intervene', 'foresight/')
+"""What only a take through the live system holds: the camera image (synthesised for an
+image policy only), interventions and the inference node's foresight."""
+
+
+def _topics(record: Any) -> dict[str, str]:
+    """A bag's topics, the device's name replaced by ``<d>``, with their types."""
+    with EpisodeReader(record) as reader:
+        return {topic.replace(f'/{record.meta.device}/', '/<d>/'): msgtype
+                for topic, (msgtype, _) in reader.topics().items()}
+
+
+@pytest.mark.timeout(600)
+def test_quick_demo_synthesised_bags_carry_the_topics_of_a_streamed_take(quick_run: tuple
+                                                                          ) -> None:
+    out = quick_run[0]
+    demos = DataRoot(out / 'data').episodes(kind='demo', status='complete')
+    synthesised = [d for d in demos if not d.meta.device.startswith('sim_pocket_')]
+    streamed = _topics(next(d for d in demos if d.meta.device.startswith('sim_pocket_')))
+    expected = {t: m for t, m in streamed.items() if not any(
+        t.startswith(f'/<d>/{live}') for live in LIVE_ONLY)}
+    assert {'/robot_description', '/<d>/validity', '/<d>/robot/joint_states',
+            '/<d>/camera/camera_info', '/tf_static'} <= set(expected)
+    for record in synthesised:                # the expert's frames, every one checked valid
+        assert _topics(record) == expected
+        assert record.meta.checked_frames == record.meta.frames > 0
+        assert record.meta.invalid_frames == 0
 
 
 @pytest.mark.timeout(600)

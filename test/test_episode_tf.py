@@ -64,10 +64,11 @@ from robopocket_ros.msg_adapters.transform import pose_to_transform_msg, transfo
 from robopocket_ros.nodes.dataset_writer import is_recorded
 from robopocket_ros.nodes.kit.live_tf import live_tf
 from robopocket_ros.nodes.kit.qos import LATCHED
-from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
+from robopocket_ros.nodes.validator import ValidatorNode
 from robopocket_ros.phone import PhoneClient
 from robopocket_ros.protocol import Pose7
 from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.defaults import RIZON4_HOME
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import recorded_verdicts, verdicts_of
 

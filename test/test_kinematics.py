@@ -23,8 +23,9 @@ from robopocket_ros.kinematics import (
     solve_ik,
 )
 from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.defaults import RIZON4_HOME
 
-HOME = np.array([0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0])
+HOME = np.array(RIZON4_HOME)
 DT_NS = 16_666_667  # 60 Hz
 
 

@@ -29,8 +29,9 @@ from robopocket_ros.msg_adapters.events import event_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.msg_adapters.transform import transform_stamped_to_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_SUB
-from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
+from robopocket_ros.nodes.validator import ValidatorNode
 from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.defaults import RIZON4_HOME
 from robopocket_ros.validator.device import DeviceValidator
 from robopocket_ros.validator.two_arm import (
     ARM_DISTANCE,

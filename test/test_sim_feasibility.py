@@ -4,21 +4,15 @@ from __future__ import annotations
 
 import itertools
 
-from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.sim import SimConfig, expert_demo, interpolate_scene
-from robopocket_ros.util.paths import config_file
-from robopocket_ros.validator.device import DeviceValidator
-
-HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
-"""The cold IK seed of config/validator.yaml (the Rizon 4 home pose)."""
+from robopocket_ros.validator.defaults import default_robot_model, default_validator
 
 
 def test_expert_demos_at_30_hz_are_valid_frames_for_the_default_robot() -> None:
-    model = RobotModel(config_file('rizon4_robotiq.urdf'))
+    model = default_robot_model()
     cfg = SimConfig()
     for seed in (0, 3):
-        validator = DeviceValidator('sim', model, feasibility=FeasibilityConfig(seed=HOME),
-                                    robot_base=cfg.robot_base_pose())
+        validator = default_validator('sim', cfg.robot_base_pose(), model)
         states = expert_demo(seed, cfg).states
         stamp = 0
         reasons: set[str] = set()

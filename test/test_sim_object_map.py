@@ -7,7 +7,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from robopocket_ros.dataset import DataRoot
+from robopocket_ros.dataset import DataRoot, EpisodeMeta
 from robopocket_ros.dataset.reading.samples import SampleDataset
 from robopocket_ros.demo.plan import DemoPlan
 from robopocket_ros.geometry import invert
@@ -159,8 +159,8 @@ def test_a_correction_take_records_the_memory_the_phone_had_when_it_began(tmp_pa
     for scene in segment.context:
         sensors.note(scene)
     expected = sensors.read(segment.states[0])[OBJECT_MAP_EXTRA]
-    messages = list(segment_messages(segment, 'sim_pocket_0', START,
-                                     SimConfig().robot_base_pose(),
+    meta = EpisodeMeta(episode_id='c-0', device='sim_pocket_0', start_ns=START)
+    messages = list(segment_messages(segment, meta, SimConfig().robot_base_pose(),
                                      extras=(OBJECT_MAP_EXTRA,)))
     assert any(topic.endswith('extras/object_map') for topic, *_ in messages)
     root = DataRoot(tmp_path / 'data')

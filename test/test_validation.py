@@ -13,10 +13,11 @@ from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.msg_adapters.diagnostics import verdicts_to_array
 from robopocket_ros.tracking import POSITION_JUMP
 from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.defaults import RIZON4_HOME
 from robopocket_ros.validator.device import BAD_POSE, GRIPPER_RANGE, DeviceValidator
 from robopocket_ros.wire.decode import verdicts_of
 
-HOME = (0.0, -0.69813, 0.0, 1.570796, 0.0, 0.69813, 0.0)
+HOME = RIZON4_HOME
 DT_NS = 16_666_667
 
 

@@ -23,8 +23,9 @@ from robopocket_ros.msg_adapters.diagnostics import tracking_to_status
 from robopocket_ros.msg_adapters.gripper import gripper_to_msg
 from robopocket_ros.msg_adapters.pose import pose_stamped_to_msg
 from robopocket_ros.nodes.kit.qos import EVENTS, LATCHED, STREAM_PUB
-from robopocket_ros.nodes.validator import RIZON4_HOME, ValidatorNode
+from robopocket_ros.nodes.validator import ValidatorNode
 from robopocket_ros.util.paths import config_file
+from robopocket_ros.validator.defaults import RIZON4_HOME
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import joints_of, verdicts_of
 

@@ -19,7 +19,14 @@ from robopocket_ros.sim.bimanual import BimanualConfig
 from robopocket_ros.sim.bimanual_executor import arm_frame
 from robopocket_ros.sim.bimanual_expert import BimanualSegment
 from robopocket_ros.sim.errors import SimError
-from robopocket_ros.sim.recording import STEP_NS, Message, frame_messages, write_episode
+from robopocket_ros.sim.recording import (
+    STEP_NS,
+    Message,
+    description_message,
+    frame_messages,
+    write_episode,
+)
+from robopocket_ros.validator.defaults import default_robot_model, default_validator
 
 
 def arm_frames(segment: BimanualSegment, arm: int) -> Iterator[TimedFrame]:
@@ -32,9 +39,14 @@ def bimanual_messages(segment: BimanualSegment, devices: tuple[str, str], start_
                       config: BimanualConfig | None = None) -> Iterator[Message]:
     """Both arms' messages of ``segment`` in log-time order (the left arm's first per step)."""
     cfg = config or BimanualConfig()
+    robot = default_robot_model()
     streams = [frame_messages(arm_frames(segment, arm), device, start_ns,
-                              cfg.robot_base_pose(arm)) for arm, device in enumerate(devices)]
-    return heapq.merge(*streams, key=lambda message: message[3])
+                              cfg.robot_base_pose(arm),
+                              default_validator(device, cfg.robot_base_pose(arm), robot,
+                                                check_tracking=False))
+               for arm, device in enumerate(devices)]
+    yield description_message(robot, start_ns)
+    yield from heapq.merge(*streams, key=lambda message: message[3])
 
 
 def record_bimanual(root: DataRoot, segments: Sequence[BimanualSegment], *, rig: str,

@@ -26,15 +26,20 @@ class DeviceValidator:
     """Checks one device's frames in stamp order and numbers them.
 
     ``robot_base`` is the robot base frame's pose in the world (4×4); IK is solved for the
-    TCP in that frame. Setting a new base forgets the IK warm start.
+    TCP in that frame. Setting a new base forgets the IK warm start. ``check_tracking``
+    False leaves out the tracking checks, for poses that are exact by construction (the
+    simulation's synthesised episodes: those checks judge a 30–60 Hz SLAM stream, their
+    jump thresholds are per frame interval).
     """
 
     def __init__(self, device: str, model: RobotModel,
                  tracking: TrackingConfig | None = None,
                  feasibility: FeasibilityConfig | None = None,
                  robot_base: npt.ArrayLike | None = None,
-                 gripper_max_width: float = GRIPPER_STROKE_M) -> None:
+                 gripper_max_width: float = GRIPPER_STROKE_M,
+                 check_tracking: bool = True) -> None:
         self.device = device
+        self._check_tracking = check_tracking
         self.model = model
         self._tracking = TrackingChecker(tracking)
         self._feasibility = FeasibilityChecker(model, feasibility)
@@ -64,7 +69,8 @@ class DeviceValidator:
               features: int | None = None, gripper_width: float | None = None) -> Verdict:
         """The verdict on one frame: TCP pose in the world (4×4) and what came with it."""
         pose = np.asarray(tcp_world, dtype=np.float64)
-        parts = [self._tracking.check(pose, stamp_ns, tracking_state, features)]
+        parts = ([self._tracking.check(pose, stamp_ns, tracking_state, features)]
+                 if self._check_tracking else [])
         kin = self._feasibility.check(self._base_inv @ pose, stamp_ns)
         parts.append(kin.result)
         if gripper_width is not None:
