@@ -4,7 +4,7 @@ Two arms of the default robot stand 0.3 m apart and follow smooth hand-like TCP 
 (60 Hz, bench/validator.py's paths around each arm's home; the right arm's moved 0.1 m
 towards the left arm's, so that the two grippers, 0.2 m apart on average, now and then come
 too close). Each frame runs DeviceValidator.check (IK and every single-arm check) and then
-RigPairing.check (the arm's capsule points by FK, and the capsule distances to the other
+RigCheck.check (the arm's capsule points by FK, and the capsule distances to the other
 arm's latest frame); both are timed, with the thread CPU time of the rig check next to its
 wall time.
 
@@ -23,7 +23,7 @@ from validator import HOME, hand_path, percentile_us
 from robopocket_ros.kinematics import FeasibilityConfig, RobotModel
 from robopocket_ros.util.paths import config_file
 from robopocket_ros.validator.device import DeviceValidator
-from robopocket_ros.validator.two_arm import ARMS_TOO_CLOSE, RigCheckConfig, RigPairing
+from robopocket_ros.validator.two_arm import ARMS_TOO_CLOSE, RigCheck, RigCheckConfig
 
 DT_NS = 16_666_667
 
@@ -45,7 +45,7 @@ def main() -> None:
     rig_cpu_s: list[float] = []
     flagged = frames = 0
     for _ in range(args.paths):
-        pairing = RigPairing(model, RigCheckConfig(assume_shared_world=True))  # one world
+        pairing = RigCheck(model, RigCheckConfig(assume_shared_world=True))  # one world
         arms = {}
         for arm, base in bases.items():
             pairing.assign(arm, 'bench', arm)  # type: ignore[arg-type]

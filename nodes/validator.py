@@ -55,7 +55,7 @@ from robopocket_ros.util.config_meta import setting
 from robopocket_ros.util.paths import config_file
 from robopocket_ros.validator.defaults import DEFAULT_URDF, default_feasibility
 from robopocket_ros.validator.device import BAD_POSE, DeviceValidator
-from robopocket_ros.validator.two_arm import ARM_PREFIXES, RigCheckConfig, RigPairing, other_arm
+from robopocket_ros.validator.two_arm import ARM_PREFIXES, RigCheck, RigCheckConfig, other_arm
 from robopocket_ros.wire import topics
 from robopocket_ros.wire.decode import pose_of
 from robopocket_ros.wire.errors import PartError, WireError
@@ -174,7 +174,7 @@ class ValidatorNode(Node):
         self.description_pub = self.create_publisher(String, topics.ROBOT_DESCRIPTION, LATCHED)
         self.description_pub.publish(String(data=self._urdf))
         self._devices: dict[str, _Device] = {}
-        self._rigs = RigPairing(self.model, self.config.rig)
+        self._rigs = RigCheck(self.model, self.config.rig)
         self._rig_lock = threading.Lock()   # _rigs and _rig_topics: executor and worker
         self._rig_topics: dict[str, _RigTopics] = {}
         self._queue: queue.Queue[_Job] = queue.Queue(maxsize=self.config.queue_size)

@@ -38,8 +38,8 @@ from robopocket_ros.validator.two_arm import (
     ARMS_TOO_CLOSE,
     RIZON4_CAPSULES,
     ArmSample,
+    RigCheck,
     RigCheckConfig,
-    RigPairing,
     clearance,
 )
 from robopocket_ros.wire import topics
@@ -134,16 +134,16 @@ def test_arm_capsules_run_along_the_chain_to_the_tcp(model: RobotModel) -> None:
 
 # The check between the arms ------------------------------------------------------------
 
-def rig(model: RobotModel, config: RigCheckConfig | None = None) -> RigPairing:
+def rig(model: RobotModel, config: RigCheckConfig | None = None) -> RigCheck:
     """A rig of two phones whose worlds are aligned as one."""
-    pairing = RigPairing(model, config)
+    pairing = RigCheck(model, config)
     assert pairing.assign('left_phone', 'bench', 'left') == {'bench'}
     assert pairing.assign('right_phone', 'bench', 'right') == {'bench'}
     pairing.align('bench', 'left_phone', 'right_phone', np.eye(4))
     return pairing
 
 
-def check_pair(model: RobotModel, pairing: RigPairing, bases: tuple[np.ndarray, np.ndarray],
+def check_pair(model: RobotModel, pairing: RigCheck, bases: tuple[np.ndarray, np.ndarray],
                tcps: tuple[np.ndarray, np.ndarray], frames: int = 3) -> list[Verdict]:
     """Both arms' frames, left then right at each stamp; the verdicts with the rig check."""
     arms = [('left_phone', validator(model, 'left_phone', bases[0]), bases[0], tcps[0]),
@@ -225,7 +225,7 @@ RIGHT_WORLD_IN_LEFT = np.array([[0.0, -1.0, 0.0, 2.0], [1.0, 0.0, 0.0, 1.0],
 
 def test_the_right_arm_is_checked_in_the_left_world_through_the_alignment(
         model: RobotModel) -> None:
-    pairing = RigPairing(model)
+    pairing = RigCheck(model)
     pairing.assign('left_phone', 'bench', 'left')
     pairing.assign('right_phone', 'bench', 'right')
     # The collision of the test above, the right arm's poses given in its own world.
@@ -243,7 +243,7 @@ def test_the_right_arm_is_checked_in_the_left_world_through_the_alignment(
     assert all(v.reasons == (ARMS_TOO_CLOSE,) for v in verdicts[1:])
     assert verdicts[-1].metrics[ARM_DISTANCE] == pytest.approx(-2 * GRIPPER_RADIUS, abs=1e-3)
     # Taken as one world without the alignment, the same frames are far apart.
-    shared = RigPairing(model, RigCheckConfig(assume_shared_world=True))
+    shared = RigCheck(model, RigCheckConfig(assume_shared_world=True))
     shared.assign('left_phone', 'bench', 'left')
     shared.assign('right_phone', 'bench', 'right')
     assert all(ARMS_TOO_CLOSE not in v.reasons

@@ -116,7 +116,7 @@ def other_arm(arm: Arm) -> Arm | None:
     return 'left' if arm == 'right' else None
 
 
-class RigPairing:
+class RigCheck:
     """The rigs' membership, their devices' recent frames, and the check of each frame.
 
     Not thread-safe: one thread (or a lock) at a time; uses the model's pinocchio Data.
