@@ -65,8 +65,8 @@ def test_announced_correction_is_trained_on_and_new_weights_are_published(
         spin_until(executor, lambda: bool(statuses) and
                    statuses[-1]['state'] == 'waiting_for_corrections', 30, 'idle status')
         # training runs below the node's other threads (`nice`, 10 by default)
-        assert trainer._thread.native_id is not None
-        assert os.getpriority(os.PRIO_PROCESS, trainer._thread.native_id) == min(
+        assert trainer._worker.native_id is not None
+        assert os.getpriority(os.PRIO_PROCESS, trainer._worker.native_id) == min(
             19, os.getpriority(os.PRIO_PROCESS, threading.get_native_id()) + 10)
         meta = make_meta('fix_1', start_ns=START + 20 * 10**9, kind='correction')
         write_episode(root, meta, line_episode('pocket_left', meta.start_ns, 30, images=False))

@@ -36,6 +36,11 @@ class NodeWorker:
         except Exception as exc:  # the node stays up and says why its worker ended
             self._logger.error(f'{self.name} stopped: {type(exc).__name__}: {exc}')
 
+    @property
+    def native_id(self) -> int | None:
+        """The thread's OS id (None before it started)."""
+        return self._thread.native_id
+
     def start(self) -> NodeWorker:
         """Start the thread; returns self."""
         self._thread.start()
