@@ -39,3 +39,9 @@ dataset_writer:
       port: 8766
       # the address other hosts reach this one at, for the URL the announcements carry ('': host)
       advertise: ''
+      # file holding the token every request must carry (Bearer); '': anyone who reaches the port reads every episode
+      token_file: ''
+      # certificate for https (robopocket cert); '': plain http
+      tls_cert: ''
+      # private key of tls_cert
+      tls_key: ''

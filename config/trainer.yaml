@@ -16,6 +16,10 @@ trainer:
     nice: 10
     # when the writer's episodes are mirrored from another host: seconds between tries while it is unreachable
     mirror_retry_s: 2.0
+    # file holding the token of the writer's episode server (its serve.token_file); '': none
+    mirror_token_file: ''
+    # the writer's certificate (its serve.tls_cert) to trust for an https episode server; '': the system's certificate authorities
+    mirror_ca_file: ''
     online:
       # samples per finetuning batch
       batch_size: 32

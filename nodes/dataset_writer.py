@@ -38,7 +38,7 @@ from robopocket_ros.dataset.cdr import TYPESTORE
 from robopocket_ros.dataset.recording.queues import DeviceQueues, Forget, Item
 from robopocket_ros.dataset.recording.recorder import Ack, Incoming, Outcome, Recorder, Saved
 from robopocket_ros.dataset.recording.tf import LATCHED_QOS
-from robopocket_ros.dataset.remote.serving import EpisodeServer, ServeSettings
+from robopocket_ros.dataset.remote.serving import EpisodeServer, ServeSettings, episode_server
 from robopocket_ros.domain.errors import EventError
 from robopocket_ros.msg_adapters.events import event_from_msg, json_to_msg
 from robopocket_ros.nodes.kit.graph import GraphWatch, message_class
@@ -167,7 +167,7 @@ class DatasetWriterNode(Node):
         self._rig_lock = threading.Lock()
         self.server: EpisodeServer | None = None
         if cfg.serve.host:
-            self.server = EpisodeServer(self.root, cfg.serve.host, cfg.serve.port)
+            self.server = episode_server(self.root, cfg.serve)
             self.server.start()
         self.source = {'root_id': self.root.root_id(),
                        'url': cfg.serve.url(self.server.port) if self.server else ''}

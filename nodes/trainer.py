@@ -24,6 +24,7 @@ from rclpy.node import Node
 from std_msgs.msg import String, UInt8MultiArray
 
 from robopocket_ros.dataset import DataRoot, DatasetError, EpisodeRecord
+from robopocket_ros.dataset.remote.access import client_tls, read_token_file
 from robopocket_ros.dataset.remote.mirror import EpisodeMirror, MirrorWorker
 from robopocket_ros.msg_adapters.errors import AdapterError
 from robopocket_ros.msg_adapters.events import json_from_msg, json_to_msg
@@ -63,6 +64,12 @@ class TrainerConfig:
     mirror_retry_s: float = setting(2.0, "when the writer's episodes are mirrored from "
                                     'another host: seconds between tries while it is '
                                     'unreachable', range=(0.1, 600.0))
+    mirror_token_file: str = setting(
+        '', "file holding the token of the writer's episode server (its serve.token_file); "
+        "'': none")
+    mirror_ca_file: str = setting(
+        '', "the writer's certificate (its serve.tls_cert) to trust for an https episode "
+        "server; '': the system's certificate authorities")
     online: OnlineConfig = field(default_factory=OnlineConfig)
 
 
@@ -98,6 +105,9 @@ class TrainerNode(Node):
         self.gate = InferenceGate()
         self.create_subscription(String, topics.INFERENCE_BUSY, self._on_busy, EVENTS)
         self.mirror: MirrorWorker | None = None
+        self._mirror_token = (read_token_file(cfg.mirror_token_file)
+                              if cfg.mirror_token_file else None)
+        self._mirror_tls = client_tls(cfg.mirror_ca_file) if cfg.mirror_ca_file else None
         self._mirror_root: DataRoot | None = None
         self._same_disk = False
         self.create_timer(1.0, self._publish_status)
@@ -190,7 +200,8 @@ class TrainerNode(Node):
                                     f'{exc}')
             return
         self._mirror_root = local
-        self.mirror = MirrorWorker(EpisodeMirror(local, url), self._mirrored,
+        self.mirror = MirrorWorker(EpisodeMirror(local, url, token=self._mirror_token,
+                                                 tls=self._mirror_tls), self._mirrored,
                                    retry_s=self.config.mirror_retry_s,
                                    rescan_s=self._online.rescan_s)
         self.mirror.start()

@@ -13,10 +13,17 @@ import pytest
 from dataset_helpers import line_episode, make_meta, write_episode
 
 from robopocket_ros.dataset import DataRoot, EpisodeRecord
-from robopocket_ros.dataset.errors import MirrorError
+from robopocket_ros.dataset.errors import DatasetError, MirrorError
+from robopocket_ros.dataset.remote.access import client_tls, read_token_file
 from robopocket_ros.dataset.remote.manifest import Manifest, sha256_of
 from robopocket_ros.dataset.remote.mirror import EpisodeMirror
-from robopocket_ros.dataset.remote.serving import API, EpisodeServer
+from robopocket_ros.dataset.remote.serving import (
+    API,
+    EpisodeServer,
+    ServeSettings,
+    episode_server,
+)
+from robopocket_ros.web.certificate import write_certificate
 
 DEV = 'pocket_left'
 S = 1_000_000_000
@@ -216,3 +223,87 @@ def test_the_mirror_worker_survives_a_commit_that_fails_here_and_reports_it(
     finally:
         worker.stop()
     assert [r.meta.episode_id for r in arrived] == ['ep0'] and worker.failures == 0
+
+
+TOKEN = 'trainer-credential-0123456789abcdef'
+
+
+def _token_file(path: Path, token: str = TOKEN) -> Path:
+    path.write_text(token + '\n', encoding='utf8')
+    return path
+
+
+def test_with_a_token_every_route_needs_it_and_the_mirror_with_it_mirrors(
+        tmp_path: Path, target: DataRoot) -> None:
+    root = DataRoot(tmp_path / 'writer')
+    root.acquire()
+    server = episode_server(root, ServeSettings(
+        host='127.0.0.1', port=0, token_file=str(_token_file(tmp_path / 'token'))))
+    server.start()
+    try:
+        record = _record(root, 'ep0', 0)
+        name = next(p.name for p in record.path.iterdir())
+        base = _url(server) + API
+        for path in ('', '/ep0/manifest', f'/ep0/files/{name}', '/nope'):
+            for headers in ({}, {'Authorization': 'Bearer wrong-token-0123456789'},
+                            {'Authorization': TOKEN}):
+                status, answer, body = _get(base + path, headers)
+                assert status == 401 and answer['WWW-Authenticate'] == 'Bearer', path
+                assert b'ep0' not in body and len(body) < 100
+        assert server.unauthorized == 12
+        with pytest.raises(MirrorError, match=r'401.*none was given'):
+            EpisodeMirror(target, _url(server)).sync()
+        with pytest.raises(MirrorError, match=r'401.*not it'):
+            EpisodeMirror(target, _url(server), token='wrong-token-0123456789').sync()
+        assert target.load_index() == []
+        mirror = EpisodeMirror(target, _url(server), token=read_token_file(tmp_path / 'token'))
+        assert [r.meta.episode_id for r in mirror.sync()] == ['ep0']
+        assert _same_files(record.path, target.episodes_dir / 'ep0')
+    finally:
+        server.stop()
+        root.release()
+
+
+def test_over_tls_the_mirror_trusts_the_writers_certificate_and_refuses_another(
+        tmp_path: Path, target: DataRoot) -> None:
+    mine = write_certificate(tmp_path / 'mine', ['127.0.0.1'])
+    other = write_certificate(tmp_path / 'other', ['127.0.0.1'])
+    root = DataRoot(tmp_path / 'writer')
+    root.acquire()
+    settings = ServeSettings(host='127.0.0.1', port=0, tls_cert=str(mine.cert),
+                             tls_key=str(mine.key),
+                             token_file=str(_token_file(tmp_path / 'token')))
+    server = episode_server(root, settings)
+    server.start()
+    try:
+        record = _record(root, 'ep0', 0)
+        url = settings.url(server.port)
+        assert url == f'https://127.0.0.1:{server.port}'
+        with pytest.raises(MirrorError, match='CERTIFICATE_VERIFY_FAILED'):
+            EpisodeMirror(target, url, token=TOKEN, tls=client_tls(str(other.cert))).sync()
+        with pytest.raises(MirrorError):                     # plain http to the TLS port
+            EpisodeMirror(target, _url(server), token=TOKEN).sync()
+        mirror = EpisodeMirror(target, url, token=TOKEN, tls=client_tls(str(mine.cert)))
+        assert [r.meta.episode_id for r in mirror.sync()] == ['ep0']
+        assert _same_files(record.path, target.episodes_dir / 'ep0')
+    finally:
+        server.stop()
+        root.release()
+
+
+def test_serve_settings_it_cannot_use_are_refused_with_the_reason(tmp_path: Path) -> None:
+    root = DataRoot(tmp_path / 'writer')
+    cases = [
+        (ServeSettings(host='127.0.0.1', port=0, token_file=str(tmp_path / 'missing')),
+         'cannot read the token file'),
+        (ServeSettings(host='127.0.0.1', port=0,
+                       token_file=str(_token_file(tmp_path / 'short', 'abc'))),
+         'at least 16 characters'),
+        (ServeSettings(host='127.0.0.1', port=0, tls_cert=str(tmp_path / 'cert.pem')),
+         'go together'),
+        (ServeSettings(host='127.0.0.1', port=0, tls_cert=str(tmp_path / 'cert.pem'),
+                       tls_key=str(tmp_path / 'key.pem')), 'cannot load'),
+    ]
+    for settings, message in cases:
+        with pytest.raises(DatasetError, match=message):
+            episode_server(root, settings)

@@ -1,6 +1,7 @@
 """Bridge, dataset writer, trainer and inference on four hosts (Linux network namespaces on
 one bridge, test/netns.py), no shared data root: the trainer mirrors the writer's episodes
-over HTTP, weights travel on /model/checkpoint, a phone process on the bridge's host.
+over https with the writer's token (serve.token_file, its certificate from robopocket
+cert), weights travel on /model/checkpoint, a phone process on the bridge's host.
 
 Then the failures: the trainer's link cut mid-session, the inference host gone, the
 trainer restarted. Every namespace and process is deleted at the end, also on failure.
@@ -23,6 +24,7 @@ from policy_helpers import tiny_pose_checkpoint
 
 from robopocket_ros.dataset import DataRoot
 from robopocket_ros.dataset.remote.manifest import ManifestCache
+from robopocket_ros.web.certificate import write_certificate
 
 _WHY_NOT = unavailable()
 if _WHY_NOT is not None:
@@ -69,7 +71,11 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
         bridge, writer, trainer, inference = (network.add(name) for name in (
             'bridge', 'writer', 'trainer', 'inference'))
         writer_root, trainer_root = tmp / 'writer-data', tmp / 'trainer-data'
+        certificate = write_certificate(tmp / 'certs', [writer.ip])
+        token_file = tmp / 'episodes.token'
+        token_file.write_text('episodes-token-of-this-lab-0123\n', encoding='utf8')
         trainer_params = {
+            'mirror_token_file': str(token_file), 'mirror_ca_file': str(certificate.cert),
             'data_root': str(trainer_root),
             'base_checkpoint': str(tiny_pose_checkpoint(BASE_VERSION).save(tmp / 'base.ckpt')),
             'online.sync_every': '5', 'online.batch_size': '8', 'online.rescan_s': '60.0',
@@ -78,7 +84,10 @@ def lab(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Lab]:
                                      'bridge.token': TOKEN})
         writer.node('dataset_writer', {'data_root': str(writer_root),
                                        'serve.host': writer.ip,
-                                       'serve.port': str(EPISODE_PORT)})
+                                       'serve.port': str(EPISODE_PORT),
+                                       'serve.token_file': str(token_file),
+                                       'serve.tls_cert': str(certificate.cert),
+                                       'serve.tls_key': str(certificate.key)})
         inference.node('inference', {'device': 'cpu'})
         trainer_proc = trainer.node('trainer', trainer_params)
         phone = PhoneProcess(bridge, TOKEN, DEVICE)
@@ -126,7 +135,7 @@ def test_a_correction_crosses_to_the_trainer_and_its_model_to_the_phone(lab: Lab
     assert DataRoot(lab.trainer_root).root_id() != DataRoot(lab.writer_root).root_id()
     new = lab.phone.foresight([None, BASE_VERSION], 120)
     assert new['version'].startswith('online-'), new
-    assert 'mirroring the episodes of http://' in lab.trainer_log()
+    assert 'mirroring the episodes of https://' in lab.trainer_log()
 
 
 def test_the_trainer_link_cut_for_10_s_loses_and_duplicates_nothing(lab: Lab) -> None:

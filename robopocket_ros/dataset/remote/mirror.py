@@ -5,7 +5,9 @@ writer's :mod:`~robopocket_ros.dataset.remote.serving` URL. Each episode is down
 into ``.mirror/<id>/`` (a partial file is continued with an HTTP Range request after a link
 drop or a restart), every file is checked against the manifest's sha256, and only then is
 the bag committed into ``episodes/`` and the index (the same atomic commit the writer uses).
-An episode the index already holds is never fetched again.
+An episode the index already holds is never fetched again. Every request carries the
+trainer's token when it has one, over TLS trusting only the given certificate for an
+``https`` URL (:mod:`~robopocket_ros.dataset.remote.access`).
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 import shutil
+import ssl
 import threading
 import urllib.error
 import urllib.request
@@ -26,6 +29,7 @@ from robopocket_ros.dataset.catalogue.index import read_bag_meta
 from robopocket_ros.dataset.catalogue.root import Catalogue, EpisodeRecord
 from robopocket_ros.dataset.errors import DatasetError, MirrorError
 from robopocket_ros.dataset.meta import check_episode_id
+from robopocket_ros.dataset.remote.access import authorization
 from robopocket_ros.dataset.remote.manifest import FileEntry, Manifest, sha256_of
 from robopocket_ros.dataset.remote.serving import API
 
@@ -52,13 +56,17 @@ class MirrorStats:
 
 
 class EpisodeMirror:
-    """Mirrors the episodes served at ``url`` (``http://HOST:PORT``) into ``root``, whose
-    writer lock the caller holds."""
+    """Mirrors the episodes served at ``url`` (``http://HOST:PORT`` or ``https://…``) into
+    ``root``, whose writer lock the caller holds; requests carry ``token`` when given, and
+    ``tls`` says which server certificate to trust."""
 
     def __init__(self, root: Catalogue, url: str,
-                 progress: Callable[[str, int, int], None] | None = None) -> None:
+                 progress: Callable[[str, int, int], None] | None = None,
+                 token: str | None = None, tls: ssl.SSLContext | None = None) -> None:
         self.root = root
         self.url = url.rstrip('/')
+        self._token = token
+        self._tls = tls
         self.stats = MirrorStats()
         self._progress = progress
 
@@ -142,10 +150,9 @@ class EpisodeMirror:
 
     def _download(self, episode_id: str, entry: FileEntry, target: Path, start: int) -> None:
         path = f'{API}/{quote(episode_id)}/files/{quote(entry.name)}'
-        request = urllib.request.Request(self.url + path,
-                                         headers={'Range': f'bytes={start}-'} if start else {})
+        request = self._request(path, {'Range': f'bytes={start}-'} if start else {})
         try:
-            with urllib.request.urlopen(request, timeout=TIMEOUT_S) as response, \
+            with self._open(request) as response, \
                     target.open('ab' if start else 'wb') as out:
                 if start and response.status != 206:
                     raise MirrorError(f'{self.url} ignored the Range of {entry.name}')
@@ -161,9 +168,27 @@ class EpisodeMirror:
                               f'{target.stat().st_size if target.exists() else 0} of '
                               f'{entry.size} bytes: {exc}') from exc
 
+    def _request(self, path: str, headers: dict[str, str]) -> urllib.request.Request:
+        if self._token is not None:
+            headers = {**headers, 'Authorization': authorization(self._token)}
+        return urllib.request.Request(self.url + path, headers=headers)
+
+    def _open(self, request: urllib.request.Request) -> Any:
+        """urlopen with the TLS context; a 401 says which setting to fix."""
+        try:
+            return urllib.request.urlopen(request, timeout=TIMEOUT_S, context=self._tls)
+        except urllib.error.HTTPError as exc:
+            if exc.code == 401:
+                raise MirrorError(
+                    f'{self.url}: 401, the episode server wants a token '
+                    f"({'this one is not it' if self._token else 'none was given'}: the "
+                    "trainer's mirror_token_file must hold the writer's serve.token_file "
+                    'token)') from exc
+            raise
+
     def _json(self, path: str) -> Any:
         try:
-            with urllib.request.urlopen(self.url + path, timeout=TIMEOUT_S) as response:
+            with self._open(self._request(path, {})) as response:
                 body = response.read(MAX_LISTING_BYTES + 1)
         except (OSError, urllib.error.URLError) as exc:
             raise MirrorError(f'{self.url}{path}: {exc}') from exc

@@ -8,7 +8,11 @@ a ``Range`` header. Routes (JSON unless a file)::
     GET /v1/episodes/<id>/files/<name>        the file (Range: bytes=START- or START-END)
 
 Only finished episodes are served (never ``.incoming/``), only names their manifest lists,
-and at most ``MAX_TRANSFERS`` requests at a time (more: 503).
+and at most ``MAX_TRANSFERS`` requests at a time (more: 503). With a token
+(:mod:`~robopocket_ros.dataset.remote.access`) every route needs ``Authorization: Bearer
+<token>``; a request without it gets 401 before any file or index is read. With TLS the
+handshake runs in the connection's own thread, under the connection cap and the socket
+timeout, so silent handshakes cost bounded threads and memory.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ from __future__ import annotations
 import json
 import logging
 import re
+import ssl
 import threading
 from dataclasses import dataclass
 from http import HTTPStatus
@@ -26,6 +31,7 @@ from typing import Any
 from robopocket_ros.dataset.catalogue.root import Catalogue
 from robopocket_ros.dataset.errors import DatasetError
 from robopocket_ros.dataset.meta import check_episode_id
+from robopocket_ros.dataset.remote.access import authorized, read_token_file, server_tls
 from robopocket_ros.dataset.remote.manifest import ManifestCache
 from robopocket_ros.util.config_meta import setting
 
@@ -40,6 +46,7 @@ SOCKET_TIMEOUT_S = 30.0
 """A client that sends or reads nothing for this long is dropped."""
 COPY_CHUNK = 1 << 20
 _RANGE = re.compile(r'bytes=(\d+)-(\d*)')
+LOOPBACK = ('127.0.0.1', '::1', 'localhost')
 
 
 @dataclass(frozen=True)
@@ -52,25 +59,36 @@ class ServeSettings:
                         range=(0, 65535))
     advertise: str = setting('', 'the address other hosts reach this one at, for the URL '
                              "the announcements carry ('': host)")
+    token_file: str = setting('', 'file holding the token every request must carry (Bearer); '
+                              "'': anyone who reaches the port reads every episode")
+    tls_cert: str = setting('', "certificate for https (robopocket cert); '': plain http")
+    tls_key: str = setting('', 'private key of tls_cert')
 
     def url(self, port: int) -> str:
         """The server's URL as announced ('' when off)."""
         if not self.host:
             return ''
         address = self.advertise or self.host
-        return f'http://[{address}]:{port}' if ':' in address else f'http://{address}:{port}'
+        scheme = 'https' if self.tls_cert else 'http'
+        return (f'{scheme}://[{address}]:{port}' if ':' in address
+                else f'{scheme}://{address}:{port}')
 
 
 class EpisodeServer:
-    """Serves ``root``'s finished episodes on ``host:port`` from a background thread."""
+    """Serves ``root``'s finished episodes on ``host:port`` from a background thread, to
+    requests carrying ``token`` (None: to anyone), over ``tls`` when given."""
 
-    def __init__(self, root: Catalogue, host: str, port: int) -> None:
+    def __init__(self, root: Catalogue, host: str, port: int, token: str | None = None,
+                 tls: ssl.SSLContext | None = None) -> None:
         self.root = root
+        self.token = token
         self.manifests = ManifestCache()
         self.slots = threading.BoundedSemaphore(MAX_TRANSFERS)
         """Requests in progress take one (non-blocking: none left is 503)."""
+        self.unauthorized = 0
+        """Requests refused 401 (no or a wrong token)."""
         try:
-            self._http = _BoundedServer((host, port), _Handler)
+            self._http = _BoundedServer((host, port), _Handler, tls)
         except OSError as exc:
             raise DatasetError(f'cannot serve episodes on {host}:{port}: {exc}') from exc
         self._http.daemon_threads = True
@@ -118,12 +136,21 @@ class _BoundedServer(ThreadingHTTPServer):
     request_queue_size = 64
     """The listen backlog: connections beyond it wait for the kernel's SYN retries."""
 
-    def __init__(self, address: tuple[str, int], handler: type[BaseHTTPRequestHandler]
-                 ) -> None:
+    def __init__(self, address: tuple[str, int], handler: type[BaseHTTPRequestHandler],
+                 tls: ssl.SSLContext | None = None) -> None:
+        self._tls = tls
         self._open = threading.BoundedSemaphore(MAX_CONNECTIONS)
         self.refused = 0
         """Connections closed at once because MAX_CONNECTIONS were open."""
         super().__init__(address, handler)
+
+    def get_request(self) -> tuple[Any, Any]:
+        """Accept; with TLS, wrap without the handshake (the connection's thread does it)."""
+        sock, address = super().get_request()
+        if self._tls is not None:
+            sock = self._tls.wrap_socket(sock, server_side=True,
+                                         do_handshake_on_connect=False)
+        return sock, address
 
     def process_request(self, request: Any, client_address: Any) -> None:
         if not self._open.acquire(blocking=False):
@@ -138,6 +165,15 @@ class _BoundedServer(ThreadingHTTPServer):
 
     def process_request_thread(self, request: Any, client_address: Any) -> None:
         try:
+            if isinstance(request, ssl.SSLSocket):
+                request.settimeout(SOCKET_TIMEOUT_S)
+                try:
+                    request.do_handshake()
+                except (OSError, ssl.SSLError) as exc:
+                    LOG.debug('episode server: TLS handshake with %s failed: %s',
+                              client_address, exc)
+                    self.shutdown_request(request)
+                    return
             super().process_request_thread(request, client_address)
         finally:
             self._open.release()
@@ -157,6 +193,12 @@ class _Handler(BaseHTTPRequestHandler):
         LOG.debug('episode server: ' + format, *args)
 
     def do_GET(self) -> None:
+        if not authorized(self.headers.get('Authorization'), self.episodes.token):
+            self.episodes.unauthorized += 1
+            self.close_connection = True
+            self._send_json(HTTPStatus.UNAUTHORIZED, {'error': 'a token is required'},
+                            {'WWW-Authenticate': 'Bearer'})
+            return
         if not self.episodes.slots.acquire(blocking=False):
             self._send_json(HTTPStatus.SERVICE_UNAVAILABLE, {'error': 'busy, retry'})
             return
@@ -187,9 +229,12 @@ class _Handler(BaseHTTPRequestHandler):
             return
         self._send_json(HTTPStatus.NOT_FOUND, {'error': f'no route {self.path[:200]!r}'})
 
-    def _send_json(self, status: HTTPStatus, body: dict[str, Any]) -> None:
+    def _send_json(self, status: HTTPStatus, body: dict[str, Any],
+                   headers: dict[str, str] | None = None) -> None:
         data = json.dumps(body).encode()
         self.send_response(status)
+        for name, value in (headers or {}).items():
+            self.send_header(name, value)
         self.send_header('Content-Type', 'application/json')
         self.send_header('Content-Length', str(len(data)))
         self.end_headers()
@@ -226,6 +271,19 @@ class _Handler(BaseHTTPRequestHandler):
             _copy(handle, self.wfile, length)
 
 
+def episode_server(root: Catalogue, settings: ServeSettings) -> EpisodeServer:
+    """The server the ``serve.*`` settings describe (not started); DatasetError for a token
+    file or certificate it cannot use, or a port it cannot bind."""
+    if bool(settings.tls_cert) != bool(settings.tls_key):
+        raise DatasetError('serve.tls_cert and serve.tls_key go together: set both or neither')
+    token = read_token_file(settings.token_file) if settings.token_file else None
+    tls = server_tls(settings.tls_cert, settings.tls_key) if settings.tls_cert else None
+    if token is None and settings.host not in LOOPBACK:
+        LOG.warning('the episode server on %s:%d has no serve.token_file: anyone who reaches '
+                    'it reads every episode', settings.host, settings.port)
+    return EpisodeServer(root, settings.host, settings.port, token, tls)
+
+
 def _copy(source: Any, target: Any, length: int) -> None:
     """Copy ``length`` bytes in chunks."""
     while length > 0:
@@ -236,4 +294,4 @@ def _copy(source: Any, target: Any, length: int) -> None:
         length -= len(chunk)
 
 
-__all__ = ['API', 'EpisodeServer', 'ServeSettings']
+__all__ = ['API', 'EpisodeServer', 'ServeSettings', 'episode_server']
