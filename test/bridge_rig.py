@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any
 
+import numpy as np
 from conftest import spinning
 from rclpy.context import Context
 from rclpy.executors import Executor
@@ -15,6 +16,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 
 from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.nodes.kit.qos import LATCHED, RECORD_SUB
 from robopocket_ros.nodes.phone_bridge import PhoneBridgeNode
 from robopocket_ros.phone import PhoneClient
@@ -23,7 +25,8 @@ from robopocket_ros.protocol import Pose7
 TOKEN = 'test-token-3f9a'
 CAMERA = CameraModel('fisheye', 640, 480, 300.0, 300.0, 320.0, 240.0, (0.1, 0.01, 0.0, 0.0))
 TCP_IN_CAMERA: Pose7 = (0.0, -0.05, -0.12, 0.0, 0.0, 0.0, 1.0)
-JPEG = b'\xff\xd8\xff\xe0' + bytes(range(256)) * 4 + b'\xff\xd9'
+JPEG = encode_jpeg(np.full((48, 64, 3), 128, np.uint8))
+"""A real (small) JPEG: the bridge checks an image's structure before it takes a frame."""
 
 
 class Collector:

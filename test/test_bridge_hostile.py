@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import msgpack
+import numpy as np
 import pytest
 from bridge_rig import JPEG, TOKEN, Collector, phone, running_bridge
 from conftest import free_port, wait_until
@@ -29,6 +30,7 @@ from robopocket_ros.bridge.gate import (
 )
 from robopocket_ros.bridge.server import PRE_AUTH_MAX_BYTES
 from robopocket_ros.bridge.session import MAX_EXTRAS_NAMES, STARTS_PER_S
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.msg_adapters.events import event_from_msg
 from robopocket_ros.phone import PhoneClientError
 from robopocket_ros.protocol import errors as codes
@@ -101,7 +103,9 @@ def test_a_long_type_string_is_clipped_in_the_close_reason_and_the_log(ros_conte
 def test_a_session_message_may_be_larger_than_the_pre_auth_limit(ros_context, executor, port):
     col = Collector(ros_context, executor)
     poses = col.watch('/pocket_left/tcp_pose', PoseStamped)
-    big = JPEG + bytes(2 * PRE_AUTH_MAX_BYTES)
+    noise = np.random.default_rng(0).integers(0, 256, (256, 512, 3), dtype=np.uint8)
+    big = encode_jpeg(noise, quality=95)                 # a real JPEG, larger than the limit
+    assert len(big) > 2 * PRE_AUTH_MAX_BYTES
     with running_bridge(ros_context, executor, port):
         async def go() -> bool:
             async with phone(port) as p:

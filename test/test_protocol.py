@@ -6,11 +6,13 @@ import math
 from dataclasses import replace
 
 import msgpack
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from robopocket_ros.domain.camera import CameraModel
+from robopocket_ros.domain.observation import encode_jpeg
 from robopocket_ros.protocol import (
     Episode,
     EpisodeAck,
@@ -35,10 +37,11 @@ from robopocket_ros.protocol import (
     to_wire,
 )
 from robopocket_ros.protocol import errors as codes
+from robopocket_ros.protocol.jpeg import JpegError, jpeg_size
 
 CAMERA = CameraModel('pinhole', 640, 480, 500.0, 500.0, 320.0, 240.0, (0.1, 0.0, 0.0, 0.0))
 POSE = (0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0)
-JPEG = b'\xff\xd8\xff\xe0rest'
+JPEG = encode_jpeg(np.full((8, 8, 3), 60, np.uint8))
 FRAME = Frame(3, 1_000, POSE, 'normal', 120, 0.05, JPEG, {'force': (1.0, 2.0)})
 
 CLIENT = [
@@ -70,6 +73,16 @@ def test_server_messages_round_trip(message):
     assert decode_server(encode(message)) == message
 
 
+def test_a_real_jpeg_passes_the_structural_check_and_a_fake_says_why() -> None:
+    assert jpeg_size(JPEG, 16384) == (8, 8)
+    big = encode_jpeg(np.zeros((480, 640, 3), np.uint8))
+    assert jpeg_size(big, 16384) == (640, 480)
+    with pytest.raises(JpegError, match='not within'):
+        jpeg_size(big, 320)
+    with pytest.raises(JpegError, match='does not end with EOI'):
+        jpeg_size(big + b'\x00', 16384)
+
+
 def _frame(**changes):
     raw = to_wire(FRAME)
     raw.update(changes)
@@ -83,6 +96,11 @@ def _frame(**changes):
     ({'camera_pose': [1e6, 0, 0, 0, 0, 0, 1]}, codes.BAD_POSE),
     ({'image': b'\x89PNG'}, codes.BAD_IMAGE),
     ({'image': 'ffd8ff'}, codes.BAD_IMAGE),
+    ({'image': b'\xff\xd8\xff'}, codes.BAD_IMAGE),                     # three bytes
+    ({'image': b'\xff\xd8\xff' + bytes(range(256)) * 4}, codes.BAD_IMAGE),  # random bytes
+    ({'image': b'\xff\xd8\xff<html>a page</html>\xff\xd9'}, codes.BAD_IMAGE),
+    ({'image': JPEG[:len(JPEG) // 2]}, codes.BAD_IMAGE),                # cut short
+    ({'image': JPEG[:2] + JPEG[24:]}, codes.BAD_IMAGE),                 # headers cut
     ({'seq': -1}, codes.MALFORMED),
     ({'seq': True}, codes.MALFORMED),
     ({'stamp_ns': 1.5}, codes.MALFORMED),

@@ -35,6 +35,7 @@ from robopocket_ros.protocol.errors import (
     UNKNOWN_TYPE,
     ProtocolError,
 )
+from robopocket_ros.protocol.jpeg import JpegError, jpeg_size
 from robopocket_ros.protocol.messages import (
     ACK_STATUSES,
     EPISODE_ID_PATTERN,
@@ -389,6 +390,10 @@ def _frame(f: _Fields) -> Frame:
         if image[:3] != JPEG_MAGIC:
             raise f.fail('image', f'is not JPEG (starts {image[:4].hex()}, expected ffd8ff)',
                          BAD_IMAGE)
+        try:
+            jpeg_size(image, MAX_IMAGE_SIDE)
+        except JpegError as exc:
+            raise f.fail('image', f'is not a well-formed JPEG: {exc}', BAD_IMAGE) from None
     return Frame(
         seq=f.integer('seq'),
         stamp_ns=f.integer('stamp_ns'),
