@@ -7,6 +7,8 @@ phone_bridge:
     bridge:
       # pairing token phones must send in hello; '' makes the server generate a random one (there is no unauthenticated mode)
       token: ''
+      # per-device credentials file (robopocket pair --device NAME --credentials FILE): a device in it needs its own token, reloaded on change; '': the pairing token only
+      credentials: ''
       # interface to listen on (0.0.0.0: every interface, for phones on the lab Wi-Fi; 127.0.0.1: this machine only)
       host: 0.0.0.0
       # TCP port of ws://HOST:PORT/v1 (0: any free port)

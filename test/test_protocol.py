@@ -37,7 +37,8 @@ from robopocket_ros.protocol import (
     to_wire,
 )
 from robopocket_ros.protocol import errors as codes
-from robopocket_ros.protocol.jpeg import JpegError, jpeg_size
+from robopocket_ros.protocol.errors import JpegError
+from robopocket_ros.protocol.jpeg import jpeg_size
 
 CAMERA = CameraModel('pinhole', 640, 480, 500.0, 500.0, 320.0, 240.0, (0.1, 0.0, 0.0, 0.0))
 POSE = (0.1, 0.2, 0.3, 0.0, 0.0, 0.0, 1.0)

@@ -33,6 +33,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.datastructures import Headers
 from websockets.http11 import Request, Response
 
+from robopocket_ros.bridge.credentials import RELOAD_PERIOD_S, CredentialStore
 from robopocket_ros.bridge.devices import DeviceBook
 from robopocket_ros.bridge.errors import BridgeError, DeviceRefusedError
 from robopocket_ros.bridge.gate import MAX_CLOSE_REASON, HelloGate, RefusalLog, Ticket
@@ -104,6 +105,9 @@ class BridgeSettings:
 
     token: str = setting('', "pairing token phones must send in hello; '' makes the server "
                          'generate a random one (there is no unauthenticated mode)')
+    credentials: str = setting('', 'per-device credentials file (robopocket pair --device '
+                               'NAME --credentials FILE): a device in it needs its own token, '
+                               "reloaded on change; '': the pairing token only")
     host: str = setting('127.0.0.1', 'interface to listen on (0.0.0.0: every interface, for '
                         'phones on the lab Wi-Fi; 127.0.0.1: this machine only)')
     port: int = setting(8765, 'TCP port of ws://HOST:PORT/v1 (0: any free port)',
@@ -198,6 +202,11 @@ class PhoneBridgeServer:
         self.token = settings.token or generate_token()
         """The pairing token: the settings' one, or a random one if they have none."""
         self._token = self.token.encode()
+        self._credentials: CredentialStore | None = None
+        if settings.credentials:
+            self._credentials = CredentialStore(settings.credentials)
+            self._credentials.load()
+        self._credentials_error = ''
         self._site = WebSite.packaged() if settings.web else None
         self._connections: dict[str, _Connection] = {}
         self._gate = HelloGate()
@@ -347,9 +356,12 @@ class PhoneBridgeServer:
         self._server = server
         self.port = int(next(iter(server.sockets)).getsockname()[1])
         self._started.set()
-        expiry = asyncio.create_task(self._expire_devices())
+        tasks = [asyncio.create_task(self._expire_devices())]
+        if self._credentials is not None:
+            tasks.append(asyncio.create_task(self._watch_credentials(self._credentials)))
         await self._stop.wait()
-        expiry.cancel()
+        for task in tasks:
+            task.cancel()
         server.close(close_connections=False)
         with self._lock:
             connections = list(self._connections.values())
@@ -392,6 +404,28 @@ class PhoneBridgeServer:
                     self.internal_errors += 1
                     self._log.error('phone bridge: destroying the topics of %s failed: %r',
                                     device, result)
+
+    async def _watch_credentials(self, store: CredentialStore) -> None:
+        """Reload the credentials file when it changes; close the live session of every
+        device whose credential went or changed (4013)."""
+        while True:
+            await asyncio.sleep(RELOAD_PERIOD_S)
+            try:
+                changed = store.reload()
+            except BridgeError as exc:
+                if str(exc) != self._credentials_error:
+                    self._log.error('phone bridge: %s; the credentials loaded before stay in '
+                                    'force', exc)
+                    self._credentials_error = str(exc)
+                continue
+            self._credentials_error = ''
+            for device in sorted(changed):
+                with self._lock:
+                    conn = self._connections.get(device)
+                self._log.info('phone bridge: the credential of %s was %s', device,
+                               'rotated' if store.has(device) else 'revoked')
+                if conn is not None:
+                    await conn.ws.close(codes.CLOSE_REVOKED, 'credential revoked or rotated')
 
     # ---- sending (any thread) ----------------------------------------------------------
 
@@ -545,7 +579,9 @@ class PhoneBridgeServer:
                                f'protocol {protocol!r} is not supported; this server speaks '
                                f'{PROTOCOL_VERSION}')
             return None
-        if not await self._token_ok(ws, raw.get('token'), address):
+        device = raw.get('device')
+        if not await self._token_ok(ws, raw.get('token'), address,
+                                    device if isinstance(device, str) else None):
             return None
         try:
             hello = parse_client(raw)
@@ -555,19 +591,28 @@ class PhoneBridgeServer:
         assert isinstance(hello, Hello)
         return hello
 
-    async def _token_ok(self, ws: ServerConnection, token: object, address: str) -> bool:
-        """Whether ``token`` is the pairing token; refuses the connection (4001) if not,
-        within the bad-token budgets and after the delay that slows down guessing."""
+    async def _token_ok(self, ws: ServerConnection, token: object, address: str,
+                        device: str | None = None) -> bool:
+        """Whether ``token`` opens a session: the device's own credential's token when the
+        credentials file has ``device``, else the pairing token; refuses the connection
+        (4001) if not, within the bad-token budgets and after the delay that slows down
+        guessing."""
         if not self._gate.may_try_token(address, time.monotonic_ns()):
             await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'too many bad tokens: wait before '
                                'trying again')
             return False
-        if not isinstance(token, str) or not hmac.compare_digest(token.encode(), self._token):
+        if not isinstance(token, str) or not self._token_matches(token, device):
             self._gate.bad_token(address, time.monotonic_ns())
             await asyncio.sleep(BAD_TOKEN_DELAY_S)
             await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'bad token')
             return False
         return True
+
+    def _token_matches(self, token: str, device: str | None) -> bool:
+        store = self._credentials
+        if device is not None and store is not None and store.has(device):
+            return store.check(device, token)
+        return hmac.compare_digest(token.encode(), self._token)
 
     async def _serve_dashboard(self, ws: ServerConnection, ticket: Ticket) -> None:
         """A dashboard viewer: a JSON ``{"token": …}`` text frame first, then a snapshot

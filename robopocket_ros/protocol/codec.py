@@ -33,9 +33,10 @@ from robopocket_ros.protocol.errors import (
     BAD_POSE,
     MALFORMED,
     UNKNOWN_TYPE,
+    JpegError,
     ProtocolError,
 )
-from robopocket_ros.protocol.jpeg import JpegError, jpeg_size
+from robopocket_ros.protocol.jpeg import jpeg_size
 from robopocket_ros.protocol.messages import (
     ACK_STATUSES,
     EPISODE_ID_PATTERN,
@@ -393,7 +394,8 @@ def _frame(f: _Fields) -> Frame:
         try:
             jpeg_size(image, MAX_IMAGE_SIDE)
         except JpegError as exc:
-            raise f.fail('image', f'is not a well-formed JPEG: {exc}', BAD_IMAGE) from None
+            raise f.fail('image', f'is not a well-formed JPEG: {exc.message}', BAD_IMAGE) \
+                from None
     return Frame(
         seq=f.integer('seq'),
         stamp_ns=f.integer('stamp_ns'),

@@ -32,6 +32,7 @@ CLOSE_DUPLICATE_DEVICE = 4009    # that device name has a live session
 CLOSE_PING_TIMEOUT = 4010        # no pong within ping_timeout_s
 CLOSE_DEVICE_NOT_ALLOWED = 4011  # the device name is not in the bridge's devices list
 CLOSE_TOO_MANY_DEVICES = 4012    # max_devices names have live or recent state: try later
+CLOSE_REVOKED = 4013             # the device's credential was revoked or rotated
 CLOSE_TRY_AGAIN = 1013           # the bridge's connection budget is spent: try later
 CLOSE_SHUTDOWN = 1001            # the bridge is stopping
 
@@ -67,3 +68,11 @@ class ClockError(ProtocolError):
 
     def __init__(self, message: str) -> None:
         super().__init__(MALFORMED, message)
+
+
+class JpegError(ProtocolError):
+    """Image bytes that are not a well-formed JPEG (code ``bad_image``); the message says
+    where."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(BAD_IMAGE, message)

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import struct
 
+from robopocket_ros.protocol.errors import JpegError
+
 SOI, EOI, SOS = 0xD8, 0xD9, 0xDA
 _SOF = frozenset({0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE,
                   0xCF})
@@ -18,10 +20,6 @@ _STANDALONE = frozenset({0x01, *range(0xD0, 0xD8)})
 """Markers without a length (TEM, RST0–7)."""
 _MAX_SEGMENTS = 256
 """Header segments looked at at most before the scan (a real JPEG has a dozen)."""
-
-
-class JpegError(ValueError):
-    """The bytes are not a well-formed JPEG; the message says where."""
 
 
 def jpeg_size(data: bytes, max_side: int) -> tuple[int, int]:

@@ -24,12 +24,16 @@ class BridgeAddress:
 
     port: int
     token: str
+    """The pairing token ('' when the file sets none but names a credentials file)."""
     tls: bool
+    credentials: str = ''
+    """The per-device credentials file the bridge reads ('' for none)."""
 
 
 def bridge_address_from_params(path: Path) -> BridgeAddress:
-    """Port, token and TLS of a phone_bridge ROS parameter file (``bridge.port``,
-    ``bridge.token``, ``bridge.tls_cert``; the file's first node entry)."""
+    """Port, token, TLS and credentials file of a phone_bridge ROS parameter file
+    (``bridge.port``, ``bridge.token``, ``bridge.tls_cert``, ``bridge.credentials``; the
+    file's first node entry)."""
     try:
         data: Any = yaml.safe_load(path.read_text())
     except (OSError, UnicodeDecodeError, yaml.YAMLError) as exc:
@@ -43,16 +47,16 @@ def bridge_address_from_params(path: Path) -> BridgeAddress:
     bridge = params.get('bridge') or {}
     if not isinstance(bridge, dict):
         raise PairingError(f'{path}: bridge is not a mapping: {shape}')
-    token = bridge.get('token')
-    if not token:
+    token, credentials = bridge.get('token') or '', str(bridge.get('credentials') or '')
+    if not token and not credentials:
         raise PairingError(f'{path} sets no bridge.token: the bridge then makes a random '
                            'one per run (see its log); pass --token')
     try:
-        port, token, tls = int(bridge.get('port', 8765)), str(token), bool(bridge.get('tls_cert'))
+        port, tls = int(bridge.get('port', 8765)), bool(bridge.get('tls_cert'))
     except (TypeError, ValueError) as exc:
         raise PairingError(f'{path}: bridge.port is not a port number: '
                            f'{bridge.get("port")!r}') from exc
-    return BridgeAddress(port, token, tls)
+    return BridgeAddress(port, str(token), tls, credentials)
 
 
 def lan_address() -> str:
