@@ -26,7 +26,9 @@ from robopocket_ros.bridge import BridgeSettings, PhoneBridgeServer
 from robopocket_ros.bridge.gate import (
     BAD_TOKENS_PER_IP,
     MAX_CLOSE_REASON,
+    MAX_UNAUTHENTICATED,
     MAX_UNAUTHENTICATED_PER_IP,
+    HelloGate,
 )
 from robopocket_ros.bridge.server import PRE_AUTH_MAX_BYTES
 from robopocket_ros.bridge.session import MAX_EXTRAS_NAMES, STARTS_PER_S
@@ -134,6 +136,48 @@ def test_connections_waiting_for_their_hello_are_capped_per_address(ros_context,
             return one_more
         code, reason = asyncio.run(go())
     assert code == codes.CLOSE_TRY_AGAIN and 'try again later' in reason
+
+
+def test_strangers_filling_the_waiting_pool_do_not_lock_out_a_phone_that_was_working(
+        ros_context, executor, port):
+    """Eight addresses hold every open waiting place; a stranger is refused 1013, the phone
+    whose hello passed a minute ago takes a reserved place and gets its session."""
+    attackers = [f'127.0.0.{2 + i}'
+                 for i in range(MAX_UNAUTHENTICATED // MAX_UNAUTHENTICATED_PER_IP)]
+    with running_bridge(ros_context, executor, port, hello_timeout_s=60.0):
+        async def go() -> tuple[int | None, bool]:
+            async with phone(port) as p:                 # 127.0.0.1 is known from now on
+                assert p.connected
+            idle: list[ClientConnection] = []
+            try:
+                for address in attackers:
+                    for _ in range(MAX_UNAUTHENTICATED_PER_IP):
+                        idle.append(await connect(f'ws://127.0.0.1:{port}/v1',
+                                                  local_addr=(address, 0)))
+                await asyncio.sleep(0.2)
+                stranger, _ = await _close_code_of(port, _hello(), '127.0.0.99')
+                async with phone(port) as again:
+                    await again.send_frame(CAMERA_POSE, image=JPEG)
+                    return stranger, again.connected
+            finally:
+                for ws in idle:
+                    await ws.close()
+        assert asyncio.run(go()) == (codes.CLOSE_TRY_AGAIN, True)
+
+
+def test_the_reserved_places_are_for_known_addresses_only_and_come_back() -> None:
+    gate = HelloGate(max_total=2, max_per_address=2, reserved=1, known_for_s=60.0)
+    now = 10**12
+    gate.passed('10.0.0.1', now)
+    tickets = [gate.admit('10.0.0.9', now), gate.admit('10.0.0.8', now)]
+    assert all(tickets) and gate.admit('10.0.0.7', now) is None        # open places gone
+    kept = gate.admit('10.0.0.1', now)
+    assert kept is not None and kept.reserve                           # a known address
+    assert gate.admit('10.0.0.1', now) is None                         # the reserve is 1
+    kept.release()
+    assert gate.admit('10.0.0.1', now + 61 * 10**9) is None            # no longer known
+    tickets[0].release()
+    assert gate.admit('10.0.0.7', now) is not None
 
 
 def test_bad_tokens_past_the_budget_are_refused_at_once_even_the_right_one(

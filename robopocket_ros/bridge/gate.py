@@ -17,6 +17,11 @@ MAX_UNAUTHENTICATED = 64
 """Connections waiting for their hello, all addresses together; more are closed at once."""
 MAX_UNAUTHENTICATED_PER_IP = 8
 """Connections waiting for their hello from one address."""
+RESERVED_FOR_KNOWN = 16
+"""Waiting places beyond MAX_UNAUTHENTICATED that only known addresses may take: strangers
+filling the pool cannot lock out the phones that were just working."""
+KNOWN_FOR_S = 600.0
+"""An address is known this long after a hello (or dashboard login) of it passed."""
 BAD_TOKENS_PER_IP = (1.0, 5.0)
 """Bad tokens one address may send: rate per second, burst. Past it, that address's hellos
 are refused at once, their token not compared."""
@@ -36,10 +41,15 @@ class HelloGate:
     """Budgets of connections that have not passed their hello, per address and in all."""
 
     def __init__(self, max_total: int = MAX_UNAUTHENTICATED,
-                 max_per_address: int = MAX_UNAUTHENTICATED_PER_IP) -> None:
+                 max_per_address: int = MAX_UNAUTHENTICATED_PER_IP,
+                 reserved: int = RESERVED_FOR_KNOWN, known_for_s: float = KNOWN_FOR_S) -> None:
         self.max_total = max_total
         self.max_per_address = max_per_address
+        self.reserved = reserved
+        self._known_for_ns = round(known_for_s * 1e9)
         self._waiting: Counter[str] = Counter()
+        self._in_reserve = 0
+        self._known: OrderedDict[str, int] = OrderedDict()    # address → last pass (ns)
         self._buckets: OrderedDict[str, TokenBucket] = OrderedDict()
         self._all = TokenBucket(*BAD_TOKENS_ALL)
 
@@ -48,18 +58,40 @@ class HelloGate:
         """Connections admitted and still waiting for their hello."""
         return sum(self._waiting.values())
 
-    def admit(self, address: str) -> Ticket | None:
+    def admit(self, address: str, now_ns: int | None = None) -> Ticket | None:
         """A place for a new connection from ``address`` to send its hello in, held until
-        the ticket is released; None when the budget is spent."""
-        if self.waiting >= self.max_total or self._waiting[address] >= self.max_per_address:
+        the ticket is released; None when the budget is spent. An address known from a
+        recent hello that passed may take a reserved place when the open ones are gone."""
+        if self._waiting[address] >= self.max_per_address:
             return None
+        reserve = False
+        if self.waiting - self._in_reserve >= self.max_total:
+            now = time.monotonic_ns() if now_ns is None else now_ns
+            if not self.known(address, now) or self._in_reserve >= self.reserved:
+                return None
+            reserve = True
+            self._in_reserve += 1
         self._waiting[address] += 1
-        return Ticket(self, address)
+        return Ticket(self, address, reserve)
 
-    def _release(self, address: str) -> None:
+    def _release(self, address: str, reserve: bool) -> None:
         self._waiting[address] -= 1
         if self._waiting[address] <= 0:
             del self._waiting[address]
+        if reserve:
+            self._in_reserve -= 1
+
+    def passed(self, address: str, now_ns: int) -> None:
+        """A hello (or dashboard login) of ``address`` passed: it is known for a while."""
+        self._known.pop(address, None)
+        self._known[address] = now_ns
+        while len(self._known) > MAX_TRACKED_ADDRESSES:
+            self._known.popitem(last=False)
+
+    def known(self, address: str, now_ns: int) -> bool:
+        """Whether a hello of ``address`` passed within the last ``known_for_s``."""
+        seen = self._known.get(address)
+        return seen is not None and now_ns - seen <= self._known_for_ns
 
     def may_try_token(self, address: str, now_ns: int) -> bool:
         """Whether a hello of ``address`` may have its token compared now: always for an
@@ -85,15 +117,17 @@ class HelloGate:
 class Ticket:
     """One connection's place in the :class:`HelloGate`."""
 
-    def __init__(self, gate: HelloGate, address: str) -> None:
+    def __init__(self, gate: HelloGate, address: str, reserve: bool = False) -> None:
         self._gate: HelloGate | None = gate
         self.address = address
+        self.reserve = reserve
+        """Whether it holds one of the places kept for known addresses."""
 
     def release(self) -> None:
         """Give the place back (the hello passed, failed, or the connection is gone); a
         second call does nothing."""
         if self._gate is not None:
-            self._gate._release(self.address)
+            self._gate._release(self.address, self.reserve)
             self._gate = None
 
 

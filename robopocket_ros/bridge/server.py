@@ -606,6 +606,7 @@ class PhoneBridgeServer:
             await asyncio.sleep(BAD_TOKEN_DELAY_S)
             await self._refuse(ws, codes.CLOSE_BAD_TOKEN, 'bad token')
             return False
+        self._gate.passed(address, time.monotonic_ns())
         return True
 
     def _token_matches(self, token: str, device: str | None) -> bool:
