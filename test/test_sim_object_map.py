@@ -26,7 +26,12 @@ from robopocket_ros.sim import (
     expert_demo,
     observe,
 )
-from robopocket_ros.sim.object_map import MAX_AGE_S
+from robopocket_ros.sim.object_map import (
+    MAP_RELATIONS_DIM,
+    MAP_RELATIONS_EXTRA,
+    MAP_RELATIONS_LABELS,
+    MAX_AGE_S,
+)
 from robopocket_ros.sim.recording import segment_messages
 
 SEED = 2_000_017
@@ -72,20 +77,22 @@ def test_moving_an_object_the_camera_has_not_seen_again_changes_nothing_until_it
         return len(states) - start
 
     shift = max(shifts, key=unseen_for)
-    truth, changed = SimSensors([OBJECT_MAP_EXTRA], SEED), SimSensors([OBJECT_MAP_EXTRA], SEED)
+    both = [OBJECT_MAP_EXTRA, MAP_RELATIONS_EXTRA]       # the map, and what is read off it
+    truth, changed = SimSensors(both, SEED), SimSensors(both, SEED)
     for scene in states[:start]:
         assert np.array_equal(truth.read(scene)[OBJECT_MAP_EXTRA],
                               changed.read(scene)[OBJECT_MAP_EXTRA])
     compared, seen_again = 0, False
     for scene in states[start:]:
         moved = _moved(scene, obj, shift)
-        a = truth.read(scene)[OBJECT_MAP_EXTRA]
-        b = changed.read(moved)[OBJECT_MAP_EXTRA]
+        read_a, read_b = truth.read(scene), changed.read(moved)
+        a, b = read_a[OBJECT_MAP_EXTRA], read_b[OBJECT_MAP_EXTRA]
         if any(DEFAULT_DETECTOR.encode(s, SEED).reshape(6, 4)[obj, 0] > 0.5
                for s in (scene, moved)):
             seen_again = True
         if not seen_again:
             assert np.array_equal(a, b), f'step {scene.step}: the map saw an unseen change'
+            assert np.array_equal(read_a[MAP_RELATIONS_EXTRA], read_b[MAP_RELATIONS_EXTRA])
             compared += 1
         else:
             others = np.delete(np.arange(6), obj)
@@ -175,3 +182,20 @@ def test_a_correction_take_records_the_memory_the_phone_had_when_it_began(tmp_pa
     data = SampleDataset(records, OBJECT_MAP_SPEC, 16, 0.1)
     assert data.extras_dims == {OBJECT_MAP_EXTRA: OBJECT_MAP_DIM}
     assert np.allclose(data.low_dim[0, 10:], expected, atol=1e-6)
+
+
+def test_the_relations_read_off_the_map_match_the_task_state_along_expert_demos() -> None:
+    """What the phone concludes from its own map (a block in its box, a block between the
+    fingers) agrees with the simulator's truth on nearly every frame, and starts empty."""
+    agree, frames = np.zeros(MAP_RELATIONS_DIM), 0
+    for seed in (SEED, SEED + 1, SEED + 2):
+        sensors = SimSensors([MAP_RELATIONS_EXTRA], seed)
+        for k, scene in enumerate(expert_demo(seed).states):
+            relations = sensors.read(scene)[MAP_RELATIONS_EXTRA]
+            truth = np.concatenate([scene.in_own_box, np.arange(3) == scene.held])
+            if k == 0:
+                assert not relations.any()
+            agree += relations == truth
+            frames += 1
+    assert (agree / frames).min() > 0.9, dict(zip(MAP_RELATIONS_LABELS, agree / frames,
+                                                   strict=True))

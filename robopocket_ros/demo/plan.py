@@ -8,7 +8,9 @@ batches that are half base demos, half new data.
 
 ``obs`` picks the policy input: ``sim_state`` (privileged scene state; ``state`` is its
 older name and stays its alias), ``perceived_state`` (what a colour detector on the wrist
-camera could report) or ``image`` (docs/simulation.md, *Observations*).
+camera could report), ``object_map`` (its detections remembered in the phone's world),
+``object_map_relations`` (that map and what the phone reads off it: which block is in its
+box, which between the fingers) or ``image`` (docs/simulation.md, *Observations*).
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from robopocket_ros.demo.errors import DemoError
 from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.policy import PolicyConfig
 from robopocket_ros.sim import (
+    MAP_RELATIONS_DIM,
+    MAP_RELATIONS_EXTRA,
+    MAP_RELATIONS_SPEC,
     OBJECT_MAP_DIM,
     OBJECT_MAP_EXTRA,
     OBJECT_MAP_SPEC,
@@ -33,7 +38,8 @@ from robopocket_ros.sim import (
 from robopocket_ros.training import TrainConfig
 from robopocket_ros.training.online import OnlineConfig
 
-ObsKind = Literal['state', 'sim_state', 'perceived_state', 'object_map', 'image']
+ObsKind = Literal['state', 'sim_state', 'perceived_state', 'object_map', 'object_map_relations',
+                  'image']
 """The policy inputs; ``state`` is an alias of ``sim_state``."""
 OBS_KINDS: tuple[ObsKind, ...] = get_args(ObsKind)
 EVAL_SEED = 1_000_000
@@ -158,6 +164,8 @@ class DemoPlan:
             return PERCEIVED_STATE_SPEC
         if self.obs == 'object_map':
             return OBJECT_MAP_SPEC
+        if self.obs == 'object_map_relations':
+            return MAP_RELATIONS_SPEC
         return IMAGE_SPEC if self.obs == 'image' else SIM_STATE_SPEC
 
     def sim_extras(self) -> tuple[str, ...]:
@@ -165,12 +173,14 @@ class DemoPlan:
         (``sim_state`` for an image policy, as before; it does not observe it)."""
         if self.obs in ('perceived_state', 'object_map'):
             return (self.obs,)
+        if self.obs == 'object_map_relations':
+            return MAP_RELATIONS_SPEC.extras
         return (SIM_STATE_EXTRA,)
 
     def policy_config(self) -> PolicyConfig:
         """The prototype's policy: small U-Net, clean-sample prediction."""
         dims = {SIM_STATE_EXTRA: SIM_STATE_DIM, PERCEIVED_STATE_EXTRA: PERCEIVED_STATE_DIM,
-                OBJECT_MAP_EXTRA: OBJECT_MAP_DIM}
+                OBJECT_MAP_EXTRA: OBJECT_MAP_DIM, MAP_RELATIONS_EXTRA: MAP_RELATIONS_DIM}
         spec = self.spec()
         return PolicyConfig(observation=spec, extras_dims={e: dims[e] for e in spec.extras},
                             down_dims=(32, 64, 128), prediction_type='sample')

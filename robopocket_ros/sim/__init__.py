@@ -52,6 +52,10 @@ from robopocket_ros.sim.intervention import (
     compare_plans,
 )
 from robopocket_ros.sim.object_map import (
+    MAP_RELATIONS_DIM,
+    MAP_RELATIONS_EXTRA,
+    MAP_RELATIONS_LABELS,
+    MAP_RELATIONS_SPEC,
     OBJECT_MAP_DIM,
     OBJECT_MAP_EXTRA,
     OBJECT_MAP_LABELS,
@@ -101,6 +105,10 @@ __all__ = [
     'DIFFICULTIES',
     'EXEC_HORIZON',
     'GRIP_THRESHOLD',
+    'MAP_RELATIONS_DIM',
+    'MAP_RELATIONS_EXTRA',
+    'MAP_RELATIONS_LABELS',
+    'MAP_RELATIONS_SPEC',
     'MAX_POINTS',
     'MAX_STEPS',
     'OBJECT_MAP_DIM',

@@ -27,7 +27,7 @@ from robopocket_ros.domain.observation import (
 from robopocket_ros.geometry import GeometryError
 from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.extras import SIM_STATE_EXTRA, encode_sim_state
-from robopocket_ros.sim.object_map import OBJECT_MAP_EXTRA, ObjectMap
+from robopocket_ros.sim.object_map import MAP_RELATIONS_EXTRA, OBJECT_MAP_EXTRA, ObjectMap
 from robopocket_ros.sim.perceived import DEFAULT_DETECTOR, PERCEIVED_STATE_EXTRA, Detector
 from robopocket_ros.sim.render import Renderer
 from robopocket_ros.sim.scoring import EpisodeScore, score_episode
@@ -39,7 +39,8 @@ PredictFn = Callable[[list[Observation]], npt.ArrayLike]
 EXEC_HORIZON = 8
 MAX_STEPS = 400
 """Control steps per evaluation episode (40 s; the expert needs about 120)."""
-SIM_EXTRAS: tuple[str, ...] = (SIM_STATE_EXTRA, PERCEIVED_STATE_EXTRA, OBJECT_MAP_EXTRA)
+SIM_EXTRAS: tuple[str, ...] = (SIM_STATE_EXTRA, PERCEIVED_STATE_EXTRA, OBJECT_MAP_EXTRA,
+                               MAP_RELATIONS_EXTRA)
 """The extras streams the simulator can produce (all SIMULATION ONLY; only ``sim_state``
 is privileged)."""
 
@@ -63,8 +64,12 @@ class SimSensors:
     def note(self, scene: SceneState, stamp_s: float | None = None) -> None:
         """A frame the policy is not asked about (between two queries): only the memory
         takes it in."""
-        if OBJECT_MAP_EXTRA in self.names:
+        if self._remembers:
             self.read(scene, stamp_s)
+
+    @property
+    def _remembers(self) -> bool:
+        return OBJECT_MAP_EXTRA in self.names or MAP_RELATIONS_EXTRA in self.names
 
     def read(self, scene: SceneState, stamp_s: float | None = None
              ) -> dict[str, npt.NDArray[np.float32]]:
@@ -72,16 +77,20 @@ class SimSensors:
         control step's time)."""
         out: dict[str, npt.NDArray[np.float32]] = {}
         detection = np.zeros(0, np.float32)
-        if PERCEIVED_STATE_EXTRA in self.names or OBJECT_MAP_EXTRA in self.names:
+        if PERCEIVED_STATE_EXTRA in self.names or self._remembers:
             detection = self.detector.encode(scene, self.seed)
+        if self._remembers:
+            remembered = self.object_map.update(
+                detection, scene.tcp, scene.step * CONTROL_DT if stamp_s is None else stamp_s)
         for name in self.names:
             if name == SIM_STATE_EXTRA:
                 out[name] = encode_sim_state(scene)
             elif name == PERCEIVED_STATE_EXTRA:
                 out[name] = detection
+            elif name == OBJECT_MAP_EXTRA:
+                out[name] = remembered
             else:
-                out[name] = self.object_map.update(
-                    detection, scene.tcp, scene.step * CONTROL_DT if stamp_s is None else stamp_s)
+                out[name] = self.object_map.relations(scene.tcp)
         return out
 
 

@@ -17,6 +17,15 @@ leaves the view; every frame reports, per object,
 An object that moves while unseen keeps its old position until it is detected again: the
 map never learns anything the detector did not report (a test moves unseen objects and
 checks the vector does not change).
+
+The ``map_relations`` extra is what the phone can conclude from that same memory and its
+own pose, nothing else: per block, whether its remembered position lies inside the
+remembered box of its colour (``<block>_in_box``: horizontally within the box's inside,
+vertically within a block of the box's floor) and whether it lies between the fingers
+(``<block>_at_fingers``: within ``FINGER_RADIUS`` of the TCP). These are functions of the
+``object_map`` vector and the pose, computed where a phone would compute them; a policy
+could learn them itself, and the diagnosis (docs/learning.md) is that from 150 demos it
+does not.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ import numpy.typing as npt
 from robopocket_ros.domain.observation import ObservationSpec
 from robopocket_ros.sim.errors import SimError
 from robopocket_ros.sim.perceived import OBJECT_NAMES
+from robopocket_ros.sim.world import BLOCK_NAMES, N_BLOCKS, TaskGeometry
 
 OBJECT_MAP_EXTRA = 'object_map'
 """Name of the extras stream (``/<device>/extras/object_map`` on the bridge)."""
@@ -43,6 +53,17 @@ OBJECT_MAP_DIM = len(OBJECT_MAP_LABELS)
 """30 values: per object known (0/1), its remembered centre in the TCP frame, its age."""
 MAX_AGE_S = 20.0
 """Ages are capped here (and unknown objects read as this old)."""
+MAP_RELATIONS_EXTRA = 'map_relations'
+"""Name of the relations stream the phone derives from its map."""
+MAP_RELATIONS_SPEC = ObservationSpec(image_size=None, tcp_pose=True, gripper=True,
+                                     extras=(OBJECT_MAP_EXTRA, MAP_RELATIONS_EXTRA))
+"""``object_map`` and the relations the phone reads off it."""
+MAP_RELATIONS_LABELS: tuple[str, ...] = tuple(
+    f'{block}_{what}' for what in ('in_box', 'at_fingers') for block in BLOCK_NAMES)
+MAP_RELATIONS_DIM = len(MAP_RELATIONS_LABELS)
+"""6 values: per block in its box (0/1), per block between the fingers (0/1)."""
+FINGER_RADIUS = 0.03
+"""A remembered block this close (m) to the TCP is read as between the fingers."""
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -75,3 +96,19 @@ class ObjectMap:
                                       self.max_age_s), self.max_age_s)
         out = np.concatenate([known[:, None], relative, age[:, None]], axis=1)
         return out.ravel().astype(np.float32)
+
+    def relations(self, tcp: FloatArray, geometry: TaskGeometry | None = None
+                  ) -> npt.NDArray[np.float32]:
+        """The ``map_relations`` vector of the memory as it is now (after this frame's
+        :meth:`update`), for the TCP pose ``tcp`` (4×4, the phone's world, z up) and the
+        task's sizes (default :class:`TaskGeometry`)."""
+        geometry = geometry or TaskGeometry()
+        known = ~np.isnan(self._seen_s)
+        blocks, boxes = self._world[:N_BLOCKS], self._world[N_BLOCKS:2 * N_BLOCKS]
+        both = known[:N_BLOCKS] & known[N_BLOCKS:2 * N_BLOCKS]
+        offset = blocks - boxes
+        inside = (np.abs(offset[:, :2]).max(axis=1) < geometry.box_inner_half) & (
+            np.abs(offset[:, 2]) < geometry.block_size)
+        at_fingers = known[:N_BLOCKS] & (
+            np.linalg.norm(blocks - tcp[:3, 3], axis=1) < FINGER_RADIUS)
+        return np.concatenate([both & inside, at_fingers]).astype(np.float32)
