@@ -61,8 +61,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "(alias 'state', the privileged sim extra; CPU minutes), "
                              "'perceived_state' (a simulated wrist-camera detector), "
                              "'object_map' (the detector's outputs remembered in the "
-                             "phone's SLAM world; CPU minutes) or 'image' (camera; needs a "
-                             "GPU)")
+                             "phone's SLAM world; CPU minutes), 'object_map_relations' (that "
+                             "map and what the phone reads off it: a block in its box, a "
+                             "block between the fingers) or 'image' (camera; needs a GPU)")
     parser.add_argument('--no-progress', action='store_true', help='no progress bar')
 
 
