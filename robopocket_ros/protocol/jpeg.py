@@ -4,7 +4,7 @@ It walks the marker segments from SOI to the first SOS (each a two-byte length; 
 data is decoded) and checks the end: SOI, well-formed segments, a frame header (SOF) with a
 size of 1 … ``max_side`` pixels and 1, 3 or 4 components, a scan (SOS), and EOI as the last
 two bytes. What this passes, a decoder can at least start on; random bytes, a truncated
-file, or an HTML page behind ``FF D8 FF`` fail it. It costs microseconds per image.
+file, or an HTML page behind ``FF D8 FF`` fail it. It reads only the segment headers.
 """
 
 from __future__ import annotations
