@@ -439,9 +439,15 @@ class DatasetWriterNode(Node):
                         pub.publish(json_to_msg(payload))
 
     def _publish_status(self) -> None:
-        """``/dataset/status``: episodes, hours, disk use and free disk of the root."""
+        """``/dataset/status``: episodes, hours, disk use and free disk of the root, and
+        how many more devices the topic cap leaves room for (the bridge refuses a new
+        device's hello when none, rather than have it go unrecorded)."""
+        used = sum(d.budget() for d in self._devices.values())
+        recording = {'topics': used, 'max_topics': self.config.max_topics,
+                     'devices_room': max(0, self.config.max_topics - used) // len(RECORDED)}
         try:
-            self._status_pub.publish(json_to_msg(self._usage.measure()))
+            self._status_pub.publish(json_to_msg({**self._usage.measure(),
+                                                  'recording': recording}))
         except OSError as exc:
             self.get_logger().warning(f'cannot measure {self.root.root}: {exc}',
                                       throttle_duration_sec=60.0)

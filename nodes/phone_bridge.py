@@ -221,6 +221,8 @@ class PhoneBridgeNode(Node):
             self.get_logger().warning('no token configured: pairing token for this run is '
                                       f'{self.server.token}')
         self.create_subscription(String, topics.MODEL_VERSION, self._on_model_version, LATCHED)
+        self.create_subscription(String, topics.DATASET_STATUS, self._on_dataset_status,
+                                 LATCHED)
         self.create_timer(INFERENCE_WATCH_S, self._watch_inference)
         self.server.start()
         self.get_logger().info(f'serving phones at {self.server.url}')
@@ -265,6 +267,14 @@ class PhoneBridgeNode(Node):
         if version != self.server.model_version:
             self.server.model_version = version
             self.server.broadcast(Model(version=version))
+
+    def _on_dataset_status(self, msg: String) -> None:
+        """The writer's room for new devices (a status without it: unknown)."""
+        try:
+            room = json.loads(msg.data).get('recording', {}).get('devices_room')
+        except (ValueError, AttributeError):
+            room = None
+        self.server.set_recording_room(room if isinstance(room, int) else None)
 
     def _on_model_version(self, msg: String) -> None:
         try:

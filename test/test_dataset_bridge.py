@@ -5,6 +5,7 @@ from __future__ import annotations
 import asyncio
 from pathlib import Path
 
+import pytest
 from bridge_rig import JPEG, phone, running_bridge
 from conftest import free_port, wait_until
 from dataset_helpers import assert_index_rebuilds_identically, bag_dirs
@@ -16,6 +17,8 @@ from rosbags.rosbag2 import Reader
 from writer_rig import writer_node
 
 from robopocket_ros.dataset import DataRoot, EpisodeReader
+from robopocket_ros.phone import PhoneClientError
+from robopocket_ros.protocol import errors as codes
 from robopocket_ros.wire import topics
 
 DEV = 'pocket_left'
@@ -126,3 +129,31 @@ def test_phone_vanishing_mid_episode_keeps_it_marked_incomplete(
     (meta,) = DataRoot(data).load_index()
     assert (meta.client_episode, meta.status, meta.frames, meta.reason) == (
         episode, 'incomplete', 5, 'disconnected')
+
+
+def test_a_device_the_writer_has_no_room_for_is_refused_at_its_hello(
+        ros_context: Context, executor: SingleThreadedExecutor, tmp_path: Path) -> None:
+    """With room for one device's topics (max_topics 16, a device needs 15), the first
+    phone is recorded; the bridge hears from /dataset/status that there is no room left and
+    refuses a new name's hello (4012) instead of letting it stream unrecorded."""
+    port = free_port()
+    writer = writer_node(ros_context, tmp_path / 'data', max_topics=16, status_period_s=0.5)
+    executor.add_node(writer)
+    try:
+        with running_bridge(ros_context, executor, port) as bridge:
+            async def go() -> tuple[int | None, str]:
+                async with phone(port, device=DEV) as first:
+                    await first.send_frame((0, 0, 0, 0, 0, 0, 1), image=JPEG)
+                    await asyncio.to_thread(wait_until, lambda: writer.ready_for(
+                        DEV, (topics.TCP_POSE, topics.GRIPPER)), 30.0, 'the first recorded')
+                    await asyncio.to_thread(
+                        wait_until, lambda: bridge.server._book.recording_room == 0, 30.0,
+                        'the writer reporting no room')
+                    with pytest.raises(PhoneClientError) as err:
+                        await phone(port, device='pocket_right').connect()
+                    return err.value.code, str(err.value)
+            code, reason = asyncio.run(go())
+        assert code == codes.CLOSE_TOO_MANY_DEVICES and 'dataset writer' in reason
+    finally:
+        executor.remove_node(writer)
+        writer.destroy_node()

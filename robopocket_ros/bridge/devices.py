@@ -36,6 +36,9 @@ class DeviceBook:
         self.allowed = frozenset(allowed)
         self.idle_ns = idle_ns
         self._devices: dict[str, DeviceState] = {}
+        self.recording_room: int | None = None
+        """How many more devices the dataset writer can record (its ``/dataset/status``;
+        None: not heard). At 0 a new device name is refused: it would go unrecorded."""
 
     def __len__(self) -> int:
         return len(self._devices)
@@ -57,6 +60,11 @@ class DeviceBook:
                     codes.CLOSE_TOO_MANY_DEVICES,
                     f'this bridge serves at most {self.max_devices} devices at a time: try '
                     'again later')
+            if self.recording_room is not None and self.recording_room <= 0:
+                raise DeviceRefusedError(
+                    codes.CLOSE_TOO_MANY_DEVICES,
+                    'the dataset writer has no room for another device (its max_topics): '
+                    'try again later, or reuse a known name')
             state = self._devices[device] = DeviceState(device)
         state.live = True
         return state

@@ -270,6 +270,11 @@ class PhoneBridgeServer:
         scheme = 'https' if self.settings.tls_cert else 'http'
         return f'{scheme}://{self.settings.host}:{self.port}{PAGE_PATHS[0]}'
 
+    def set_recording_room(self, devices: int | None) -> None:
+        """How many more devices the dataset writer can record (None: unknown); at 0 a
+        hello for a new device name is closed 4012 (any thread: one int assignment)."""
+        self._book.recording_room = devices
+
     def devices(self) -> list[str]:
         """Devices with a live session."""
         with self._lock:
