@@ -16,6 +16,12 @@ data root. Attacks:
 - ``bad_tokens``: 32 parallel guessers of the pairing token;
 - ``episode_flood``: one device sends 400 episode starts per second for 5 s;
 - ``malformed``: an authenticated session sends 300 malformed messages per second;
+- ``pool_fill``: 16 loopback addresses × 8 connections that never send a hello hold every
+  open waiting place; meanwhile a stranger's hello (127.0.0.99) and a new session from the
+  phone's own address (known: its hello passed) are tried and timed;
+- ``fake_jpegs``: an authenticated session sends 3-byte, random-byte and HTML "JPEGs"
+  (``FF D8 FF`` and then anything) at 60 frames per second: each must be refused
+  ``bad_image``;
 - ``device_churn``: 50 new device names × 32 extras names each, with the token (last: it
   fills the bridge's device names).
 
@@ -78,7 +84,7 @@ LOG_GOAL_MB = 20.0
 PRE_AUTH_BYTES = 64 * 1024
 BIG_BYTES = 8 * 1024 * 1024
 ATTACKS = ('hello_bomb', 'huge_type', 'idle_ws', 'silent_tcp', 'half_frames', 'bad_tokens',
-           'episode_flood', 'malformed', 'device_churn')
+           'pool_fill', 'fake_jpegs', 'episode_flood', 'malformed', 'device_churn')
 """In this order: the churn fills the bridge's device names, so it goes last."""
 
 
@@ -270,12 +276,14 @@ def _hello(**fields: Any) -> bytes:
                                 'device': 'intruder', **fields}))
 
 
-async def _first_message(url: str, data: bytes | str, tally: Tally) -> None:
-    """Open a WebSocket, send ``data`` as its first message, note how the server ended it."""
+async def _first_message(url: str, data: bytes | str, tally: Tally,
+                         local: str = '127.0.0.1') -> None:
+    """Open a WebSocket (from the loopback address ``local``), send ``data`` as its first
+    message, note how the server ended it."""
     tally.attempts += 1
     try:
         ws = await connect(url, max_size=None, open_timeout=10, close_timeout=2,
-                           ping_interval=None, compression=None)
+                           ping_interval=None, compression=None, local_addr=(local, 0))
     except (OSError, websockets.InvalidHandshake, TimeoutError) as exc:
         tally.note(f'connect failed: {type(exc).__name__}')
         return
@@ -413,6 +421,55 @@ async def half_frames(url: str, seconds: float, tally: Tally) -> None:
         await ws.wait_closed()
         return f'close {ws.close_code}'
     await _hold(opener, closed, 40, seconds, tally)
+
+
+async def pool_fill(url: str, seconds: float, tally: Tally) -> None:
+    addresses = [f'127.0.0.{2 + i}' for i in range(16)]
+    turn = [0]
+
+    async def opener() -> Any:
+        turn[0] += 1
+        return await connect(url, open_timeout=10, close_timeout=1, ping_interval=None,
+                             compression=None, local_addr=(addresses[turn[0] % 16], 0))
+
+    async def closed(ws: Any) -> str:
+        await ws.wait_closed()
+        return f'close {ws.close_code}'
+
+    async def tries() -> None:
+        await asyncio.sleep(min(3.0, seconds / 3))          # the pool is full by then
+        stranger = Tally()
+        await _first_message(url, _hello(), stranger, '127.0.0.99')
+        tally.extra['stranger'] = dict(stranger.outcomes)
+        t0 = time.monotonic()
+        phone = PhoneClient(url, TOKEN, 'pocket_known', CAMERA)
+        try:
+            await phone.connect(timeout=10)
+            tally.extra['known_session_s'] = round(time.monotonic() - t0, 3)
+            await phone.close()
+        except PhoneClientError as exc:
+            tally.extra['known_session_s'] = f'refused {exc.code}'
+    await asyncio.gather(_hold(opener, closed, 16 * 8, seconds, tally), tries())
+
+
+async def fake_jpegs(url: str, seconds: float, tally: Tally) -> None:
+    phone = await _session(url, 'faker', tally)
+    if phone is None:
+        return
+    fakes = [b'\xff\xd8\xff', b'\xff\xd8\xff' + secrets.token_bytes(50_000),
+             b'\xff\xd8\xff<html><body>not a picture</body></html>\xff\xd9']
+    end, sent = time.monotonic() + seconds, 0
+    try:
+        while time.monotonic() < end and phone.connected:
+            await phone.send_frame((0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0),
+                                   image=fakes[sent % len(fakes)])
+            sent += 1
+            await asyncio.sleep(1 / 60)
+        await asyncio.sleep(0.5)
+        _errors(phone, tally)
+    finally:
+        await phone.close()
+    tally.extra['fake_frames'] = sent
 
 
 async def bad_tokens(url: str, seconds: float, tally: Tally) -> None:
@@ -659,6 +716,8 @@ def print_table(results: dict[str, dict[str, Any]]) -> None:
         if r['ack'] is None:
             notes.append('no stop ack within 30 s')
         outcomes = r['attacker'].get('outcomes', {})
+        notes += [f'{k}: {r["attacker"][k]}' for k in ('stranger', 'known_session_s',
+                                                        'fake_frames') if k in r['attacker']]
         print(f'  {name}: outcomes {outcomes}' + ('; ' + '; '.join(notes) if notes else ''))
 
 
