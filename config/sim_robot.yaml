@@ -22,7 +22,7 @@ sim_robot:
     results_path: ''
     # render and publish the wrist camera
     publish_images: true
-    # SIMULATION ONLY extras streams published each step on <extras_prefix><name>: sim_state, perceived_state, object_map
+    # SIMULATION ONLY extras streams published each step on <extras_prefix><name>: sim_state, perceived_state, object_map, map_relations
     extras: [sim_state]
     # JPEG quality of the camera images
     jpeg_quality: 85

@@ -96,7 +96,7 @@ class SimRobotConfig:
     publish_images: bool = setting(True, 'render and publish the wrist camera')
     extras: list[str] = setting([SIM_STATE_EXTRA], 'SIMULATION ONLY extras streams published '
                                 'each step on <extras_prefix><name>: sim_state, perceived_state, '
-                                'object_map')
+                                'object_map, map_relations')
     jpeg_quality: int = setting(85, 'JPEG quality of the camera images', range=(1, 100))
     hold_enable: bool = setting(False, 'act as the operator holding the enable: publish '
                                 'true on topics.enable while episodes run')
