@@ -205,6 +205,10 @@ async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], N
         await phone.client.start_episode('demo', task=TASK, episode=probe)
         await still(5)
         await phone.client.discard_episode(probe)
+        for _ in range(ACK_WAIT_FRAMES):       # a writer behind its queue acks late
+            if (probe, 'start') in acks:
+                break
+            await still(1)
         if (probe, 'start') in acks:
             for _ in range(30):
                 if (probe, 'discard') in acks:
@@ -214,6 +218,11 @@ async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], N
         if time.monotonic() > deadline:
             raise DemoError(f'{phone.config.device}: the dataset writer never acknowledged an'
                             ' episode; see logs/dataset_writer.log and logs/phone_bridge.log')
+
+
+ACK_WAIT_FRAMES = 90
+"""Frames (3 s at 30 Hz) a probe waits for its start's ack after its discard: on a loaded
+machine the writer acks seconds late, and a probe that gave up sooner never saw one."""
 
 
 async def _wait_for_model(phones: Sequence[object], deadline: float,
