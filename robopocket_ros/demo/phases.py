@@ -42,6 +42,9 @@ T = TypeVar('T')
 Hold = Callable[[int], Awaitable[None]]
 """Stream still frames for n control steps (a phone's or a rig's ``hold``)."""
 TASK = 'block_sorting'
+ACK_WAIT_FRAMES = 90
+"""Frames (3 s at 30 Hz) a probe waits for its start's ack after its discard: on a loaded
+machine the writer acks seconds late, and a probe that gave up sooner never saw one."""
 SYNTH_DEVICE = 'sim_synth'
 
 
@@ -218,11 +221,6 @@ async def _wait_for_writer(phone: object, deadline: float, check: Callable[[], N
         if time.monotonic() > deadline:
             raise DemoError(f'{phone.config.device}: the dataset writer never acknowledged an'
                             ' episode; see logs/dataset_writer.log and logs/phone_bridge.log')
-
-
-ACK_WAIT_FRAMES = 90
-"""Frames (3 s at 30 Hz) a probe waits for its start's ack after its discard: on a loaded
-machine the writer acks seconds late, and a probe that gave up sooner never saw one."""
 
 
 async def _wait_for_model(phones: Sequence[object], deadline: float,
